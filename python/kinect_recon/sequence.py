@@ -1,0 +1,80 @@
+"""The skeleton sequence: times, joint positions and tracking states of one recording."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import FormatError
+from .skeletons import Skeleton
+
+TRACKED, INFERRED, NOT_TRACKED = 2, 1, 0
+
+
+@dataclass
+class Sequence:
+    """One recording of one skeleton.
+
+    Attributes:
+        time: ``(T,)`` float64 seconds, strictly increasing.
+        positions: ``(T, J, 3)`` float64 metres (camera space: y up, z depth). Not-tracked joints
+            may hold any value, NaN included.
+        states: ``(T, J)`` uint8, 2 tracked, 1 inferred, 0 not tracked.
+        skeleton: the joint set; ``J == skeleton.n_joints``.
+    """
+
+    time: np.ndarray
+    positions: np.ndarray
+    states: np.ndarray
+    skeleton: Skeleton
+
+    def __post_init__(self) -> None:
+        self.time = np.ascontiguousarray(self.time, dtype=np.float64)
+        self.positions = np.ascontiguousarray(self.positions, dtype=np.float64)
+        states = np.asarray(self.states)
+        j = self.skeleton.n_joints
+        t = self.time.shape[0] if self.time.ndim == 1 else -1
+        if self.time.ndim != 1:
+            raise FormatError(f"time must be 1-D, got shape {self.time.shape}")
+        if self.positions.shape != (t, j, 3):
+            raise FormatError(f"positions must have shape ({t}, {j}, 3) for {self.skeleton.name}, "
+                              f"got {self.positions.shape}")
+        if states.shape != (t, j):
+            raise FormatError(f"states must have shape ({t}, {j}), got {states.shape}")
+        if states.size and (not np.all(np.isfinite(states.astype(np.float64)))
+                            or states.min() < 0 or states.max() > 2
+                            or np.any(states.astype(np.float64) != np.round(states.astype(np.float64)))):
+            raise FormatError("states must be 0 (not tracked), 1 (inferred) or 2 (tracked)")
+        self.states = np.ascontiguousarray(states, dtype=np.uint8)
+        if not np.all(np.isfinite(self.time)):
+            raise FormatError("time contains NaN or infinite values")
+        if t > 1:
+            bad = np.flatnonzero(np.diff(self.time) <= 0)
+            if bad.size:
+                k = int(bad[0])
+                raise FormatError(f"time must be strictly increasing: frame {k + 1} has time "
+                                  f"{self.time[k + 1]!r} after {self.time[k]!r}")
+        present = self.states > NOT_TRACKED
+        if not np.all(np.isfinite(self.positions[present])):
+            k = int(np.argwhere(present & ~np.all(np.isfinite(self.positions), axis=2))[0][0])
+            raise FormatError(f"frame {k}: a tracked or inferred joint has a NaN or infinite position")
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.time.shape[0])
+
+    @property
+    def joints(self) -> tuple[str, ...]:
+        return self.skeleton.joints
+
+    def __len__(self) -> int:
+        return self.n_frames
+
+    def slice(self, start: int, stop: int) -> "Sequence":
+        return Sequence(self.time[start:stop].copy(), self.positions[start:stop].copy(),
+                        self.states[start:stop].copy(), self.skeleton)
+
+    def with_positions(self, positions: np.ndarray) -> "Sequence":
+        """A copy with new positions and the same times, states and skeleton."""
+        return Sequence(self.time.copy(), positions, self.states.copy(), self.skeleton)
