@@ -3,6 +3,7 @@
 import numpy as np
 import numpy.typing as npt
 
+__all__ = ["CoreValueError", "__version__", "kernel_matrix"]
 __version__: str
 
 class CoreValueError(ValueError): ...

@@ -1,0 +1,30 @@
+# One entry point for the chores. `make test` is the README's test command and what CI runs.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+
+.PHONY: install test test-rust test-python lint bench clean
+
+$(PY):
+	python3 -m venv $(VENV)
+	$(PY) -m pip install --upgrade pip
+
+install: $(PY)
+	$(PY) -m pip install -e ".[test]"
+
+test: install test-rust test-python
+
+test-rust:
+	cargo test -p gpcore
+
+test-python:
+	$(PY) -m mypy.stubtest kinect_recon._gpcore
+	$(PY) -m pytest
+
+lint:
+	cargo clippy -p gpcore -p gpcore-py --all-targets -- -D warnings
+
+bench:
+	cargo bench -p gpcore
+
+clean:
+	rm -rf target $(VENV)

@@ -1,0 +1,138 @@
+"""CSV/NPZ round trips, format details of FORMATS.md, paired folders and bad input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kinect_recon.errors import FormatError
+from kinect_recon.io import csv_header, load_pairs, read_sequence, write_pair, write_sequence
+from kinect_recon.sequence import Sequence
+from kinect_recon.skeletons import KINECT_V1, KINECT_V2, NITE2
+
+
+
+@pytest.mark.parametrize("ext", [".csv", ".npz"])
+def test_round_trip_is_exact(tmp_path: Path, random_sequence: Sequence, ext: str) -> None:
+    path = tmp_path / f"seq{ext}"
+    write_sequence(random_sequence, path, comments=["made by a test", "second line"])
+    back = read_sequence(path)
+    assert back.skeleton is KINECT_V1
+    np.testing.assert_array_equal(back.time, random_sequence.time)
+    np.testing.assert_array_equal(back.states, random_sequence.states)
+    np.testing.assert_array_equal(np.isnan(back.positions), np.isnan(random_sequence.positions))
+    ok = ~np.isnan(random_sequence.positions)
+    np.testing.assert_array_equal(back.positions[ok], random_sequence.positions[ok])
+    assert back.positions.dtype == np.float64 and back.states.dtype == np.uint8
+
+
+def test_csv_layout_matches_formats(tmp_path: Path, random_sequence: Sequence) -> None:
+    path = tmp_path / "s.csv"
+    write_sequence(random_sequence, path, comments=["hello"])
+    lines = path.read_text().splitlines()
+    assert lines[0] == "# skeleton: kinect_v1"
+    assert lines[1] == "# hello"
+    assert lines[2].startswith("time,HipCenter.x,HipCenter.y,HipCenter.z,HipCenter.state,Spine.x")
+    assert lines[2].endswith("FootRight.state")
+    assert len(lines[3].split(",")) == 1 + 4 * 20
+    # not tracked with NaN position -> empty cells, state 0
+    assert lines[3].split(",")[1:5] == ["0.0", "0.0", "0.0", "0"]
+
+
+def test_reads_hand_written_csv_with_zeros_empty_cells_and_comments(tmp_path: Path) -> None:
+    header = csv_header(KINECT_V1)
+    cells = ["0.5"]
+    for j in range(20):
+        if j == 3:
+            cells += ["", "", "", "0"]          # not tracked, empty
+        elif j == 4:
+            cells += ["0", "0", "0", "0"]       # not tracked, SDK zeros
+        else:
+            cells += [f"{j * 0.1:.3f}", "-0.2310", "2.4051", "1" if j == 5 else "2"]
+    text = "# a comment without skeleton line\n" + header + "\n# mid comment\n" + ",".join(cells) + "\n\n"
+    path = tmp_path / "k.csv"
+    path.write_text(text)
+    seq = read_sequence(path)
+    assert seq.n_frames == 1 and seq.skeleton is KINECT_V1
+    assert seq.states[0, 3] == 0 and np.all(np.isnan(seq.positions[0, 3]))
+    assert seq.states[0, 4] == 0 and np.all(seq.positions[0, 4] == 0)
+    assert seq.states[0, 5] == 1
+    np.testing.assert_allclose(seq.positions[0, 6], [0.6, -0.231, 2.4051])
+
+
+@pytest.mark.parametrize("skeleton", [KINECT_V2, NITE2])
+def test_other_joint_sets_round_trip_and_are_named(tmp_path: Path, skeleton) -> None:
+    rng = np.random.default_rng(0)
+    seq = Sequence(np.arange(4) / 30.0, rng.normal(size=(4, skeleton.n_joints, 3)),
+                   np.full((4, skeleton.n_joints), 2, np.uint8), skeleton)
+    for ext in (".csv", ".npz"):
+        write_sequence(seq, tmp_path / f"s{ext}")
+        assert read_sequence(tmp_path / f"s{ext}").skeleton is skeleton
+    assert (tmp_path / "s.csv").read_text().startswith(f"# skeleton: {skeleton.name}\n")
+
+
+def _write_csv(tmp_path: Path, body: str, name: str = "bad.csv") -> Path:
+    path = tmp_path / name
+    path.write_text(body)
+    return path
+
+
+def _row(state: str = "2", value: str = "0.1", n: int = 20) -> str:
+    return ",".join(["0.0"] + [value, value, value, state] * n)
+
+
+@pytest.mark.parametrize("body, message", [
+    ("", "empty file"),
+    ("# only a comment\n", "empty file"),
+    (csv_header(KINECT_V1) + "\n", "no data rows"),
+    ("frame,HipCenter.x\n1,2\n", "must start with 'time'"),
+    (csv_header(KINECT_V1) + "\n" + _row()[:-4] + "\n", "expected 81 columns"),
+    (csv_header(KINECT_V1) + "\n" + _row(value="abc") + "\n", "is not a number"),
+    (csv_header(KINECT_V1) + "\n" + _row(value="nan") + "\n", "not finite"),
+    (csv_header(KINECT_V1) + "\n" + _row(state="3") + "\n", "state must be 0, 1 or 2"),
+    (csv_header(KINECT_V1) + "\n" + _row(state="") + "\n", "is empty"),
+    (csv_header(KINECT_V1) + "\n" + _row(value="") + "\n", "has state 2 but an empty position"),
+    (csv_header(KINECT_V1) + "\n" + _row() + "\n" + _row() + "\n", "strictly increasing"),
+    ("# skeleton: kinect_v9\n" + csv_header(KINECT_V1) + "\n" + _row() + "\n", "unknown skeleton"),
+    ("# skeleton: kinect_v2\n" + csv_header(KINECT_V1) + "\n" + _row() + "\n", "do not match skeleton"),
+    (csv_header(KINECT_V1).replace("Spine.", "Spline.") + "\n" + _row() + "\n", "match no known skeleton"),
+    (csv_header(KINECT_V1).replace("Spine.z", "Spine.w") + "\n" + _row() + "\n", "must be Spine.x"),
+])
+def test_bad_csv_gives_a_clear_error(tmp_path: Path, body: str, message: str) -> None:
+    path = _write_csv(tmp_path, body)
+    with pytest.raises(FormatError, match=message) as info:
+        read_sequence(path)
+    assert str(path) in str(info.value)
+
+
+def test_bad_npz_and_unknown_extension(tmp_path: Path) -> None:
+    (tmp_path / "x.npz").write_bytes(b"not a zip")
+    with pytest.raises(FormatError, match="not a readable .npz"):
+        read_sequence(tmp_path / "x.npz")
+    np.savez(tmp_path / "y.npz", time=np.zeros(2))
+    with pytest.raises(FormatError, match="missing arrays"):
+        read_sequence(tmp_path / "y.npz")
+    with pytest.raises(FormatError, match="unknown sequence format"):
+        read_sequence(tmp_path / "x.txt")
+    with pytest.raises(FormatError, match="no such file"):
+        read_sequence(tmp_path / "absent.csv")
+
+
+def test_pairs_load_and_are_checked(tmp_path: Path, random_sequence: Sequence) -> None:
+    write_pair(tmp_path, "b", random_sequence, random_sequence)
+    write_pair(tmp_path, "a", random_sequence, random_sequence, ext=".npz")
+    pairs = load_pairs(tmp_path)
+    assert [p.name for p in pairs] == ["a", "b"]
+    short = random_sequence.slice(0, 5)
+    write_sequence(short, tmp_path / "c.kinect.csv")
+    write_sequence(random_sequence, tmp_path / "c.mocap.csv")
+    with pytest.raises(FormatError, match="frames but"):
+        load_pairs(tmp_path)
+    (tmp_path / "c.mocap.csv").unlink()
+    with pytest.raises(FormatError, match="no matching c.mocap"):
+        load_pairs(tmp_path)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FormatError, match="no paired recordings"):
+        load_pairs(tmp_path / "empty")
