@@ -39,6 +39,79 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    import time
+
+    from .io import load_pairs
+    from .model import save_model
+    from .train import TrainConfig, train_model
+
+    pairs = load_pairs(*args.pairs_dirs)
+    config = TrainConfig(inducing=args.inducing, method=args.gp, fit_frames=args.fit_frames,
+                         max_iter=args.max_iter, prior_mean=not args.no_prior_mean, up=args.up,
+                         seed=args.seed)
+    t0 = time.perf_counter()
+    if args.tune:
+        from .tune import tune_and_train
+        model = tune_and_train(pairs, config, progress=not args.quiet)
+    else:
+        model = train_model(pairs, config, progress=not args.quiet)
+    save_model(model, args.output)
+    if not args.quiet:
+        print(f"trained on {len(pairs)} pairs, {model.summary['frames']} frames in "
+              f"{time.perf_counter() - t0:.1f} s -> {args.output}")
+        print(f"{'joint':<16}{'frames':>8}{'noise cm':>10}{'|mean| cm':>11}")
+        for joint, row in model.summary["per_joint"].items():
+            if row.get("gp") is None and "noise_sd_cm" not in row:
+                print(f"{joint:<16}{row['frames']:>8}{'(no ground truth: no GP)':>21}")
+            else:
+                print(f"{joint:<16}{row['frames']:>8}{row['noise_sd_cm']:>10.2f}{row['mean_offset_cm']:>11.2f}")
+        if "tuning" in model.summary:
+            print("tuned energy:", model.summary["tuning"]["chosen"])
+    return 0
+
+
+def _reconstruct_fn(model, method: str, engine: str):
+    from .methods import make_method
+    return make_method(method, model, engine=engine)
+
+
+def _cmd_reconstruct(args: argparse.Namespace) -> int:
+    from .io import read_sequence, write_sequence
+    from .model import load_model
+
+    seq = read_sequence(args.input)
+    model = load_model(args.model, skeleton=seq.skeleton.name)
+    out = _reconstruct_fn(model, args.method, args.engine)(seq)
+    write_sequence(seq.with_positions(out), args.output,
+                   comments=[f"reconstructed by kinect-recon {args.method} from {Path(args.input).name}"])
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    import json
+
+    from .evaluate import evaluate_methods, motion_of
+    from .io import load_pairs
+    from .model import load_model
+
+    pairs = load_pairs(args.pairs_dir)
+    model = load_model(args.model, skeleton=pairs[0].kinect.skeleton.name)
+    names = [m.strip() for m in args.methods.split(",") if m.strip()]
+    methods = {n: _reconstruct_fn(model, n, args.engine) for n in names}
+    overall, grouped = evaluate_methods(pairs, methods, progress=not args.quiet, group=motion_of)
+    width = max(10, *(len(n) + 2 for n in names))
+    print(f"{'motion':<16}" + "".join(f"{n:>{width}}" for n in names) + "   (mean joint error, cm)")
+    for motion in sorted(grouped):
+        print(f"{motion:<16}" + "".join(f"{grouped[motion][n].mean_cm:>{width}.2f}" for n in names))
+    print(f"{'all':<16}" + "".join(f"{overall[n].mean_cm:>{width}.2f}" for n in names))
+    if args.json:
+        doc = {"methods": {n: overall[n].to_json() for n in names},
+               "motions": {g: {n: grouped[g][n].to_json() for n in names} for g in sorted(grouped)}}
+        Path(args.json).write_text(json.dumps(doc, indent=2))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="kinect-recon", description=__doc__.splitlines()[0])
     from . import __version__
@@ -56,6 +129,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=[".csv", ".npz"], default=".csv", help="output file type")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("train", help="learn a model from paired data",
+                       description="Learn a per-joint sparse-GP reconstruction model from paired folders.")
+    p.add_argument("pairs_dirs", nargs="+", metavar="PAIRS_DIR")
+    p.add_argument("-o", "--output", required=True, metavar="MODEL", help="model file to write")
+    p.add_argument("--inducing", type=int, default=128, metavar="M", help="inducing inputs per joint (128)")
+    p.add_argument("--gp", choices=["fitc", "vfe"], default="fitc", help="sparse approximation (fitc)")
+    p.add_argument("--fit-frames", type=int, default=2000, help="frames per joint for hyper-parameters")
+    p.add_argument("--max-iter", type=int, default=100, help="L-BFGS-B iterations per joint")
+    p.add_argument("--no-prior-mean", action="store_true", help="zero prior mean instead of the mean offset")
+    p.add_argument("--up", choices=["camera", "auto"], default="camera",
+                   help="vertical axis: camera y (level sensor) or estimated (tilted sensor)")
+    p.add_argument("--tune", action="store_true",
+                   help="choose the energy weights by cross-validation on the training pairs")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("reconstruct", help="reconstruct a skeleton sequence",
+                       description="Reconstruct INPUT (.csv/.npz) into OUTPUT with the same joints, "
+                                   "times, rows and states.")
+    p.add_argument("input", metavar="INPUT")
+    p.add_argument("-o", "--output", required=True, metavar="OUTPUT")
+    p.add_argument("--model", required=True, metavar="MODEL")
+    p.add_argument("--method", default="gp", help="gp (default) or raw")
+    p.add_argument("--engine", choices=["reference"], default="reference",
+                   help="implementation of the gp method (the NumPy reference)")
+    p.set_defaults(func=_cmd_reconstruct)
+
+    p = sub.add_parser("evaluate", help="compare methods against ground truth",
+                       description="Run methods on every pair of PAIRS_DIR and report the mean joint "
+                                   "error (cm) per motion and overall.")
+    p.add_argument("pairs_dir", metavar="PAIRS_DIR")
+    p.add_argument("--model", required=True, metavar="MODEL")
+    p.add_argument("--methods", default="raw,gp", help="comma-separated method names (raw,gp)")
+    p.add_argument("--json", metavar="FILE", help="write the figures as JSON (FORMATS.md)")
+    p.add_argument("--engine", choices=["reference"], default="reference")
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(func=_cmd_evaluate)
     return parser
 
 

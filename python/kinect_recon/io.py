@@ -190,7 +190,7 @@ def _parse_row(path: Path, lineno: int, cells: list[str], header: list[str]) -> 
 
 def _read_npz(path: Path) -> Sequence:
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
             missing = [k for k in ("time", "positions", "states", "joints") if k not in z.files]
             if missing:
                 raise FormatError(f"{path}: missing arrays {missing} (need time, positions, states, joints)")

@@ -1,0 +1,138 @@
+"""The model file: one self-describing, versioned, checksummed NPZ (no pickle, no code on load).
+
+Layout: a NumPy ``.npz`` holding plain numeric arrays plus one JSON document ``meta`` with the
+format name and version, the skeleton, the energy options, the training summary and a SHA-256
+over every array (so a truncated or tampered file is refused, not half-read). Per joint ``j`` the
+GP's arrays (:meth:`SparseGPModel.to_arrays`) are stored as ``gp/{j}/{name}``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import ModelError
+from .options import EnergyConfig
+from .reference.sparse_gp import SparseGPModel
+from .skeletons import Skeleton, get_skeleton
+
+FORMAT_NAME = "kinect_recon.model"
+FORMAT_VERSION = 1
+
+
+@dataclass
+class Model:
+    """A trained reconstruction model for one joint set."""
+
+    skeleton: Skeleton
+    ref_lengths: np.ndarray            # (J,) reference bone length to the parent (0 for root)
+    ref_pose: np.ndarray               # (J,3) mean retargeted body-frame posture
+    gps: list[SparseGPModel | None]          # per joint; None: no training target (prior only, zero)
+    var_temporal: np.ndarray           # (J,) per-axis variance of mocap second differences (m^2)
+    var_offset: np.ndarray             # (J,) per-axis variance of training offsets (m^2)
+    energy: EnergyConfig = field(default_factory=EnergyConfig)
+    up: str = "camera"                 # "camera" (level sensor) or "auto" (estimated online)
+    summary: dict[str, Any] = field(default_factory=dict)
+    extras: dict[str, np.ndarray] = field(default_factory=dict)   # baselines' arrays, by name
+    extras_meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        J = self.skeleton.n_joints
+        for name, arr, shape in (("ref_lengths", self.ref_lengths, (J,)), ("ref_pose", self.ref_pose, (J, 3)),
+                                 ("var_temporal", self.var_temporal, (J,)), ("var_offset", self.var_offset, (J,))):
+            if np.shape(arr) != shape:
+                raise ModelError(f"model {name} must have shape {shape}, got {np.shape(arr)}")
+        if len(self.gps) != J:
+            raise ModelError(f"model has {len(self.gps)} joint GPs for {J} joints")
+        for j, gp in enumerate(self.gps):
+            if gp is not None and gp.input_dim != 3 * len(self.input_joints(j)):
+                raise ModelError(f"GP of {self.skeleton.joints[j]} takes {gp.input_dim} inputs, "
+                                 f"expected {3 * len(self.input_joints(j))}")
+
+    def input_joints(self, j: int) -> tuple[int, ...]:
+        """The joints whose normalised positions form joint j's GP input: j and its neighbours."""
+        return (j,) + self.skeleton.neighbours[j]
+
+
+def _digest(arrays: dict[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        a = np.asarray(arrays[k]).copy(order="C")
+        h.update(k.encode())
+        h.update(str(a.dtype).encode() + str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def save_model(model: Model, path: str | os.PathLike[str]) -> None:
+    """Write ``model`` to ``path`` (through a temporary name, renamed when complete)."""
+    path = Path(path)
+    arrays: dict[str, np.ndarray] = {
+        "ref_lengths": model.ref_lengths, "ref_pose": model.ref_pose,
+        "var_temporal": model.var_temporal, "var_offset": model.var_offset,
+    }
+    has_gp = []
+    for j, gp in enumerate(model.gps):
+        has_gp.append(gp is not None)
+        if gp is not None:
+            arrays.update({f"gp/{j}/{k}": v for k, v in gp.to_arrays().items()})
+    for k, v in model.extras.items():
+        arrays[f"extra/{k}"] = np.asarray(v)
+    arrays = {k: np.asarray(v).copy(order="C") for k, v in arrays.items()}
+    meta = {
+        "format": FORMAT_NAME, "version": FORMAT_VERSION, "skeleton": model.skeleton.name,
+        "joints": list(model.skeleton.joints), "has_gp": has_gp, "up": model.up,
+        "energy": model.energy.to_dict(), "summary": model.summary, "extras": model.extras_meta,
+        "sha256": _digest(arrays),
+    }
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as fh:
+        np.savez_compressed(fh, meta=np.array(json.dumps(meta)), **arrays)
+    os.replace(tmp, path)
+
+
+def load_model(path: str | os.PathLike[str], skeleton: str | None = None) -> Model:
+    """Read a model file, checking format, version, checksum and (if given) the skeleton."""
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"{path}: no such model file")
+    try:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+        raise ModelError(f"{path}: not a readable model file ({exc})") from None
+    try:
+        meta = json.loads(str(data.pop("meta")))
+    except (KeyError, json.JSONDecodeError):
+        raise ModelError(f"{path}: not a kinect_recon model (no metadata)") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
+        raise ModelError(f"{path}: not a kinect_recon model file")
+    if meta.get("version") != FORMAT_VERSION:
+        raise ModelError(f"{path}: model format version {meta.get('version')} is not supported "
+                         f"(this kinect_recon reads version {FORMAT_VERSION}); retrain the model")
+    if _digest(data) != meta.get("sha256"):
+        raise ModelError(f"{path}: checksum mismatch: the file is corrupt or was modified")
+    try:
+        skel = get_skeleton(meta["skeleton"])
+        if skeleton is not None and skeleton != skel.name:
+            raise ModelError(f"{path}: model is for skeleton {skel.name!r}, the input is {skeleton!r}")
+        gps: list[SparseGPModel | None] = [
+            SparseGPModel.from_arrays({k.split("/", 2)[2]: v for k, v in data.items()
+                                       if k.startswith(f"gp/{j}/")}) if has else None
+            for j, has in enumerate(meta["has_gp"])]
+        extras = {k[len("extra/"):]: v for k, v in data.items() if k.startswith("extra/")}
+        return Model(skeleton=skel, ref_lengths=data["ref_lengths"], ref_pose=data["ref_pose"], gps=gps,
+                     var_temporal=data["var_temporal"], var_offset=data["var_offset"],
+                     energy=EnergyConfig.from_dict(meta["energy"]), up=meta.get("up", "camera"),
+                     summary=meta.get("summary", {}), extras=extras, extras_meta=meta.get("extras", {}))
+    except ModelError:
+        raise
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelError(f"{path}: malformed model file ({exc})") from None

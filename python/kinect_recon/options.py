@@ -1,0 +1,98 @@
+"""Options of the online reconstruction, shared by the NumPy reference and the Rust engine.
+
+Built once, frozen, and stored in the model file (``energy`` section), so that ``train --tune``
+can choose them and ``reconstruct`` reuses them; keyword arguments of a Reconstructor override.
+
+Units. Lengths are metres. In the ``calibrated`` form (default) every term is a negative
+log-Gaussian and the weights are unit-free: ``E_S = |Y - mu|^2 / (2 var_GP)``,
+``E_T = g^2 |M - P|^2 / (2 var_T[j])`` with ``var_T`` the per-axis variance of mocap's second
+difference of joint j in training, ``E_R = r^2 |Y|^2 / (2 var_R[j])`` with ``var_R`` the per-axis
+variance of the training offsets, and ``E_B = (|M_c - M_p| - L)^2 / (2 bone_sd^2)``.
+In the ``paper`` form the terms are the paper's, ``E_S = |Y - mu|^2 / (2 var_GP)``,
+``E_T = g^2 |M - P|^2``, ``E_R = r^2 |Y|^2``, with lengths measured in ``paper_unit`` metres (the
+weights only mean something for a stated unit; ``paper_unit = 0.01`` measures in centimetres).
+``P`` is the constant-velocity prediction from the last two reconstructions and ``g`` rescales
+the second difference to the nominal frame step when frames were dropped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+FORMS = ("calibrated", "paper")
+SOLVERS = ("closed", "gauss-newton")
+COMBINATIONS = ("product", "min")
+
+
+@dataclass(frozen=True)
+class ReliabilityConfig:
+    """Reliability measures (see :mod:`kinect_recon.reference.reliability` for the formulas)."""
+
+    dead_zone: float = 0.005      # m per frame: 15 cm/s at 30 fps, above Kinect v1 jitter
+    length_tol: float = 0.15      # relative bone-length change at which r_k = exp(-1/2)
+    inferred: float = 0.3         # tracking reliability of an inferred joint
+    combine: str = "product"
+
+    def __post_init__(self) -> None:
+        if self.combine not in COMBINATIONS:
+            raise ValueError(f"reliability combine must be one of {COMBINATIONS}, got {self.combine!r}")
+        if not (self.dead_zone > 0 and self.length_tol > 0 and 0 <= self.inferred <= 1):
+            raise ValueError("reliability: dead_zone and length_tol must be > 0, inferred in [0, 1]")
+
+
+@dataclass(frozen=True)
+class EnergyConfig:
+    """The per-frame energy ``wS*E_S + wT*E_T + wR*E_R (+ wB*E_B)`` and its solver."""
+
+    w_spatial: float = 0.6
+    w_temporal: float = 0.2
+    w_reliability: float = 0.2
+    w_bone: float = 0.0           # bone-length term (Gauss-Newton only)
+    form: str = "calibrated"
+    paper_unit: float = 0.01      # metres per length unit in the paper form
+    solver: str = "closed"
+    coupled_inputs: bool = True   # Gauss-Newton: GP inputs from the current estimate
+    gn_iterations: int = 5
+    gn_tol: float = 1e-6          # m: stop when the largest update is below this
+    bone_sd: float = 0.01         # m: bone-length deviation scale of E_B (calibrated form)
+    max_gap: float = 0.5          # s: a longer gap between frames resets the temporal history
+    frame_dt: float = 1.0 / 30.0  # s: nominal frame step the temporal term is scaled to
+    scale_offsets: bool = True    # rescale offsets by the user's size against the reference
+    reliability: ReliabilityConfig = field(default_factory=ReliabilityConfig)
+
+    def __post_init__(self) -> None:
+        if self.form not in FORMS:
+            raise ValueError(f"energy form must be one of {FORMS}, got {self.form!r}")
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
+        for name in ("w_spatial", "w_temporal", "w_reliability", "w_bone"):
+            v = getattr(self, name)
+            if not (v >= 0 and v < float("inf")):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+        if self.w_spatial + self.w_temporal + self.w_reliability <= 0:
+            raise ValueError("at least one of w_spatial, w_temporal, w_reliability must be > 0")
+        if not (self.gn_iterations >= 1 and self.paper_unit > 0 and self.bone_sd > 0
+                and self.max_gap > 0 and self.frame_dt > 0):
+            raise ValueError("gn_iterations >= 1; paper_unit, bone_sd, max_gap, frame_dt > 0")
+
+    def replace(self, **changes: Any) -> "EnergyConfig":
+        """A copy with some options changed; reliability options may be given flat."""
+        rel_fields = {f.name for f in dataclasses.fields(ReliabilityConfig)}
+        rel = {k: changes.pop(k) for k in list(changes) if k in rel_fields}
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise TypeError(f"unknown reconstruction options: {sorted(unknown)}")
+        if rel:
+            changes["reliability"] = dataclasses.replace(self.reliability, **rel)
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "EnergyConfig":
+        d = dict(d)
+        rel = ReliabilityConfig(**d.pop("reliability", {}))
+        return cls(reliability=rel, **d)

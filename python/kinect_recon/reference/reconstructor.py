@@ -1,0 +1,253 @@
+"""The NumPy reference Reconstructor: the paper's online method, one frame at a time.
+
+Per frame (``step``):
+1. joints with NaN/inf positions become not tracked;
+2. the user's bone lengths are updated from tracked bones (median of the last ``window``
+   samples) and give the user's size ``s`` against the model's reference skeleton;
+3. the body frame (root translation, rotation about the vertical) is taken from the hips
+   (or the shoulders; or the previous frame's when neither is tracked);
+4. not-tracked joints are imputed with the temporal prediction (or the scaled reference pose);
+5. the posture is retargeted to the reference skeleton and fed to each joint's GP, which gives
+   the offset's mean ``mu`` and variance (scaled by ``s`` and ``s^2``);
+6. reliability per joint (behaviour, kinematics, tracking state);
+7. the energy is minimised (closed form or Gauss-Newton) for the offset ``Y``; the result
+   ``M = X + Y`` is mapped back to camera space.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..errors import FormatError
+from ..model import Model
+from ..sequence import NOT_TRACKED, TRACKED
+from . import normalize as nz
+from .reliability import reliability
+from .sparse_gp import SparseGPModel
+from .solver import BoneTerm, FrameProblem, solve_closed, solve_gauss_newton
+
+def mean_gradient(gp: SparseGPModel, x: np.ndarray) -> np.ndarray:
+    """d mean / d x of a sparse GP at one input ``x`` (D,): shape (3, D)."""
+    diff = x[None, :] - gp.Z
+    kr = gp.t0 * np.exp(-0.5 * gp.t1 * (diff * diff).sum(1))
+    return -gp.t1 * gp.alpha.T @ (kr[:, None] * diff)
+
+
+BONE_WINDOW = 90       # frames of tracked bone lengths kept for the user's length estimate
+UP_FRAMES = 30         # tracked frames averaged for the vertical when up == "auto"
+
+
+@dataclass
+class FrameInfo:
+    """Diagnostics of the last frame (for tests, benchmarks and the live status)."""
+
+    reset: bool = False
+    passthrough: bool = False
+    iterations: int = 0
+    scale: float = 1.0
+    reliability: np.ndarray | None = None
+
+
+class Reconstructor:
+    """Online reconstruction of one user's skeleton stream with a trained :class:`Model`.
+
+    ``Reconstructor(model, **options)``: options override the model's energy settings (see
+    :class:`kinect_recon.options.EnergyConfig`; reliability options may be given flat).
+    """
+
+    def __init__(self, model: Model, **options: Any) -> None:
+        self.model = model
+        self.skeleton = model.skeleton
+        self.config = model.energy.replace(**options) if options else model.energy
+        self._inputs = [np.array(model.input_joints(j)) for j in range(self.skeleton.n_joints)]
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget the user: history, bone lengths, vertical estimate."""
+        J = self.skeleton.n_joints
+        self._times: list[float] = []
+        self._raw: list[np.ndarray] = []         # last two raw postures (camera)
+        self._rec: list[np.ndarray] = []         # last two reconstructions (camera)
+        self._frame: tuple[np.ndarray, np.ndarray] | None = None
+        self._bone_buf = np.full((BONE_WINDOW, J), np.nan)
+        self._bone_n = np.zeros(J, dtype=np.int64)
+        self._up_sum = np.zeros(3)
+        self._up_n = 0
+        self.info = FrameInfo()
+
+    def _forget_history(self) -> None:
+        self._times.clear()
+        self._raw.clear()
+        self._rec.clear()
+
+    # ------------------------------------------------------------------ pieces
+    def _up(self, X: np.ndarray, states: np.ndarray) -> np.ndarray:
+        if self.model.up != "auto":
+            return nz.CAMERA_UP
+        r, s = self.skeleton.root, self.skeleton.spine_top
+        if self._up_n < UP_FRAMES and states[r] == TRACKED and states[s] == TRACKED:
+            d = X[s] - X[r]
+            n = float(np.linalg.norm(d))
+            if n > 1e-6:
+                self._up_sum += d / n
+                self._up_n += 1
+        if self._up_n == 0:
+            return nz.CAMERA_UP
+        return self._up_sum / np.linalg.norm(self._up_sum)
+
+    def user_lengths(self) -> np.ndarray:
+        """The user's bone lengths so far (reference lengths where no bone was seen yet)."""
+        out = self.model.ref_lengths.copy()
+        for j in range(self.skeleton.n_joints):
+            n = min(int(self._bone_n[j]), BONE_WINDOW)
+            if n and self.skeleton.parents[j] >= 0:
+                out[j] = float(np.median(self._bone_buf[:n, j]))
+        return out
+
+    def _update_bones(self, X: np.ndarray, states: np.ndarray) -> None:
+        for p, c in self.skeleton.bones:
+            if states[c] == TRACKED and states[p] == TRACKED:
+                self._bone_buf[self._bone_n[c] % BONE_WINDOW, c] = np.linalg.norm(X[c] - X[p])
+                self._bone_n[c] += 1
+
+    def _features(self, F: np.ndarray, j: int) -> np.ndarray:
+        return F[self._inputs[j]].ravel()
+
+    def _predict(self, F: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
+        J = self.skeleton.n_joints
+        mu, var = np.zeros((J, 3)), np.full(J, 1.0)
+        for j, gp in enumerate(self.model.gps):
+            if gp is None:
+                continue
+            m, v = gp.predict_one(self._features(F, j), include_noise=True)
+            mu[j], var[j] = m * scale, v * scale * scale
+        return mu, var
+
+    def _mean_fn(self, scale: float, lengths_ref: np.ndarray):
+        J = self.skeleton.n_joints
+        sk, model = self.skeleton, self.model
+
+        def mean_fn(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            F = nz.retarget(M, sk, lengths_ref, model.ref_pose)
+            mu = np.zeros((J, 3))
+            dmu = np.zeros((J, 3, 3 * J))
+            for j, gp in enumerate(model.gps):
+                if gp is None:
+                    continue
+                x = self._features(F, j)
+                m, _ = gp.predict_one(x)
+                mu[j] = m * scale
+                G = mean_gradient(gp, x)       # (3, D); d x / d M_q ~ I / s for q != root
+                for k, q in enumerate(self._inputs[j]):
+                    if q != sk.root:
+                        dmu[j, :, 3 * q:3 * q + 3] += G[:, 3 * k:3 * k + 3]
+            return mu, dmu
+
+        return mean_fn
+
+    # ------------------------------------------------------------------ step
+    def step(self, positions: np.ndarray, states: np.ndarray, time: float) -> np.ndarray:
+        """Reconstruct one frame: positions (J,3) metres camera space, states (J,), time (s)."""
+        J = self.skeleton.n_joints
+        X = np.array(positions, dtype=np.float64)
+        st = np.array(states)
+        if X.shape != (J, 3) or st.shape != (J,):
+            raise FormatError(f"step expects positions ({J}, 3) and states ({J},) for "
+                              f"{self.skeleton.name}, got {X.shape} and {st.shape}")
+        time = float(time)
+        if not np.isfinite(time):
+            raise FormatError(f"time must be finite, got {time!r}")
+        st = st.astype(np.uint8)
+        st[~np.all(np.isfinite(X), axis=1)] = NOT_TRACKED
+        X[st == NOT_TRACKED] = np.nan
+        cfg = self.config
+        info = FrameInfo()
+
+        if self._times:
+            dt = time - self._times[-1]
+            if dt <= 0:
+                raise FormatError(f"time must increase from frame to frame: got {time!r} after "
+                                  f"{self._times[-1]!r} (call reset() to start a new recording)")
+            if dt > cfg.max_gap:
+                self._forget_history()
+                info.reset = True
+
+        self._update_bones(X, st)
+        user_len = self.user_lengths()
+        scale = nz.subject_scale(user_len, self.model.ref_lengths) if cfg.scale_offsets else 1.0
+        info.scale = scale
+        up = self._up(X, st)
+        frame = nz.body_frame(X, st, self.skeleton, up)
+        if frame is None:
+            frame = self._frame
+        if frame is None:                  # nothing to anchor the body to yet: pass through
+            info.passthrough = True
+            self.info = info
+            return np.array(positions, dtype=np.float64)
+        self._frame = frame
+        R, o = frame
+
+        Xl = nz.to_local(X, R, o)
+        prev = [nz.to_local(m, R, o) for m in self._rec]
+        P, b = None, np.zeros(J)
+        if prev:
+            dt = time - self._times[-1]
+            if len(prev) == 2:
+                dt1 = self._times[-1] - self._times[-2]
+                P = prev[-1] + (dt / dt1) * (prev[-1] - prev[-2])
+                g = 2.0 * cfg.frame_dt ** 2 / (dt * (dt + dt1))
+            else:
+                P = prev[-1].copy()
+                g = (cfg.frame_dt / dt) ** 2
+            kT = (1.0 / (2.0 * self.model.var_temporal) if cfg.form == "calibrated"
+                  else np.full(J, 1.0 / cfg.paper_unit ** 2))
+            b = cfg.w_temporal * g * g * kT
+        missing = st == NOT_TRACKED
+        if missing.any():
+            fill = P if P is not None else scale * self.model.ref_pose
+            Xl[missing] = fill[missing]
+        Xc = nz.to_camera(Xl, R, o)        # imputed camera-space observation, for reliability
+
+        F = nz.retarget(Xl, self.skeleton, self.model.ref_lengths, self.model.ref_pose)
+        mu, var = self._predict(F, scale)
+        r = reliability(Xc, st, self._raw[-1] if self._raw else None,
+                        self._raw[-2] if len(self._raw) > 1 else None, self.skeleton, user_len,
+                        cfg.reliability)
+        kR = (1.0 / (2.0 * self.model.var_offset) if cfg.form == "calibrated"
+              else np.full(J, 1.0 / cfg.paper_unit ** 2))
+        pb = FrameProblem(X=Xl, mu=mu, var=var, P=P, a=cfg.w_spatial / 2.0, b=b,
+                          c=cfg.w_reliability * kR, r=r)
+        if cfg.solver == "closed":
+            Ml = Xl + solve_closed(pb)
+            info.iterations = 1
+        else:
+            kB = 1.0 / (2.0 * cfg.bone_sd ** 2) if cfg.form == "calibrated" else 1.0 / cfg.paper_unit ** 2
+            bone = BoneTerm(cfg.w_bone * kB, user_len) if cfg.w_bone > 0 else None
+            mean_fn = self._mean_fn(scale, self.model.ref_lengths) if cfg.coupled_inputs else None
+            M0 = prev[-1] if prev else Xl
+            res = solve_gauss_newton(pb, M0, self.skeleton, mean_fn, bone, cfg.gn_iterations, cfg.gn_tol)
+            Ml, info.iterations = res.M, res.iterations
+        M = nz.to_camera(Ml, R, o)
+
+        info.reliability = r
+        self.info = info
+        self._times = (self._times + [time])[-2:]
+        self._raw = (self._raw + [Xc])[-2:]
+        self._rec = (self._rec + [M])[-2:]
+        return M
+
+    def run(self, positions: np.ndarray, states: np.ndarray, times: np.ndarray) -> np.ndarray:
+        """Reconstruct a whole sequence (T,J,3) frame by frame, continuing the current state."""
+        positions, states, times = np.asarray(positions), np.asarray(states), np.asarray(times)
+        T = positions.shape[0] if positions.ndim == 3 else -1
+        if positions.ndim != 3 or states.shape[:1] != (T,) or times.shape != (T,):
+            raise FormatError(f"run expects positions (T, J, 3), states (T, J), times (T,); got "
+                              f"{positions.shape}, {states.shape}, {times.shape}")
+        out = np.empty(positions.shape, dtype=np.float64)
+        for t in range(T):
+            out[t] = self.step(positions[t], states[t], times[t])
+        return out

@@ -1,0 +1,208 @@
+"""Training: from paired recordings to a :class:`~kinect_recon.model.Model`.
+
+1. The reference skeleton is the median bone lengths of the ground truth (the sensor's where a
+   joint has no ground truth).
+2. Every frame is put in the body frame the *sensor's* posture defines (online, that is all there
+   is), the sensor posture is retargeted to the reference skeleton, and per joint the GP input is
+   the retargeted positions of the joint and its neighbours; the target is the offset
+   ``(mocap - kinect) / s`` in the body frame, ``s`` the subject's size against the reference.
+3. One sparse GP per joint (hyper-parameters on a random subset of ``fit_frames`` frames, then
+   the posterior on up to ``posterior_frames`` frames).
+4. The calibrated energy's scales: per-joint variance of the ground truth's second difference
+   (motion prior) and of the offsets.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass, field
+from typing import Any, Iterable
+
+import numpy as np
+
+from .errors import KinectReconError
+from .io import Pair
+from .model import Model
+from .options import EnergyConfig
+from .reference import normalize as nz
+from .reference.sparse_gp import SparseGPModel, build_sparse_gp, fit_sparse_gp
+from .sequence import NOT_TRACKED, TRACKED
+from .skeletons import Skeleton
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    inducing: int = 128              # M inducing inputs per joint
+    method: str = "fitc"             # "fitc" or "vfe"
+    fit_frames: int = 2000           # frames per joint for the hyper-parameter search
+    posterior_frames: int = 20000    # frames per joint for the final posterior
+    max_iter: int = 100              # L-BFGS-B iterations
+    prior_mean: bool = True          # learned mean offset per joint
+    up: str = "camera"               # "camera" or "auto" (vertical from the mean spine direction)
+    seed: int = 0
+
+
+@dataclass
+class TrainingSet:
+    """Per-joint GP inputs and targets plus the statistics the energy needs."""
+
+    skeleton: Skeleton
+    ref_lengths: np.ndarray
+    ref_pose: np.ndarray
+    inputs: list[np.ndarray] = field(default_factory=list)    # per joint (N_j, D_j)
+    targets: list[np.ndarray] = field(default_factory=list)   # per joint (N_j, 3)
+    var_temporal: np.ndarray | None = None
+    frames: int = 0
+
+
+def _pair_up(pair: Pair, mode: str) -> np.ndarray:
+    if mode == "auto":
+        return nz.estimate_up(pair.kinect.positions, pair.kinect.states, pair.kinect.skeleton)
+    return nz.CAMERA_UP
+
+
+def reference_skeleton(pairs: list[Pair]) -> np.ndarray:
+    """Median ground-truth bone lengths (sensor's median for bones without ground truth)."""
+    skel = pairs[0].kinect.skeleton
+    mocap = np.concatenate([p.mocap.positions for p in pairs])
+    mstates = np.concatenate([p.mocap.states for p in pairs])
+    kin = np.concatenate([p.kinect.positions for p in pairs])
+    kstates = np.concatenate([p.kinect.states for p in pairs])
+    fallback = nz.robust_bone_lengths(kin, kstates, skel)
+    lengths = nz.robust_bone_lengths(mocap, mstates, skel, fallback=fallback)
+    if not np.all(np.isfinite(lengths)):
+        bad = [skel.joints[j] for j in np.flatnonzero(~np.isfinite(lengths))]
+        raise KinectReconError(f"training data never tracks the bones to {bad}")
+    return lengths
+
+
+def _body_frames(pair: Pair, up: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Indices of the frames whose sensor posture defines a body frame, and both postures in it."""
+    k, m = pair.kinect, pair.mocap
+    keep, Xl, Ml = [], [], []
+    for t in range(k.n_frames):
+        fr = nz.body_frame(k.positions[t], k.states[t], k.skeleton, up)
+        if fr is None:
+            continue
+        R, o = fr
+        keep.append(t)
+        Xl.append(nz.to_local(k.positions[t], R, o))
+        Ml.append(nz.to_local(m.positions[t], R, o))
+    J = k.skeleton.n_joints
+    if not keep:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, J, 3)), np.zeros((0, J, 3))
+    return np.array(keep, dtype=np.int64), np.array(Xl), np.array(Ml)
+
+
+def _mean_pose(frames: list[tuple[Pair, np.ndarray, np.ndarray, np.ndarray]], J: int) -> np.ndarray:
+    """Mean body-frame posture: ground truth where a joint has it, else the sensor's."""
+    sums, counts = np.zeros((2, J, 3)), np.zeros((2, J))
+    for pair, idx, Xl, Ml in frames:
+        for k, (pos, st) in enumerate(((Ml, pair.mocap.states[idx]), (Xl, pair.kinect.states[idx]))):
+            ok = (st == TRACKED) & np.all(np.isfinite(pos), axis=2)
+            sums[k] += np.where(ok[:, :, None], pos, 0.0).sum(0)
+            counts[k] += ok.sum(0)
+    mean = sums / np.maximum(counts, 1)[:, :, None]
+    return np.where(counts[0][:, None] > 0, mean[0], mean[1])
+
+
+def _second_difference_variance(pairs: list[Pair], J: int) -> np.ndarray:
+    """Per-axis variance of the ground truth's second difference per joint, over regular steps."""
+    acc_sum, acc_n = np.zeros(J), np.zeros(J)
+    for pair in pairs:
+        mp, mst, tt = pair.mocap.positions, pair.mocap.states, pair.mocap.time
+        if mp.shape[0] < 3:
+            continue
+        dt = np.diff(tt)
+        regular = np.abs(dt[1:] - dt[:-1]) < 0.25 * dt[:-1]
+        acc = mp[2:] - 2 * mp[1:-1] + mp[:-2]
+        good = regular[:, None] & (mst[2:] == TRACKED) & (mst[1:-1] == TRACKED) & (mst[:-2] == TRACKED)
+        acc_sum += np.where(good, (acc * acc).sum(-1), 0.0).sum(0)
+        acc_n += good.sum(0)
+    var_t = np.where(acc_n > 0, acc_sum / np.maximum(acc_n, 1) / 3.0, np.nan)
+    fill = float(np.nanmedian(var_t)) if np.isfinite(var_t).any() else 1e-4
+    return np.maximum(np.where(np.isfinite(var_t), var_t, fill), 1e-10)
+
+
+def build_training_set(pairs: list[Pair], config: TrainConfig) -> TrainingSet:
+    if not pairs:
+        raise KinectReconError("no training pairs")
+    skel = pairs[0].kinect.skeleton
+    for p in pairs:
+        if p.kinect.skeleton is not skel:
+            raise KinectReconError(f"pair {p.name!r} uses {p.kinect.skeleton.name}, others {skel.name}")
+    J = skel.n_joints
+    ref_lengths = reference_skeleton(pairs)
+    frames = [(pair, *_body_frames(pair, _pair_up(pair, config.up))) for pair in pairs]
+    mean_pose = _mean_pose(frames, J)
+    ref_pose = nz.retarget(mean_pose, skel, ref_lengths, mean_pose)
+    inputs = [np.array((j,) + skel.neighbours[j]) for j in range(J)]
+    xs: list[list[np.ndarray]] = [[] for _ in range(J)]
+    ys: list[list[np.ndarray]] = [[] for _ in range(J)]
+    for pair, idx, Xl, Ml in frames:
+        if idx.size == 0:
+            continue
+        ks, ms = pair.kinect.states[idx], pair.mocap.states[idx]
+        kin_len = nz.robust_bone_lengths(pair.kinect.positions, pair.kinect.states, skel, fallback=ref_lengths)
+        s = nz.subject_scale(kin_len, ref_lengths)
+        F = nz.retarget(np.nan_to_num(Xl), skel, ref_lengths, ref_pose)
+        for j in range(J):
+            rows = (ms[:, j] == TRACKED) & np.all(ks[:, inputs[j]] > NOT_TRACKED, axis=1)
+            if rows.any():
+                xs[j].append(F[rows][:, inputs[j]].reshape(int(rows.sum()), -1))
+                ys[j].append((Ml[rows, j] - Xl[rows, j]) / s)
+    ts = TrainingSet(skel, ref_lengths, ref_pose, frames=int(sum(f[1].size for f in frames)),
+                     var_temporal=_second_difference_variance(pairs, J))
+    for j in range(J):
+        ts.inputs.append(np.concatenate(xs[j]) if xs[j] else np.zeros((0, 3 * len(inputs[j]))))
+        ts.targets.append(np.concatenate(ys[j]) if ys[j] else np.zeros((0, 3)))
+    return ts
+
+
+def _subset(rng: np.random.Generator, n: int, k: int) -> np.ndarray:
+    return np.sort(rng.choice(n, size=k, replace=False)) if n > k else np.arange(n)
+
+
+def train_model(pairs: list[Pair], config: TrainConfig | None = None,
+                energy: EnergyConfig | None = None, progress: bool = True) -> Model:
+    """Train a model on ``pairs``; ``progress`` shows a tqdm bar over joints."""
+    config = config or TrainConfig()
+    t_start = _time.perf_counter()
+    ts = build_training_set(pairs, config)
+    skel = ts.skeleton
+    rng = np.random.default_rng(config.seed)
+    gps: list[SparseGPModel | None] = []
+    per_joint: dict[str, Any] = {}
+    joints: Iterable[int] = range(skel.n_joints)
+    if progress:
+        from tqdm import tqdm
+        joints = tqdm(list(joints), desc="training joints", unit="joint")
+    var_offset = np.zeros(skel.n_joints)
+    for j in joints:
+        Xj, Yj = ts.inputs[j], ts.targets[j]
+        name = skel.joints[j]
+        if len(Xj) < 10:
+            gps.append(None)
+            var_offset[j] = 1e-4  # (1 cm)^2: no data, a weak pull to zero offset
+            per_joint[name] = {"frames": int(len(Xj)), "gp": None}
+            continue
+        t0 = _time.perf_counter()
+        fit_rows = _subset(rng, len(Xj), config.fit_frames)
+        fitted = fit_sparse_gp(Xj[fit_rows], Yj[fit_rows], M=config.inducing, method=config.method,
+                               prior_mean=config.prior_mean, max_iter=config.max_iter,
+                               seed=config.seed + j)
+        # Hyper-parameters from the subset, posterior from (up to) all frames: O(N M^2) once.
+        post_rows = _subset(rng, len(Xj), config.posterior_frames)
+        jg = build_sparse_gp(Xj[post_rows], Yj[post_rows], fitted.Z, fitted.params, config.method,
+                             prior_mean=config.prior_mean, n_iter=fitted.n_iter)
+        gps.append(jg)
+        var_offset[j] = max(float((Yj * Yj).mean()), 1e-8)  # per-axis mean square offset
+        per_joint[name] = {"frames": int(len(Xj)), "fit_frames": int(len(fit_rows)),
+                           "seconds": round(_time.perf_counter() - t0, 3),
+                           "t0": jg.t0, "t1": jg.t1, "t2": jg.t2, "noise_sd_cm": 100 / np.sqrt(jg.beta),
+                           "mean_offset_cm": float(np.linalg.norm(Yj.mean(0)) * 100)}
+    summary = {"pairs": [p.name for p in pairs], "frames": ts.frames, "train": config.__dict__,
+               "per_joint": per_joint, "wall_seconds": round(_time.perf_counter() - t_start, 2)}
+    return Model(skeleton=skel, ref_lengths=ts.ref_lengths, ref_pose=ts.ref_pose, gps=gps,
+                 var_temporal=ts.var_temporal, var_offset=var_offset,
+                 energy=energy or EnergyConfig(), up=config.up, summary=summary)

@@ -1,0 +1,190 @@
+"""The NumPy reference method: normalisation, reliability, solvers, model file, Reconstructor."""
+
+from __future__ import annotations
+
+import json
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from synthetic import BASE, synthetic_pair  # noqa: E402
+
+from kinect_recon.errors import FormatError, ModelError  # noqa: E402
+from kinect_recon.evaluate import joint_errors  # noqa: E402
+from kinect_recon.model import load_model, save_model  # noqa: E402
+from kinect_recon.options import EnergyConfig, ReliabilityConfig  # noqa: E402
+from kinect_recon.reference import normalize as nz  # noqa: E402
+from kinect_recon.reference.reconstructor import Reconstructor  # noqa: E402
+from kinect_recon.reference.reliability import behaviour, kinematics, reliability, tracking  # noqa: E402
+from kinect_recon.reference.solver import FrameProblem, solve_closed, solve_gauss_newton  # noqa: E402
+from kinect_recon.skeletons import KINECT_V1  # noqa: E402
+from kinect_recon.train import TrainConfig, train_model  # noqa: E402
+
+
+def rot_y(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+
+@pytest.fixture(scope="module")
+def model():
+    pairs = [synthetic_pair(f"p{i}", i) for i in range(5)]
+    return train_model(pairs, TrainConfig(inducing=24, fit_frames=300, max_iter=30), progress=False)
+
+
+def test_body_frame_removes_translation_and_vertical_rotation() -> None:
+    states = np.full(20, 2, np.uint8)
+    R0, o0 = nz.body_frame(BASE, states, KINECT_V1)
+    np.testing.assert_allclose(R0, np.eye(3), atol=1e-12)
+    turned = BASE @ rot_y(37).T + np.array([0.3, 0.9, 2.4])
+    R, o = nz.body_frame(turned, states, KINECT_V1)
+    local = nz.to_local(turned, R, o)
+    np.testing.assert_allclose(local, BASE, atol=1e-12)
+    np.testing.assert_allclose(nz.to_camera(local, R, o), turned, atol=1e-12)   # round trip
+    assert np.isclose(np.linalg.det(R), 1.0)
+    states[[12, 16, 4, 8]] = 0
+    assert nz.body_frame(turned, states, KINECT_V1) is None
+
+
+def test_body_frame_falls_back_to_shoulders() -> None:
+    states = np.full(20, 2, np.uint8)
+    states[12] = 0
+    R, _ = nz.body_frame(BASE, states, KINECT_V1)
+    np.testing.assert_allclose(R, np.eye(3), atol=1e-12)
+
+
+def test_retarget_keeps_directions_and_sets_reference_lengths() -> None:
+    rng = np.random.default_rng(0)
+    ref = nz.bone_lengths(BASE, KINECT_V1)
+    noisy = BASE * 1.2 + rng.normal(scale=0.01, size=BASE.shape)
+    out = nz.retarget(noisy - noisy[0], KINECT_V1, ref, BASE)
+    np.testing.assert_allclose(nz.bone_lengths(out, KINECT_V1), ref, atol=1e-12)
+    for p, c in KINECT_V1.bones:
+        d_in, d_out = noisy[c] - noisy[p], out[c] - out[p]
+        np.testing.assert_allclose(d_out / np.linalg.norm(d_out), d_in / np.linalg.norm(d_in), atol=1e-12)
+    # batched over frames gives the same answer
+    both = nz.retarget(np.stack([noisy - noisy[0]] * 2), KINECT_V1, ref, BASE)
+    np.testing.assert_allclose(both[1], out)
+
+
+def test_estimate_up_recovers_a_tilted_sensor() -> None:
+    tilt = np.radians(12)
+    Rx = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
+    frames = np.stack([BASE @ Rx.T] * 20)
+    up = nz.estimate_up(frames, np.full((20, 20), 2, np.uint8), KINECT_V1)
+    np.testing.assert_allclose(up, Rx @ [0, 1, 0], atol=1e-12)
+
+
+def test_reliability_hand_cases() -> None:
+    x2 = np.zeros((20, 3))
+    x1 = x2 + [0.02, 0, 0]
+    straight, reverse, tiny = x1 + [0.02, 0, 0], x1 - [0.02, 0, 0], x1 - [0.001, 0, 0]
+    np.testing.assert_allclose(behaviour(straight, x1, x2, 0.005), 1.0)
+    np.testing.assert_allclose(behaviour(reverse, x1, x2, 0.005), 0.0)
+    np.testing.assert_allclose(behaviour(tiny, x1, x2, 0.005), 1.0)           # dead zone
+    perp = x1 + [0, 0.02, 0]
+    np.testing.assert_allclose(behaviour(perp, x1, x2, 0.005), 0.5)
+    L = nz.bone_lengths(BASE, KINECT_V1)
+    np.testing.assert_allclose(kinematics(BASE, KINECT_V1, L, 0.15), 1.0)
+    stretched = BASE.copy()
+    stretched[7] = BASE[6] + 1.15 * (BASE[7] - BASE[6])                 # hand bone +15 %
+    rk = kinematics(stretched, KINECT_V1, L, 0.15)
+    assert np.isclose(rk[7], np.exp(-0.5)) and np.isclose(rk[6], np.exp(-0.5)) and rk[0] == 1.0
+    np.testing.assert_array_equal(tracking(np.array([2, 1, 0]), 0.3), [1.0, 0.3, 0.0])
+    st = np.full(20, 2, np.uint8)
+    st[3] = 1
+    r_prod = reliability(stretched, st, None, None, KINECT_V1, L, ReliabilityConfig())
+    r_min = reliability(stretched, st, None, None, KINECT_V1, L, ReliabilityConfig(combine="min"))
+    assert np.isclose(r_prod[3], 0.3) and np.isclose(r_prod[7], np.exp(-0.5))
+    assert np.all(r_min <= 1) and np.isclose(r_min[3], 0.3)
+    with pytest.raises(ValueError, match="combine"):
+        ReliabilityConfig(combine="mean")
+
+
+def test_closed_form_equals_gauss_newton_on_the_quadratic_case() -> None:
+    rng = np.random.default_rng(5)
+    J = 20
+    X = rng.normal(size=(J, 3))
+    pb = FrameProblem(X=X, mu=rng.normal(scale=0.05, size=(J, 3)), var=rng.uniform(1e-4, 1e-3, J),
+                      P=X + rng.normal(scale=0.02, size=(J, 3)), a=0.3, b=rng.uniform(0, 50, J),
+                      c=rng.uniform(0, 100, J), r=rng.uniform(0, 1, J))
+    closed = X + solve_closed(pb)
+    gn = solve_gauss_newton(pb, X + 0.3, KINECT_V1, None, None, iterations=5, tol=1e-12)
+    np.testing.assert_allclose(gn.M, closed, atol=1e-9)
+    # the closed form is the minimiser: its gradient vanishes
+    Y = closed - X
+    grad = 2 * pb.a / pb.var[:, None] * (Y - pb.mu) + 2 * pb.b[:, None] * (closed - pb.P) \
+        + 2 * (pb.c * pb.r ** 2)[:, None] * Y
+    np.testing.assert_allclose(grad, 0, atol=1e-9)
+
+
+def test_model_file_round_trip_and_refusals(model, tmp_path: Path) -> None:
+    path = tmp_path / "m.npz"
+    save_model(model, path)
+    back = load_model(path, skeleton="kinect_v1")
+    test = synthetic_pair("t", 77, frames=40)
+    a = Reconstructor(model).run(test.kinect.positions, test.kinect.states, test.kinect.time)
+    b = Reconstructor(back).run(test.kinect.positions, test.kinect.states, test.kinect.time)
+    np.testing.assert_array_equal(a, b)
+    with pytest.raises(ModelError, match="skeleton 'kinect_v1', the input is 'kinect_v2'"):
+        load_model(path, skeleton="kinect_v2")
+    # tampered: change one array, keep the stored checksum
+    with np.load(path) as z:
+        data = {k: z[k] for k in z.files}
+    data["ref_lengths"] = data["ref_lengths"] * 1.01
+    np.savez(tmp_path / "t.npz", **data)
+    with pytest.raises(ModelError, match="checksum"):
+        load_model(tmp_path / "t.npz")
+    meta = json.loads(str(data["meta"]))
+    meta["version"] = 99
+    data["meta"] = np.array(json.dumps(meta))
+    np.savez(tmp_path / "v.npz", **data)
+    with pytest.raises(ModelError, match="version 99"):
+        load_model(tmp_path / "v.npz")
+    raw = path.read_bytes()
+    (tmp_path / "trunc.npz").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(ModelError, match="not a readable model"):
+        load_model(tmp_path / "trunc.npz")
+    assert zipfile.is_zipfile(path)
+
+
+def test_gp_reduces_error_on_held_out_synthetic_data(model) -> None:
+    test = synthetic_pair("t", 123)
+    raw = np.nanmean(joint_errors(test.kinect.positions, test.mocap))
+    out = Reconstructor(model, w_temporal=0.0, w_reliability=0.0).run(
+        test.kinect.positions, test.kinect.states, test.kinect.time)
+    assert np.nanmean(joint_errors(out, test.mocap)) < 0.85 * raw
+
+
+@pytest.mark.parametrize("options", [
+    {}, {"form": "paper"}, {"solver": "gauss-newton"}, {"solver": "gauss-newton", "w_bone": 0.5},
+    {"combine": "min"}, {"scale_offsets": False},
+])
+def test_every_mode_gives_finite_output_with_gaps_and_missing_joints(model, options) -> None:
+    test = synthetic_pair("t", 9, frames=60)
+    pos, st, t = test.kinect.positions.copy(), test.kinect.states.copy(), test.kinect.time.copy()
+    st[10:20, 7] = 0
+    pos[10:20, 7] = np.nan
+    t[30:] += 1.0                      # a long gap: the temporal history resets
+    rec = Reconstructor(model, **options)
+    out = rec.run(pos, st, t)
+    assert np.all(np.isfinite(out))
+    assert rec.info.iterations >= 1
+
+
+def test_step_refuses_bad_input(model) -> None:
+    rec = Reconstructor(model)
+    test = synthetic_pair("t", 1, frames=3)
+    rec.step(test.kinect.positions[0], test.kinect.states[0], 0.0)
+    with pytest.raises(FormatError, match="time must increase"):
+        rec.step(test.kinect.positions[1], test.kinect.states[1], 0.0)
+    with pytest.raises(FormatError, match=r"positions \(20, 3\)"):
+        rec.step(np.zeros((19, 3)), np.zeros(19), 1.0)
+    with pytest.raises(TypeError, match="unknown reconstruction options"):
+        Reconstructor(model, w_spacial=1.0)
+    with pytest.raises(ValueError, match="solver"):
+        EnergyConfig(solver="newton")
