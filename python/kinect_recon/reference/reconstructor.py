@@ -36,6 +36,7 @@ def mean_gradient(gp: SparseGPModel, x: np.ndarray) -> np.ndarray:
     return -gp.t1 * gp.alpha.T @ (kr[:, None] * diff)
 
 
+PREDICTION_VARIANCE_FACTOR = 5.0   # 1^2 + 2^2: variance of 2 M1 - M2 per unit estimate variance
 BONE_WINDOW = 90       # frames of tracked bone lengths kept for the user's length estimate
 UP_FRAMES = 30         # tracked frames averaged for the vertical when up == "auto"
 
@@ -203,9 +204,7 @@ class Reconstructor:
             else:
                 P = prev[-1].copy()
                 g = (cfg.frame_dt / dt) ** 2
-            kT = (1.0 / (2.0 * self.model.var_temporal) if cfg.form == "calibrated"
-                  else np.full(J, 1.0 / cfg.paper_unit ** 2))
-            b = cfg.w_temporal * g * g * kT
+            b = np.full(J, cfg.w_temporal * g * g)  # times kT, once the GP variance is known
         missing = st == NOT_TRACKED
         if missing.any():
             fill = P if P is not None else scale * self.model.ref_pose
@@ -217,8 +216,14 @@ class Reconstructor:
         r = reliability(Xc, st, self._raw[-1] if self._raw else None,
                         self._raw[-2] if len(self._raw) > 1 else None, self.skeleton, user_len,
                         cfg.reliability)
-        kR = (1.0 / (2.0 * self.model.var_offset) if cfg.form == "calibrated"
-              else np.full(J, 1.0 / cfg.paper_unit ** 2))
+        if cfg.form == "calibrated":
+            # P extrapolates two earlier estimates (2 M1 - M2), each about as uncertain as this
+            # frame's GP prediction: its variance is the motion's plus 5 var_GP.
+            b = b / (2.0 * (self.model.var_temporal + PREDICTION_VARIANCE_FACTOR * var))
+            kR = 1.0 / (2.0 * self.model.var_offset)
+        else:
+            b = b / cfg.paper_unit ** 2
+            kR = np.full(J, 1.0 / cfg.paper_unit ** 2)
         pb = FrameProblem(X=Xl, mu=mu, var=var, P=P, a=cfg.w_spatial / 2.0, b=b,
                           c=cfg.w_reliability * kR, r=r)
         if cfg.solver == "closed":
