@@ -1,0 +1,1 @@
+"""NumPy/SciPy reference implementations: readable, trusted versions the Rust core must match."""
