@@ -14,9 +14,10 @@
 
 from __future__ import annotations
 
+import os
 import time as _time
 from dataclasses import dataclass, field
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
@@ -28,6 +29,9 @@ from .reference import normalize as nz
 from .reference.sparse_gp import SparseGPModel, build_sparse_gp, fit_sparse_gp
 from .sequence import NOT_TRACKED, TRACKED
 from .skeletons import Skeleton
+
+
+MIN_FRAMES = 10   # a joint with fewer training frames gets no GP (zero offset)
 
 
 @dataclass(frozen=True)
@@ -163,45 +167,69 @@ def _subset(rng: np.random.Generator, n: int, k: int) -> np.ndarray:
     return np.sort(rng.choice(n, size=k, replace=False)) if n > k else np.arange(n)
 
 
+def _fit_joint(j: int, X: np.ndarray, Y: np.ndarray, config: TrainConfig) -> SparseGPModel:
+    """One joint's GP: hyper-parameters on a subset, then the posterior on (up to) all frames."""
+    rng = np.random.default_rng([config.seed, j])
+    fit_rows = _subset(rng, len(X), config.fit_frames)
+    fitted = fit_sparse_gp(X[fit_rows], Y[fit_rows], M=config.inducing, method=config.method,
+                           prior_mean=config.prior_mean, max_iter=config.max_iter, seed=config.seed + j)
+    post_rows = _subset(rng, len(X), config.posterior_frames)
+    return build_sparse_gp(X[post_rows], Y[post_rows], fitted.Z, fitted.params, config.method,
+                           prior_mean=config.prior_mean, n_iter=fitted.n_iter)
+
+
 def train_model(pairs: list[Pair], config: TrainConfig | None = None,
-                energy: EnergyConfig | None = None, progress: bool = True) -> Model:
-    """Train a model on ``pairs``; ``progress`` shows a tqdm bar over joints."""
+                energy: EnergyConfig | None = None, progress: bool = True, jobs: int | None = None) -> Model:
+    """Train a model on ``pairs``; ``progress`` shows a tqdm bar over joints.
+
+    Joints are fitted ``jobs`` at a time (default: one per core) in threads, each with a
+    single-threaded BLAS: the O(N M^2) products release the GIL, and OpenBLAS's own threads
+    are several times slower on these small matrices than one thread per joint.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from threadpoolctl import threadpool_limits
+
     config = config or TrainConfig()
     t_start = _time.perf_counter()
     ts = build_training_set(pairs, config)
     skel = ts.skeleton
-    rng = np.random.default_rng(config.seed)
-    gps: list[SparseGPModel | None] = []
-    per_joint: dict[str, Any] = {}
-    joints: Iterable[int] = range(skel.n_joints)
+    J = skel.n_joints
+    todo = [j for j in range(J) if len(ts.inputs[j]) >= MIN_FRAMES]
+    bar = None
     if progress:
         from tqdm import tqdm
-        joints = tqdm(list(joints), desc="training joints", unit="joint")
-    var_offset = np.zeros(skel.n_joints)
-    for j in joints:
-        Xj, Yj = ts.inputs[j], ts.targets[j]
-        name = skel.joints[j]
-        if len(Xj) < 10:
-            gps.append(None)
-            var_offset[j] = 1e-4  # (1 cm)^2: no data, a weak pull to zero offset
-            per_joint[name] = {"frames": int(len(Xj)), "gp": None}
-            continue
+        bar = tqdm(total=len(todo), desc="training joint GPs", unit="joint")
+    seconds: dict[int, float] = {}
+
+    def work(j: int) -> SparseGPModel:
         t0 = _time.perf_counter()
-        fit_rows = _subset(rng, len(Xj), config.fit_frames)
-        fitted = fit_sparse_gp(Xj[fit_rows], Yj[fit_rows], M=config.inducing, method=config.method,
-                               prior_mean=config.prior_mean, max_iter=config.max_iter,
-                               seed=config.seed + j)
-        # Hyper-parameters from the subset, posterior from (up to) all frames: O(N M^2) once.
-        post_rows = _subset(rng, len(Xj), config.posterior_frames)
-        jg = build_sparse_gp(Xj[post_rows], Yj[post_rows], fitted.Z, fitted.params, config.method,
-                             prior_mean=config.prior_mean, n_iter=fitted.n_iter)
-        gps.append(jg)
+        gp = _fit_joint(j, ts.inputs[j], ts.targets[j], config)
+        seconds[j] = _time.perf_counter() - t0
+        if bar is not None:
+            bar.update(1)
+        return gp
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        with ThreadPoolExecutor(max_workers=jobs or min(len(todo), os.cpu_count() or 1) or 1) as pool:
+            fitted = dict(zip(todo, pool.map(work, todo)))
+    if bar is not None:
+        bar.close()
+    gps: list[SparseGPModel | None] = [fitted.get(j) for j in range(J)]
+    var_offset = np.full(J, 1e-4)  # (1 cm)^2 where there is no data: a weak pull to zero offset
+    per_joint: dict[str, Any] = {}
+    for j in range(J):
+        Yj, gp = ts.targets[j], gps[j]
+        name = skel.joints[j]
+        if gp is None:
+            per_joint[name] = {"frames": int(len(Yj)), "gp": None}
+            continue
         var_offset[j] = max(float((Yj * Yj).mean()), 1e-8)  # per-axis mean square offset
-        per_joint[name] = {"frames": int(len(Xj)), "fit_frames": int(len(fit_rows)),
-                           "seconds": round(_time.perf_counter() - t0, 3),
-                           "t0": jg.t0, "t1": jg.t1, "t2": jg.t2, "noise_sd_cm": 100 / np.sqrt(jg.beta),
+        per_joint[name] = {"frames": int(len(Yj)), "seconds": round(seconds[j], 3),
+                           "iterations": gp.n_iter, "t0": gp.t0, "t1": gp.t1, "t2": gp.t2,
+                           "noise_sd_cm": 100 / np.sqrt(gp.beta),
                            "mean_offset_cm": float(np.linalg.norm(Yj.mean(0)) * 100)}
-    summary = {"pairs": [p.name for p in pairs], "frames": ts.frames, "train": config.__dict__,
+    summary = {"pairs": [p.name for p in pairs], "frames": ts.frames, "train": dict(config.__dict__),
                "per_joint": per_joint, "wall_seconds": round(_time.perf_counter() - t_start, 2)}
     return Model(skeleton=skel, ref_lengths=ts.ref_lengths, ref_pose=ts.ref_pose, gps=gps,
                  var_temporal=ts.var_temporal, var_offset=var_offset,
