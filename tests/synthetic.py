@@ -9,13 +9,14 @@ from kinect_recon.io import Pair
 from kinect_recon.sequence import Sequence
 from kinect_recon.skeletons import KINECT_V1
 
-# A standing kinect_v1 figure facing the sensor (left side at +x), metres, root at the origin.
+# A standing kinect_v1 figure facing the sensor (its left side at -x, FORMATS.md camera space),
+# metres, root at the origin.
 BASE = np.array([
     [0, 0, 0], [0, 0.25, 0], [0, 0.5, 0], [0, 0.68, 0],
-    [0.18, 0.45, 0], [0.2, 0.18, 0], [0.21, -0.06, 0], [0.22, -0.14, 0],
     [-0.18, 0.45, 0], [-0.2, 0.18, 0], [-0.21, -0.06, 0], [-0.22, -0.14, 0],
-    [0.09, -0.05, 0], [0.1, -0.48, 0], [0.1, -0.9, 0], [0.1, -0.95, -0.1],
+    [0.18, 0.45, 0], [0.2, 0.18, 0], [0.21, -0.06, 0], [0.22, -0.14, 0],
     [-0.09, -0.05, 0], [-0.1, -0.48, 0], [-0.1, -0.9, 0], [-0.1, -0.95, -0.1],
+    [0.09, -0.05, 0], [0.1, -0.48, 0], [0.1, -0.9, 0], [0.1, -0.95, -0.1],
 ], dtype=float)
 
 

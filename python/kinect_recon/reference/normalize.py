@@ -5,8 +5,9 @@ Conventions. A *body frame* is a rotation ``R`` (3x3, rows are the frame's axes 
 camera coordinates) and an origin ``o``: ``local = R @ (p - o)`` and ``p = R.T @ local + o``.
 Its axes are
 - y: the vertical ``up`` (camera y for a level sensor, else estimated, see :func:`estimate_up`);
-- x: from the right hip to the left hip, projected onto the horizontal plane (so a subject facing
-  the sensor has ``R = I`` with Kinect's camera axes);
+- x: from the left hip to the right hip, projected onto the horizontal plane (Kinect camera
+  space is right-handed with y up and z away from the sensor, so a subject facing the sensor has
+  its right side at +x and gets ``R = I``);
 - z: ``x cross y`` (right-handed): for a subject facing the sensor it points away from the
   sensor, like the camera's z, i.e. from the subject's front to its back.
 The origin is the root joint (hip centre / spine base / torso).
@@ -46,7 +47,7 @@ def body_frame(positions: np.ndarray, states: np.ndarray, skeleton: Skeleton,
     for left, right in candidates:
         if states[left] == NOT_TRACKED or states[right] == NOT_TRACKED:
             continue
-        across = positions[left] - positions[right]
+        across = positions[right] - positions[left]
         across = across - (across @ up) * up
         x, n = _unit(across)
         if n < 0.02:

@@ -1,0 +1,17 @@
+"""A Kinect v1 skeleton-tracking simulator: real mocap in, a paired (SIMULATED Kinect, ground truth)
+recording out.
+
+Real paired recordings are scarce, so the project's main benchmark pairs real motion capture with
+this model of the sensor: a virtual depth camera (:mod:`.camera`), the body as capsules ray-cast
+for per-joint visibility (:mod:`.body`), and the tracker's errors (:mod:`.noise`): joint-definition
+bias, depth-dependent correlated jitter, inferred and not-tracked joints under occlusion, left/right
+swaps, twitches and dropped frames. :func:`simulate` and :func:`simulate_paths` are the entry points.
+"""
+
+from __future__ import annotations
+
+from .camera import CameraConfig, CameraSpecError, SubjectOutOfRangeError
+from .simulate import SimReport, SimulatorConfig, file_seed, simulate, simulate_paths
+
+__all__ = ["CameraConfig", "CameraSpecError", "SimReport", "SimulatorConfig",
+           "SubjectOutOfRangeError", "file_seed", "simulate", "simulate_paths"]

@@ -1,0 +1,539 @@
+"""Entry points: turn a mocap clip into a paired (SIMULATED Kinect v1, ground truth) recording.
+
+:func:`simulate` works on one :class:`~kinect_recon.sequence.Sequence` of kinect_v1 ground-truth
+joints (metres, Y up, any world frame); :func:`simulate_paths` loads BVH files, simulates them and
+writes ``NAME.kinect.csv`` + ``NAME.mocap.csv`` pairs. Every number the model uses is a field of
+:class:`SimulatorConfig` (and its :class:`~kinect_recon.simulator.camera.CameraConfig`), with the
+reason for its default beside it.
+
+The pipeline, per clip: place the camera and map the mocap into camera space; build the subject's
+capsule body; ray-cast every joint; add the joint-definition bias and the depth-dependent jitter to
+what the tracker sees; run hidden joints through the inferred / not-tracked state machine; apply
+the tracker's glitches (left/right swaps, twitches); drop frames.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import sys
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import FormatError, SkeletonError
+from ..io import write_pair
+from ..sequence import INFERRED, NOT_TRACKED, TRACKED, Sequence
+from . import noise
+from .body import PARTS, build_body, cast_rays, subject_scale, surface_distance
+from .camera import (CameraConfig, SubjectOutOfRangeError, check_range, clamp_to_view, in_view,
+                     place_camera)
+
+
+@dataclass(frozen=True)
+class SimulatorConfig:
+    """Every parameter of the Kinect v1 skeleton-tracking model, with its source or reason.
+
+    Lengths are metres, times seconds, angles degrees; body sizes are for a ``reference_height``
+    subject and scale with the subject's estimated stature. Values marked *calibrated* were set so
+    that the raw error on the in-place Bandai motions as a whole lands in the 12.5-14.5 cm the
+    seed paper reports for real Kinect v1 recordings of occlusion-heavy motions
+    (``scripts/sim_calibration.py`` prints the figures); the others come from the sensor
+    literature, anthropometry or the SDK's documented behaviour, as stated.
+    """
+
+    #: Where the virtual sensor stands (distance, height, yaw, pitch, field of view, range).
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    #: Frame rate of the simulated skeleton stream: Kinect v1 delivers skeletons at 30 Hz.
+    #: ``simulate_paths`` resamples mocap to it (CMU is 120 fps).
+    fps: float = 30.0
+
+    # ---- body model (capsules) ---------------------------------------------------------------
+    #: Stature the radii below are given for (a mid-sized adult).
+    reference_height: float = 1.70
+    #: Capsule radii: about half the segment's depth or breadth for a 1.70 m adult
+    #: (anthropometric tables such as NASA-STD-3000): trunk depth ~0.22 m, pelvis ~0.20 m,
+    #: neck 0.11 m, head 0.20 m, upper arm 0.10 m, forearm 0.08 m, hand 0.09 m, thigh 0.15 m,
+    #: shank 0.11 m, foot 0.08 m.
+    radius_torso: float = 0.11
+    #: The flanks (chest and waist sides) are thinner than the trunk is deep: with them the trunk
+    #: is ~0.36 m wide at the chest and ~0.30 m at the waist, so hanging arms stay beside it.
+    radius_flank: float = 0.065
+    radius_pelvis: float = 0.10
+    radius_neck: float = 0.055
+    radius_head: float = 0.10
+    radius_upper_arm: float = 0.05
+    radius_forearm: float = 0.04
+    radius_hand: float = 0.045
+    radius_thigh: float = 0.075
+    radius_shin: float = 0.055
+    radius_foot: float = 0.04
+    #: Depth of a joint centre below the skin the camera sees, for joints not centred in one of
+    #: the capsules above (shoulder: deltoid; hip: gluteal and trochanter soft tissue; elbow,
+    #: wrist, knee, ankle: half the joint's breadth).
+    radius_shoulder: float = 0.06
+    radius_elbow: float = 0.04
+    radius_wrist: float = 0.03
+    radius_hip: float = 0.09
+    radius_knee: float = 0.05
+    radius_ankle: float = 0.04
+    #: How far inside another part's silhouette edge a joint's ray must pass to be blocked.
+    #: 0 is the geometric test (blocked when the ray through the joint centre enters the other
+    #: capsule, i.e. at least half of the joint's blob is covered); a positive margin lets rays
+    #: graze silhouette edges.
+    occlusion_margin: float = 0.0
+    #: Occlusions shorter than this many frames do not change the state (the tracker's temporal
+    #: hysteresis keeps a joint tracked through a one-frame graze).
+    min_occlusion_frames: int = 2
+
+    # ---- systematic bias (Kinect's joint centres vs the mocap joint centres) ----------------
+    #: Shotton et al. (2011) place a joint at its body part's surface pixels pushed back along
+    #: the ray by a learned 0.039 m; joints deeper than that below the skin (torso, hips) are
+    #: therefore reported toward the camera, thin ones (wrists) slightly behind.
+    surface_push: float = 0.039
+    #: Typical offset of Kinect's joint from the mocap joint, per joint kind, in the body frame as
+    #: (outward, up, forward). Kinect-vs-mocap comparisons (e.g. Obdrzalek et al. 2012) find
+    #: offsets of several centimetres, largest at the hips and feet: Kinect's hips sit higher and
+    #: wider than the anatomical hip centres, its shoulders on top of the shoulder rather than in
+    #: the glenohumeral joint, its HipCenter higher in the pelvis, its ankles and feet above the
+    #: mocap's.
+    joint_bias: tuple[tuple[str, float, float, float], ...] = (
+        ("HipCenter", 0.0, 0.06, 0.0),
+        ("Spine", 0.0, 0.04, 0.0),
+        ("ShoulderCenter", 0.0, 0.03, 0.0),
+        ("Head", 0.0, 0.04, 0.01),
+        ("Shoulder", -0.02, 0.05, 0.0),
+        ("Elbow", 0.0, 0.0, 0.0),
+        ("Wrist", 0.0, 0.0, 0.0),
+        ("Hand", 0.0, 0.0, 0.0),
+        ("Hip", 0.05, 0.08, 0.02),
+        ("Knee", 0.0, 0.02, 0.0),
+        ("Ankle", 0.0, 0.03, 0.03),
+        ("Foot", 0.0, 0.04, 0.0),
+    )
+    #: Per-subject variation of those offsets (body shape, clothing), drawn from the seed once per
+    #: joint kind and mirrored left/right; standard deviation per axis.
+    bias_subject_sd: float = 0.03
+    #: Independent per-joint part of the variation.
+    bias_joint_sd: float = 0.005
+    #: Offset along each bone (the tracker's limb lengths differ from the rig's), per joint kind.
+    bias_bone_sd: float = 0.015
+
+    # ---- jitter --------------------------------------------------------------------------------
+    #: Depth-noise growth: Khoshelham & Elberink (2012) find Kinect v1's random depth error
+    #: quadratic in distance, about 1.5 mm at 1 m and 4 cm at 5 m: sigma_z += coef * z^2.
+    jitter_depth_coef: float = 0.0015
+    #: Distance-independent tracker jitter (per-frame body-part classification noise), so that a
+    #: still subject at 2.5 m jitters ~1-1.5 cm, as Kinect v1 skeletons do.
+    jitter_floor: float = 0.004
+    #: Jitter across the image relative to along z: image-plane position comes from many pixels,
+    #: depth from the disparity the quadratic law describes.
+    jitter_lateral_ratio: float = 0.5
+    #: Correlation times of the fast (frame-to-frame shake) and slow ("swimming") jitter parts.
+    jitter_tau_fast: float = 0.05
+    jitter_tau_slow: float = 0.5
+    #: Share of the jitter variance in the slow part.
+    jitter_slow_share: float = 0.3
+    #: Jitter multipliers per joint group: extremities have few pixels and jitter most.
+    jitter_factor_torso: float = 0.6
+    jitter_factor_head: float = 0.8
+    jitter_factor_arm: float = 1.0
+    jitter_factor_hand: float = 1.6
+    jitter_factor_leg: float = 1.0
+    jitter_factor_foot: float = 1.6
+
+    # ---- feet near the floor -------------------------------------------------------------------
+    #: Ankles and feet within this height of the floor blend into the floor's depth pixels
+    #: (Kinect v1's feet are its least reliable joints near the ground).
+    floor_band: float = 0.15
+    #: Upward shift of a foot or ankle joint on the floor (floor removal takes the sole's pixels,
+    #: leaving the upper part of the foot).
+    floor_lift: float = 0.03
+    #: Extra jitter on the floor: the multiplier rises to 1 + gain.
+    floor_jitter_gain: float = 1.0
+    #: Fraction of the time a foot on the floor at ``floor_lost_depth`` is lost (inferred),
+    #: growing with depth squared (fewer pixels per foot); ankles half as often. Kinect v1 reports
+    #: its feet inferred more than any other joint, because floor removal takes their pixels.
+    #: *Calibrated* (no published figure found).
+    floor_lost_fraction: float = 0.5
+    #: Depth at which ``floor_lost_fraction`` applies.
+    floor_lost_depth: float = 2.5
+    #: Correlation time of the lost-foot episodes.
+    floor_lost_tau: float = 0.5
+    #: How far above its true place a lost foot is guessed (at the bottom of the visible shin).
+    floor_lost_lift: float = 0.10
+
+    # ---- the classifier's pose error and the stream's lag -----------------------------------
+    #: Size (standard deviation per axis) of the slow pose error on visible joints, per joint
+    #: group (see ``noise.tracker_error``). Shotton et al. (2011) report a mean average precision
+    #: of about 0.73 for joint proposals within 0.1 m on real data, i.e. a quarter of proposals
+    #: further off, mostly on the limbs. *Calibrated* in scale, limbs about twice the torso.
+    pose_error_torso: float = 0.02
+    pose_error_head: float = 0.02
+    pose_error_arm: float = 0.045
+    pose_error_hand: float = 0.05
+    pose_error_leg: float = 0.035
+    pose_error_foot: float = 0.045
+    #: Correlation time of the pose error (it persists while the pose does).
+    pose_error_tau: float = 0.3
+    #: A limb joint within this distance of another body part's surface is ambiguous ...
+    pose_error_near_distance: float = 0.12
+    #: ... and its pose error grows to (1 + gain) times at contact.
+    pose_error_near_gain: float = 1.5
+    #: Growth of the pose error when the joint's bone points at the camera (1 + gain at 0 deg,
+    #: none beyond 60 deg).
+    pose_error_foreshort_gain: float = 1.0
+    #: Growth of the pose error per m/s of joint speed ...
+    pose_error_speed_gain: float = 0.4
+    #: ... up to this speed (m/s).
+    pose_error_speed_cap: float = 2.5
+    #: Time constant of the skeleton stream's lag behind the true motion: about one frame from
+    #: the SDK's temporal smoothing (``NUI_TRANSFORM_SMOOTH_PARAMETERS`` defaults, the Holt
+    #: double-exponential filter of NOTES.md, which most applications enable) and one frame of
+    #: residual synchronisation error in a recorded pair.
+    tracker_lag: float = 0.067
+
+    # ---- pose prior ------------------------------------------------------------------------------
+    #: Trunk flexion (degrees from vertical) the tracker follows faithfully.
+    upright_free_deg: float = 25.0
+    #: Fraction of the flexion beyond that which the tracker fails to report (pull to upright).
+    upright_pull: float = 0.3
+
+    # ---- contact ---------------------------------------------------------------------------------
+    #: A limb joint this close to another body part's surface is dragged toward it ...
+    contact_distance: float = 0.06
+    #: ... by up to this fraction of the way onto the surface.
+    contact_pull: float = 0.5
+    #: A limb joint whose centre is this far inside another part's capsule (negative: inside) is
+    #: pressed into it and reported inferred.
+    contact_inferred_gap: float = -0.01
+
+    # ---- hidden joints: inferred, then not tracked -------------------------------------------
+    #: Fraction of the way an occluded joint's guess moves from its true position to the depth
+    #: the sensor measures on its ray (the occluder's front surface): the pixels at the joint's
+    #: image position belong to the occluder.
+    inferred_pull_surface: float = 0.8
+    #: Fraction of the way toward the occluding limb's axis (its pixels are labelled as it).
+    inferred_pull_limb: float = 0.25
+    #: Fraction of the way toward the neutral pose (the limb hanging down), the pose prior's
+    #: default for a limb the classifier cannot see.
+    inferred_pull_rest: float = 0.5
+    #: Time constant of the inferred report's lag behind the guess (the tracker carries the last
+    #: pose forward and follows the prior only gradually).
+    inferred_tau: float = 0.2
+    #: Standard deviation (per axis) and correlation time of the guess's own error: the SDK's
+    #: inferred joints wander (its smoothing filter doubles its jitter radius for them).
+    #: *Calibrated*.
+    inferred_noise_sd: float = 0.10
+    inferred_noise_tau: float = 0.5
+    #: After this long hidden a joint is reported not tracked and its position freezes.
+    not_tracked_after: float = 1.0
+    #: Random-walk drift of a frozen joint (metres per square-root second).
+    not_tracked_drift: float = 0.02
+    #: Time constant with which a reappearing joint's report converges back to the measurement.
+    recover_tau: float = 0.07
+
+    # ---- tracker glitches ------------------------------------------------------------------------
+    #: Image-plane distance below which crossing wrists (ankles) can swap labels ...
+    swap_distance: float = 0.15
+    #: ... with these probabilities per crossing ...
+    swap_probability_arms: float = 0.5
+    swap_probability_legs: float = 0.2
+    #: ... for this many frames.
+    swap_min_frames: int = 3
+    swap_max_frames: int = 8
+    #: Beyond this body yaw away from the sensor the tracker reports a mirrored skeleton (it
+    #: assumes a user who faces it) ...
+    facing_away_deg: float = 110.0
+    #: ... once the subject has stayed turned away this long (the tracker's temporal coherence).
+    facing_away_min: float = 0.5
+    #: Jumps per joint per second, and their multiplier for inferred joints.
+    twitch_rate: float = 0.03
+    twitch_inferred_gain: float = 4.0
+    #: Size range and longest duration of a jump.
+    twitch_min: float = 0.05
+    twitch_max: float = 0.15
+    twitch_max_frames: int = 3
+
+    # ---- dropped frames --------------------------------------------------------------------------
+    #: Probability that a drop starts at a frame, and the mean length of a drop in frames: Kinect
+    #: v1 on a busy USB 2 bus or host delivers most but not all of its 30 frames a second.
+    drop_probability: float = 0.01
+    drop_burst_mean: float = 1.5
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.camera, CameraConfig):
+            raise ValueError(f"camera must be a CameraConfig, got {type(self.camera).__name__}")
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and not math.isfinite(v):
+                raise ValueError(f"simulator {f.name}={v!r} must be finite")
+        positive = ["fps", "reference_height", "jitter_tau_fast", "jitter_tau_slow", "inferred_tau",
+                    "inferred_noise_tau", "recover_tau", "not_tracked_after", "floor_band",
+                    "contact_distance", "drop_burst_mean", "floor_lost_tau", "floor_lost_depth",
+                    "pose_error_tau", "pose_error_near_distance", "pose_error_speed_cap"]
+        positive += [f"radius_{p}" for p in PARTS]
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ValueError(f"simulator {name}={getattr(self, name)!r} must be positive")
+        fractions = ["jitter_slow_share", "swap_probability_arms", "swap_probability_legs",
+                     "drop_probability", "upright_pull", "contact_pull", "floor_lost_fraction"]
+        for name in fractions:
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"simulator {name}={getattr(self, name)!r} must be in [0, 1]")
+        if not 1 <= self.swap_min_frames <= self.swap_max_frames:
+            raise ValueError("simulator swap_min_frames must be >= 1 and <= swap_max_frames")
+        if self.twitch_max_frames < 1 or self.twitch_min > self.twitch_max:
+            raise ValueError("simulator twitch_max_frames must be >= 1 and twitch_min <= twitch_max")
+        kinds = [k for k, *_ in self.joint_bias]
+        if len(set(kinds)) != len(kinds):
+            raise ValueError("simulator joint_bias names a joint kind twice")
+
+    def radii(self) -> dict[str, float]:
+        return {p: float(getattr(self, f"radius_{p}")) for p in PARTS}
+
+
+@dataclass(frozen=True)
+class SimReport:
+    """Summary of one simulated clip (errors over the kept frames, all joints, reported as is).
+
+    Attributes:
+        name: the clip's name ("" for :func:`simulate` on a bare sequence).
+        seed: the seed the clip was simulated with.
+        frames: frames in the outputs (after dropped frames).
+        dropped: frames dropped.
+        inferred_fraction, not_tracked_fraction: fractions of joint-frames with state 1 / 0.
+        raw_error_cm: mean Euclidean distance of the simulated Kinect joints to the ground truth.
+        visible_error_cm: the same over tracked (state 2) joint-frames.
+        occluded_error_cm: the same over inferred and not-tracked joint-frames (NaN if none).
+        bias_cm: mean size of the systematic joint-definition offset alone.
+        jitter_cm: mean size of the jitter alone.
+        pose_error_cm: mean size of the classifier's pose error on visible joints alone.
+        swapped_fraction: fraction of frames with a left/right label swap.
+        mean_depth_m: mean depth of the hip centre.
+    """
+
+    name: str
+    seed: int
+    frames: int
+    dropped: int
+    inferred_fraction: float
+    not_tracked_fraction: float
+    raw_error_cm: float
+    visible_error_cm: float
+    occluded_error_cm: float
+    bias_cm: float
+    jitter_cm: float
+    pose_error_cm: float
+    swapped_fraction: float
+    mean_depth_m: float
+
+    def as_dict(self) -> dict[str, object]:
+        return asdict(self)
+
+
+def _streams(seed: int) -> dict[str, np.random.Generator]:
+    """Independent random streams per effect, so that changing one effect's parameters (and thus
+    how many numbers it draws) leaves the others' draws unchanged."""
+    names = ("bias", "jitter", "inferred", "drift", "swap", "twitch", "drop", "pose", "floor")
+    children = np.random.SeedSequence(int(seed) & (2**63 - 1)).spawn(len(names))
+    return {n: np.random.default_rng(c) for n, c in zip(names, children)}
+
+
+def _frame_rate(time: np.ndarray) -> float:
+    if time.shape[0] < 2:
+        return 30.0
+    step = float(np.median(np.diff(time)))
+    return 1.0 / step if step > 0 else 30.0
+
+
+def _mean(x: np.ndarray) -> float:
+    return float(x.mean()) if x.size else float("nan")
+
+
+def simulate(gt: Sequence, config: SimulatorConfig | None = None, seed: int = 0,
+             name: str = "") -> tuple[Sequence, Sequence, SimReport]:
+    """Simulate a Kinect v1 recording of the ground-truth motion ``gt``.
+
+    Args:
+        gt: kinect_v1 ground-truth joints in metres, Y up, any world frame (as returned by
+            ``kinect_recon.mocap.load_mocap``), all joints present.
+        config: the model's parameters (defaults: :class:`SimulatorConfig`).
+        seed: random seed; the same inputs and seed give identical outputs.
+        name: the clip's name, used in messages and the report.
+
+    Returns:
+        ``(kinect, mocap, report)``: the simulated sensor recording and the ground truth, both in
+        the camera space of FORMATS.md with identical time columns (dropped frames removed from
+        both), and a :class:`SimReport`.
+
+    Raises:
+        SkeletonError: ``gt`` is not a kinect_v1 sequence.
+        FormatError: ``gt`` lacks a joint position (the simulator needs every joint).
+        SubjectOutOfRangeError: the subject leaves the sensor's range (see ``CameraConfig.follow``).
+    """
+    config = config or SimulatorConfig()
+    skel = gt.skeleton
+    if skel.name != "kinect_v1":
+        raise SkeletonError(f"{name or 'sequence'}: the simulator needs kinect_v1 joints, got {skel.name!r}")
+    if gt.n_frames < 2:
+        raise FormatError(f"{name or 'sequence'}: needs at least 2 frames, got {gt.n_frames}")
+    world = gt.positions
+    if np.any(gt.states == NOT_TRACKED) or not np.all(np.isfinite(world)):
+        raise FormatError(f"{name or 'sequence'}: every ground-truth joint must be present and finite")
+    rng = _streams(seed)
+    fps = _frame_rate(gt.time)
+    cam_cfg = config.camera
+
+    pose = place_camera(world, skel, cam_cfg, fps)
+    cam = pose.to_camera(world)
+    check_range(cam[:, skel.root], cam_cfg, name or "sequence")
+
+    scale = subject_scale(cam, skel, config.reference_height)
+    body = build_body(skel, config.radii(), scale)
+    vis = cast_rays(cam, body, config.occlusion_margin * scale)
+
+    # What the tracker would report for a joint it sees.
+    near_floor = noise.near_floor_weight(pose.height_above_floor(cam), skel, config)
+    axes = noise.body_axes(cam, skel)
+    subject_body, subject_bone = noise.draw_subject_bias(config, skel, rng["bias"])
+    offset = noise.systematic_offset(cam, axes, body, skel, config, subject_body, subject_bone)
+    offset += (config.floor_lift * near_floor)[..., None] * pose.up_cam
+    base = noise.upright_prior(cam, skel, pose.up_cam, config)
+    gap, surface = surface_distance(cam, cam, body)
+    base = base + noise.contact_shift(cam, gap, surface, skel, config)
+    base = noise.lag(base, config.tracker_lag * fps)
+    shake = noise.jitter(cam, near_floor, skel, config, rng["jitter"], fps)
+    miss = noise.tracker_error(cam, gap, skel, config, rng["pose"], fps)
+    measured = base + offset + shake + miss
+
+    # Hidden joints: occluded by another body part, outside the picture, lost in the floor or
+    # pressed into another body part; the tracker infers them, then gives up on them.
+    occluded = noise.remove_blips(vis.occluded, config.min_occlusion_frames)
+    out_of_view = ~in_view(cam, cam_cfg)
+    lost = noise.floor_lost(near_floor, cam, skel, config, rng["floor"], fps)
+    pressed = noise.remove_blips(noise.contact_lost(gap, skel, config), config.min_occlusion_frames)
+    hidden = occluded | out_of_view | lost | pressed
+    rest = noise.rest_pose(cam, axes, skel)
+    target = noise.hidden_targets(cam, base, offset, rest, occluded, vis, out_of_view,
+                                  clamp_to_view(base, cam_cfg), lost, pose.up_cam, config,
+                                  rng["inferred"], fps)
+    reported, states = noise.track_hidden(measured, hidden, target, config, rng["drift"], fps)
+
+    # Glitches of the tracker.
+    arms, legs = noise.swap_mask(cam, skel, config, scale, rng["swap"])
+    mirrored = noise.facing_away(cam, skel, pose.up_cam, config, fps)
+    reported, states = noise.apply_swaps(reported, states, skel, arms, legs, mirrored)
+    jumps = noise.twitches(states, config, rng["twitch"], fps)
+    reported = reported + np.where((states > NOT_TRACKED)[..., None], jumps, 0.0)
+
+    keep = ~noise.dropped_frames(gt.n_frames, config, rng["drop"])
+    time = gt.time[keep]
+    kinect = Sequence(time.copy(), reported[keep], states[keep], skel)
+    mocap = Sequence(time.copy(), cam[keep], np.full((int(keep.sum()), skel.n_joints), TRACKED, np.uint8), skel)
+
+    err = np.linalg.norm(kinect.positions - mocap.positions, axis=2)
+    st = kinect.states
+    report = SimReport(
+        name=name, seed=int(seed), frames=kinect.n_frames, dropped=int((~keep).sum()),
+        inferred_fraction=float((st == INFERRED).mean()),
+        not_tracked_fraction=float((st == NOT_TRACKED).mean()),
+        raw_error_cm=100.0 * _mean(err), visible_error_cm=100.0 * _mean(err[st == TRACKED]),
+        occluded_error_cm=100.0 * _mean(err[st != TRACKED]),
+        bias_cm=100.0 * _mean(np.linalg.norm(offset[keep], axis=2)),
+        jitter_cm=100.0 * _mean(np.linalg.norm(shake[keep], axis=2)),
+        pose_error_cm=100.0 * _mean(np.linalg.norm(miss[keep], axis=2)),
+        swapped_fraction=float((arms | legs | mirrored)[keep].mean()),
+        mean_depth_m=float(cam[keep, skel.root, 2].mean()),
+    )
+    return kinect, mocap, report
+
+
+# ---------------------------------------------------------------- files
+
+_BANDAI_ATTRIBUTION = (
+    "derived from the Bandai-Namco-Research-Motiondataset: Bandai Namco Research Inc., \"Motion "
+    "Capture Dataset for Practical Use of AI-based Motion Editing and Stylization\" (Kobayashi et "
+    "al., 2023); licence CC BY-NC 4.0 (attribution, non-commercial use only)")
+_CMU_ATTRIBUTION = ("derived from the CMU Graphics Lab Motion Capture Database (mocap.cs.cmu.edu); "
+                    "free for research, not for resale of the data itself")
+
+
+def file_seed(seed: int, name: str) -> int:
+    """The seed of one file: a stable hash of the run's seed and the file name.
+
+    ``hashlib`` rather than ``hash()``, which Python salts per process, so that a file gets the
+    same simulation in every run, whatever other files are simulated with it.
+    """
+    digest = hashlib.blake2b(f"{int(seed)}\0{name}".encode(), digest_size=8).digest()
+    return int.from_bytes(digest, "little") >> 1
+
+
+def _attribution(path: Path) -> str | None:
+    low = str(path).lower()
+    if "bandai" in low or path.name.startswith(("dataset-1_", "dataset-2_")):
+        return _BANDAI_ATTRIBUTION
+    if "cmu" in low:
+        return _CMU_ATTRIBUTION
+    return None
+
+
+def _comments(path: Path, seed: int, fseed: int, config: SimulatorConfig) -> list[str]:
+    c = config.camera
+    lines = [
+        "SIMULATED data: a Kinect v1 skeleton recording simulated by kinect_recon.simulator from "
+        "motion capture, paired with that mocap as ground truth; not a real sensor recording",
+        f"source: {path.name}",
+        f"seed: {seed} (file seed {fseed})",
+        f"camera: distance={c.distance:g},height={c.height:g},yaw={c.yaw:g},pitch={c.pitch:g},"
+        f"follow={int(c.follow)}",
+    ]
+    credit = _attribution(path)
+    if credit:
+        lines.append(credit)
+    return lines
+
+
+def simulate_paths(inputs: list[Path], out_dir: Path, seed: int = 0,
+                   config: SimulatorConfig | None = None, ext: str = ".csv",
+                   progress: bool = True) -> list[SimReport]:
+    """Simulate every BVH in ``inputs`` and write ``NAME.kinect{ext}`` + ``NAME.mocap{ext}``.
+
+    Each clip is loaded with ``kinect_recon.mocap.load_mocap`` at ``config.fps`` (30 Hz, the
+    Kinect's rate; CMU's 120 fps is resampled), simulated with :func:`file_seed` ``(seed, name)``
+    and written with :func:`kinect_recon.io.write_pair`, with comment lines saying the data are
+    SIMULATED, naming the source clip, the seeds and the camera, and crediting the mocap source.
+    Clips whose subject leaves the sensor's range (locomotion) are skipped with a message on
+    stderr unless the camera follows the subject (``CameraConfig.follow``).
+
+    Returns the reports of the clips written, in input order.
+    """
+    from tqdm import tqdm
+
+    from ..mocap import load_mocap
+
+    config = config or SimulatorConfig()
+    paths = [Path(p) for p in inputs]
+    if ext not in (".csv", ".npz"):
+        raise FormatError(f"unknown output format {ext!r}; use .csv or .npz")
+    names: dict[str, Path] = {}
+    for p in paths:
+        if p.stem in names:
+            raise FormatError(f"{p}: same name as {names[p.stem]}; their pairs would overwrite each other")
+        names[p.stem] = p
+    out_dir = Path(out_dir)
+    reports: list[SimReport] = []
+    bar = tqdm(paths, desc="simulate", unit="clip", disable=not progress, file=sys.stderr)
+    for path in bar:
+        gt = load_mocap(path, fps=config.fps)
+        fseed = file_seed(seed, path.name)
+        try:
+            kinect, mocap, report = simulate(gt, config, seed=fseed, name=path.stem)
+        except SubjectOutOfRangeError as exc:
+            tqdm.write(f"skipped {exc}", file=sys.stderr)
+            continue
+        write_pair(out_dir, path.stem, kinect, mocap, ext=ext,
+                   comments=_comments(path, seed, fseed, config))
+        reports.append(report)
+    return reports
