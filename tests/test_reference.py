@@ -188,3 +188,17 @@ def test_step_refuses_bad_input(model) -> None:
         Reconstructor(model, w_spacial=1.0)
     with pytest.raises(ValueError, match="solver"):
         EnergyConfig(solver="newton")
+
+
+def test_extended_inputs_reach_two_bones_away() -> None:
+    from kinect_recon.model import gp_input_joints
+    e = KINECT_V1.index("ElbowLeft")
+    assert gp_input_joints(KINECT_V1, e) == (e, KINECT_V1.index("ShoulderLeft"), KINECT_V1.index("WristLeft"))
+    ext = gp_input_joints(KINECT_V1, e, "extended")
+    assert ext[:3] == gp_input_joints(KINECT_V1, e)
+    assert set(ext[3:]) == {KINECT_V1.index("ShoulderCenter"), KINECT_V1.index("HandLeft")}
+    pairs = [synthetic_pair(f"p{i}", i, frames=60) for i in range(2)]
+    m = train_model(pairs, TrainConfig(inducing=8, fit_frames=60, max_iter=5, inputs="extended"), progress=False)
+    assert m.gps[e].input_dim == 3 * len(ext)
+    test = synthetic_pair("t", 3, frames=10)
+    assert np.all(np.isfinite(Reconstructor(m).run(test.kinect.positions, test.kinect.states, test.kinect.time)))

@@ -27,6 +27,21 @@ FORMAT_NAME = "kinect_recon.model"
 FORMAT_VERSION = 1
 
 
+INPUT_MODES = ("neighbours", "extended")
+
+
+def gp_input_joints(skeleton: Skeleton, j: int, mode: str = "neighbours") -> tuple[int, ...]:
+    """Joint j's GP input joints: ``neighbours`` (the paper's: j, its parent, its children) or
+    ``extended`` (also the neighbours of those, two bones away), in a fixed order."""
+    if mode not in INPUT_MODES:
+        raise ModelError(f"unknown GP input mode {mode!r} (known: {', '.join(INPUT_MODES)})")
+    out = [j, *skeleton.neighbours[j]]
+    if mode == "extended":
+        for k in skeleton.neighbours[j]:
+            out.extend(q for q in skeleton.neighbours[k] if q not in out)
+    return tuple(out)
+
+
 @dataclass
 class Model:
     """A trained reconstruction model for one joint set."""
@@ -39,6 +54,7 @@ class Model:
     var_offset: np.ndarray             # (J,) per-axis variance of training offsets (m^2)
     energy: EnergyConfig = field(default_factory=EnergyConfig)
     up: str = "camera"                 # "camera" (level sensor) or "auto" (estimated online)
+    inputs: str = "neighbours"         # GP input joints, see gp_input_joints
     summary: dict[str, Any] = field(default_factory=dict)
     extras: dict[str, np.ndarray] = field(default_factory=dict)   # baselines' arrays, by name
     extras_meta: dict[str, Any] = field(default_factory=dict)
@@ -57,8 +73,8 @@ class Model:
                                  f"expected {3 * len(self.input_joints(j))}")
 
     def input_joints(self, j: int) -> tuple[int, ...]:
-        """The joints whose normalised positions form joint j's GP input: j and its neighbours."""
-        return (j,) + self.skeleton.neighbours[j]
+        """The joints whose normalised positions form joint j's GP input (see :func:`gp_input_joints`)."""
+        return gp_input_joints(self.skeleton, j, self.inputs)
 
 
 def _digest(arrays: dict[str, np.ndarray]) -> str:
@@ -88,7 +104,7 @@ def save_model(model: Model, path: str | os.PathLike[str]) -> None:
     arrays = {k: np.asarray(v).copy(order="C") for k, v in arrays.items()}
     meta = {
         "format": FORMAT_NAME, "version": FORMAT_VERSION, "skeleton": model.skeleton.name,
-        "joints": list(model.skeleton.joints), "has_gp": has_gp, "up": model.up,
+        "joints": list(model.skeleton.joints), "has_gp": has_gp, "up": model.up, "inputs": model.inputs,
         "energy": model.energy.to_dict(), "summary": model.summary, "extras": model.extras_meta,
         "sha256": _digest(arrays),
     }
@@ -131,6 +147,7 @@ def load_model(path: str | os.PathLike[str], skeleton: str | None = None) -> Mod
         return Model(skeleton=skel, ref_lengths=data["ref_lengths"], ref_pose=data["ref_pose"], gps=gps,
                      var_temporal=data["var_temporal"], var_offset=data["var_offset"],
                      energy=EnergyConfig.from_dict(meta["energy"]), up=meta.get("up", "camera"),
+                     inputs=meta.get("inputs", "neighbours"),
                      summary=meta.get("summary", {}), extras=extras, extras_meta=meta.get("extras", {}))
     except ModelError:
         raise

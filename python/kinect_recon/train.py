@@ -23,7 +23,7 @@ import numpy as np
 
 from .errors import KinectReconError
 from .io import Pair
-from .model import Model
+from .model import Model, gp_input_joints
 from .options import EnergyConfig
 from .reference import normalize as nz
 from .reference.sparse_gp import SparseGPModel, build_sparse_gp, fit_sparse_gp
@@ -43,6 +43,7 @@ class TrainConfig:
     max_iter: int = 100              # L-BFGS-B iterations
     prior_mean: bool = True          # learned mean offset per joint
     up: str = "camera"               # "camera" or "auto" (vertical from the mean spine direction)
+    inputs: str = "neighbours"       # GP input joints: "neighbours" (paper) or "extended"
     seed: int = 0
 
 
@@ -140,7 +141,7 @@ def build_training_set(pairs: list[Pair], config: TrainConfig) -> TrainingSet:
     frames = [(pair, *_body_frames(pair, _pair_up(pair, config.up))) for pair in pairs]
     mean_pose = _mean_pose(frames, J)
     ref_pose = nz.retarget(mean_pose, skel, ref_lengths, mean_pose)
-    inputs = [np.array((j,) + skel.neighbours[j]) for j in range(J)]
+    inputs = [np.array(gp_input_joints(skel, j, config.inputs)) for j in range(J)]
     xs: list[list[np.ndarray]] = [[] for _ in range(J)]
     ys: list[list[np.ndarray]] = [[] for _ in range(J)]
     for pair, idx, Xl, Ml in frames:
@@ -233,4 +234,4 @@ def train_model(pairs: list[Pair], config: TrainConfig | None = None,
                "per_joint": per_joint, "wall_seconds": round(_time.perf_counter() - t_start, 2)}
     return Model(skeleton=skel, ref_lengths=ts.ref_lengths, ref_pose=ts.ref_pose, gps=gps,
                  var_temporal=ts.var_temporal, var_offset=var_offset,
-                 energy=energy or EnergyConfig(), up=config.up, summary=summary)
+                 energy=energy or EnergyConfig(), up=config.up, inputs=config.inputs, summary=summary)

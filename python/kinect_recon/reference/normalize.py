@@ -32,12 +32,17 @@ def body_frame(positions: np.ndarray, states: np.ndarray, skeleton: Skeleton,
                up: np.ndarray = CAMERA_UP) -> tuple[np.ndarray, np.ndarray] | None:
     """The body frame ``(R, o)`` of one posture, or None when it cannot be defined.
 
-    It needs the root and both hips (tracked or inferred), hips at least 2 cm apart horizontally.
-    When the hips cannot give a direction, the shoulders (``spine_top``'s children that mirror
-    each other) are tried, since a subject seen from above the waist still has shoulders.
+    The direction needs both hips (tracked or inferred) at least 2 cm apart horizontally; when
+    the hips cannot give it, the shoulders (``spine_top``'s children that mirror each other) are
+    tried, since a subject seen from above the waist still has shoulders. The origin is the root
+    joint, or the midpoint of the hips when the root is not tracked (None if neither is there).
     """
-    root = skeleton.root
-    if states[root] == NOT_TRACKED:
+    root, hl, hr = skeleton.root, skeleton.hip_left, skeleton.hip_right
+    if states[root] != NOT_TRACKED:
+        origin = positions[root].copy()
+    elif states[hl] != NOT_TRACKED and states[hr] != NOT_TRACKED:
+        origin = 0.5 * (positions[hl] + positions[hr])
+    else:
         return None
     candidates = [(skeleton.hip_left, skeleton.hip_right)]
     kids = [c for c in skeleton.children[skeleton.spine_top] if skeleton.mirror[c] != c]
@@ -53,7 +58,7 @@ def body_frame(positions: np.ndarray, states: np.ndarray, skeleton: Skeleton,
         if n < 0.02:
             continue
         z = np.cross(x, up)
-        return np.stack([x, up, z]), positions[root].copy()
+        return np.stack([x, up, z]), origin
     return None
 
 

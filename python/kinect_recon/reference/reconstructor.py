@@ -6,7 +6,8 @@ Per frame (``step``):
    samples) and give the user's size ``s`` against the model's reference skeleton;
 3. the body frame (root translation, rotation about the vertical) is taken from the hips
    (or the shoulders; or the previous frame's when neither is tracked);
-4. not-tracked joints are imputed with the temporal prediction (or the scaled reference pose);
+4. not-tracked joints are imputed with their last body-frame position (observed or imputed),
+   or the scaled reference pose before any; the sensor's value for them is never used;
 5. the posture is retargeted to the reference skeleton and fed to each joint's GP, which gives
    the offset's mean ``mu`` and variance (scaled by ``s`` and ``s^2``);
 6. reliability per joint (behaviour, kinematics, tracking state);
@@ -74,6 +75,7 @@ class Reconstructor:
         self._raw: list[np.ndarray] = []         # last two raw postures (camera)
         self._rec: list[np.ndarray] = []         # last two reconstructions (camera)
         self._frame: tuple[np.ndarray, np.ndarray] | None = None
+        self._held: np.ndarray | None = None     # last body-frame observation (J,3), for imputation
         self._bone_buf = np.full((BONE_WINDOW, J), np.nan)
         self._bone_n = np.zeros(J, dtype=np.int64)
         self._up_sum = np.zeros(3)
@@ -207,8 +209,11 @@ class Reconstructor:
             b = np.full(J, cfg.w_temporal * g * g)  # times kT, once the GP variance is known
         missing = st == NOT_TRACKED
         if missing.any():
-            fill = P if P is not None else scale * self.model.ref_pose
+            # Held, not extrapolated: imputing from the reconstructions would feed the GP's
+            # offset back into the observation and accumulate it over a long occlusion.
+            fill = self._held if self._held is not None else scale * self.model.ref_pose
             Xl[missing] = fill[missing]
+        self._held = Xl.copy()
         Xc = nz.to_camera(Xl, R, o)        # imputed camera-space observation, for reliability
 
         F = nz.retarget(Xl, self.skeleton, self.model.ref_lengths, self.model.ref_pose)

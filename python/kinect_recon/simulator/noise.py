@@ -204,15 +204,42 @@ def jitter(cam: np.ndarray, near_floor: np.ndarray, skeleton: Skeleton, config: 
     return unit * scale
 
 
+def pose_field(cam: np.ndarray, axes: np.ndarray, skeleton: Skeleton, scale: float,
+               config: "SimulatorConfig") -> np.ndarray:
+    """``(T, J, 3)`` a smooth, deterministic function of the posture with unit variance per axis.
+
+    The tracker's per-pixel decision forest is a fixed function of the depth image: the same
+    body in the same pose gets the same joint proposals, so most of its pose error is
+    *systematic* in the pose (Shen et al. 2012 learn exactly this bias from paired data). It is
+    modelled as a random Fourier-feature field over the joint's and its parent's body-frame
+    positions (divided by the subject's size), drawn once from ``tracker_seed``: the same for
+    every subject and recording, as the tracker software is.
+    """
+    T, J, _ = cam.shape
+    rng = np.random.default_rng(config.tracker_seed)
+    local = np.einsum("tij,tkj->tki", axes, cam - cam[:, skeleton.root:skeleton.root + 1]) / scale
+    parents = np.array([p if p >= 0 else j for j, p in enumerate(skeleton.parents)])
+    x = np.concatenate([local, local[:, parents]], axis=2)            # (T, J, 6)
+    K = config.pose_field_features
+    W = rng.normal(scale=1.0 / config.pose_field_length_scale, size=(J, K, 6))
+    b = rng.uniform(0.0, 2.0 * np.pi, size=(J, K))
+    A = rng.normal(size=(J, K, 3))
+    phase = np.einsum("tjd,jkd->tjk", x, W) + b[None]
+    return np.sqrt(2.0 / K) * np.einsum("tjk,jkc->tjc", np.cos(phase), A)
+
+
 def tracker_error(cam: np.ndarray, surface_gap: np.ndarray, skeleton: Skeleton,
-                  config: "SimulatorConfig", rng: np.random.Generator, fps: float) -> np.ndarray:
+                  config: "SimulatorConfig", rng: np.random.Generator, fps: float,
+                  axes: np.ndarray, scale: float) -> np.ndarray:
     """``(T, J, 3)`` the body-part classifier's pose error on joints it does see.
 
     Even unoccluded, Kinect v1's joint proposals miss: Shotton et al. (2011) report a mean
     average precision of only 0.73 for proposals within 0.1 m of the true joint on real data,
     worst for hands, elbows, knees and feet. The error is slow (it persists while the pose
-    persists), so it is an AR(1) process with correlation time ``pose_error_tau``, and its size
-    grows with what makes a pose hard for the classifier:
+    persists), with correlation time ``pose_error_tau`` for its random part.
+    grows with what makes a pose hard for the classifier. A fraction ``pose_error_systematic`` of
+    its variance is a deterministic function of the pose (:func:`pose_field`), the rest an AR(1)
+    process per recording (clothing, background, the subject's shape). Its size grows with:
 
     - the joint lies close to another body part (``surface_gap`` below
       ``pose_error_near_distance``): the depth differences that label its pixels vanish;
@@ -244,7 +271,10 @@ def tracker_error(cam: np.ndarray, surface_gap: np.ndarray, skeleton: Skeleton,
     sigma = base[None, :] * (1.0 + config.pose_error_near_gain * near
                              + config.pose_error_foreshort_gain * foreshort
                              + config.pose_error_speed_gain * speed)
-    return unit_ar1(rng, (T, J, 3), config.pose_error_tau * fps) * sigma[..., None]
+    rho = config.pose_error_systematic
+    shape = np.sqrt(rho) * pose_field(cam, axes, skeleton, scale, config) \
+        + np.sqrt(1.0 - rho) * unit_ar1(rng, (T, J, 3), config.pose_error_tau * fps)
+    return shape * sigma[..., None]
 
 
 def lag(x: np.ndarray, tau_frames: float) -> np.ndarray:

@@ -175,8 +175,19 @@ class SimulatorConfig:
     pose_error_hand: float = 0.05
     pose_error_leg: float = 0.035
     pose_error_foot: float = 0.045
-    #: Correlation time of the pose error (it persists while the pose does).
+    #: Correlation time of the pose error's random part (it persists while the pose does).
     pose_error_tau: float = 0.3
+    #: Fraction of the pose error's variance that is a fixed function of the pose (the tracker's
+    #: decision forest is deterministic given the depth image; Shen et al. 2012 learn this
+    #: systematic, pose-dependent bias). The rest varies per recording. Modelling choice.
+    pose_error_systematic: float = 0.7
+    #: Length scale (body-frame metres, scaled to a ``reference_height`` subject) over which the
+    #: systematic pose error changes with the pose.
+    pose_field_length_scale: float = 0.3
+    #: Random Fourier features of the systematic field.
+    pose_field_features: int = 64
+    #: Seed of the systematic field: fixed, the same tracker for every subject and recording.
+    tracker_seed: int = 2011
     #: A limb joint within this distance of another body part's surface is ambiguous ...
     pose_error_near_distance: float = 0.12
     #: ... and its pose error grows to (1 + gain) times at contact.
@@ -405,7 +416,7 @@ def simulate(gt: Sequence, config: SimulatorConfig | None = None, seed: int = 0,
     base = base + noise.contact_shift(cam, gap, surface, skel, config)
     base = noise.lag(base, config.tracker_lag * fps)
     shake = noise.jitter(cam, near_floor, skel, config, rng["jitter"], fps)
-    miss = noise.tracker_error(cam, gap, skel, config, rng["pose"], fps)
+    miss = noise.tracker_error(cam, gap, skel, config, rng["pose"], fps, axes, scale)
     measured = base + offset + shake + miss
 
     # Hidden joints: occluded by another body part, outside the picture, lost in the floor or

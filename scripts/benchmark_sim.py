@@ -1,0 +1,148 @@
+"""The simulated benchmark (SIMULATED Kinect from real Bandai-Namco mocap): the paper's Tables 2/3.
+
+    python scripts/benchmark_sim.py [--out out/bench] [--seed 0] [--tune] [--lomo]
+
+1. Simulates every in-place Bandai clip (bow, bye, byebye, call, guide, kick, punch, respond,
+   slash; all styles) with the project's Kinect simulator (cached in OUT/pairs).
+2. Splits by style: the styles in TEST_STYLES are held out; training (and ``--tune``'s
+   cross-validation) sees only the others.
+3. Trains, then evaluates on the held-out styles: raw, the energy ablation (E_S, E_S+E_T,
+   E_S+E_R, all terms) and the Gauss-Newton variant, per motion.
+4. ``--lomo``: leave-one-motion-out comparison of the learned prior mean against a zero mean.
+
+Writes OUT/results.json and OUT/results.md. The data is SIMULATED (the sensor), the motion is
+real mocap: Bandai Namco Research Motion Dataset, CC BY-NC 4.0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from kinect_recon.evaluate import evaluate_methods, motion_of
+from kinect_recon.io import Pair, load_pairs
+from kinect_recon.methods import make_method
+from kinect_recon.model import save_model
+from kinect_recon.train import TrainConfig, train_model
+
+ROOT = Path(__file__).resolve().parents[1]
+BANDAI = ROOT.parent / "shared" / "data" / "bandai" / "dataset-1"
+IN_PLACE = ("bow", "bye", "byebye", "call", "guide", "kick", "punch", "respond", "slash")
+# Held-out styles: a fixed third of the 15, spread over the alphabet (every third style).
+STYLES = ("active", "angry", "childish", "chimpira", "feminine", "giant", "happy", "masculinity",
+          "musical", "normal", "not-confident", "old", "proud", "sad", "tired")
+TEST_STYLES = STYLES[2::3]
+ABLATION = {
+    "E_S": {"w_temporal": 0.0, "w_reliability": 0.0},
+    "E_S+E_T": {"w_reliability": 0.0},
+    "E_S+E_R": {"w_temporal": 0.0},
+    "all": {},
+    "all (gauss-newton)": {"solver": "gauss-newton"},
+}
+
+
+def style_of(name: str) -> str:
+    return name.split("_")[2]
+
+
+def simulate_all(out: Path, seed: int) -> Path:
+    from kinect_recon.simulator import simulate_paths
+
+    pairs_dir = out / "pairs"
+    clips = sorted(p for m in IN_PLACE for p in BANDAI.glob(f"dataset-1_{m}_*.bvh"))
+    if not clips:
+        sys.exit(f"error: no Bandai clips under {BANDAI}")
+    stamp = pairs_dir / f".seed{seed}-{len(clips)}"
+    if not stamp.exists():
+        simulate_paths(clips, pairs_dir, seed=seed)
+        stamp.touch()
+    return pairs_dir
+
+
+def table(rows: dict[str, dict[str, float]], cols: list[str], first: str) -> str:
+    lines = [f"| {first} | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    for name, vals in rows.items():
+        lines.append(f"| {name} | " + " | ".join(f"{vals[c]:.2f}" for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def evaluate(model, test: list[Pair], engine: str) -> tuple[dict, dict]:
+    methods = {"raw": make_method("raw", model)}
+    for label, opts in ABLATION.items():
+        methods[label] = make_method("gp", model, engine=engine, **opts)
+    return evaluate_methods(test, methods, progress=True, group=motion_of)
+
+
+def lomo(pairs: list[Pair], config: TrainConfig, engine: str) -> dict[str, dict[str, float]]:
+    """Leave-one-motion-out: train without a motion, test on it, with and without prior mean."""
+    out: dict[str, dict[str, float]] = {}
+    for motion in IN_PLACE:
+        train = [p for p in pairs if motion_of(p.name) != motion]
+        test = [p for p in pairs if motion_of(p.name) == motion and style_of(p.name) in TEST_STYLES]
+        row = {}
+        for label, prior in (("prior mean", True), ("zero mean", False)):
+            cfg = TrainConfig(**{**config.__dict__, "prior_mean": prior})
+            model = train_model(train, cfg, progress=False)
+            overall, _ = evaluate_methods(test, {"raw": make_method("raw", model),
+                                                 "gp": make_method("gp", model, engine=engine)})
+            row["raw"], row[label] = overall["raw"].mean_cm, overall["gp"].mean_cm
+        out[motion] = row
+        print(motion, row, flush=True)
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--tune", action="store_true", help="cross-validate the weights on the training styles")
+    ap.add_argument("--lomo", action="store_true", help="also run the leave-one-motion-out prior-mean study")
+    ap.add_argument("--engine", default="reference")
+    ap.add_argument("--inducing", type=int, default=128)
+    ap.add_argument("--fit-frames", type=int, default=2000)
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    pairs = load_pairs(simulate_all(args.out, args.seed))
+    train = [p for p in pairs if style_of(p.name) not in TEST_STYLES]
+    test = [p for p in pairs if style_of(p.name) in TEST_STYLES]
+    print(f"{len(train)} training clips, {len(test)} held-out clips (styles {', '.join(TEST_STYLES)})")
+    config = TrainConfig(inducing=args.inducing, fit_frames=args.fit_frames, seed=args.seed)
+    t0 = time.perf_counter()
+    if args.tune:
+        from kinect_recon.tune import tune_and_train
+        model = tune_and_train(train, config)
+    else:
+        model = train_model(train, config)
+    train_s = time.perf_counter() - t0
+    save_model(model, args.out / "model.npz")
+    overall, grouped = evaluate(model, test, args.engine)
+    cols = list(overall)
+    per_motion = {m: {c: grouped[m][c].mean_cm for c in cols} for m in sorted(grouped)}
+    per_motion["all"] = {c: overall[c].mean_cm for c in cols}
+    result = {"data": "SIMULATED Kinect (kinect_recon simulator) from real Bandai-Namco mocap",
+              "seed": args.seed, "test_styles": TEST_STYLES, "train_clips": len(train),
+              "test_clips": len(test), "train_seconds": round(train_s, 1),
+              "energy": model.energy.to_dict(), "tuning": model.summary.get("tuning"),
+              "per_motion_cm": per_motion,
+              "per_joint_cm": {c: overall[c].per_joint_cm() for c in cols}}
+    md = ["# Simulated benchmark (SIMULATED Kinect, real Bandai mocap; held-out styles)", "",
+          f"Command: `python scripts/benchmark_sim.py{' --tune' if args.tune else ''}` (seed {args.seed}); "
+          f"train {len(train)} clips, test {len(test)} clips of styles {', '.join(TEST_STYLES)}.", "",
+          "Mean joint error (cm) per motion, raw sensor vs the energy ablation:", "",
+          table(per_motion, cols, "motion")]
+    if args.lomo:
+        lm = lomo(pairs, config, args.engine)
+        result["leave_one_motion_out_cm"] = lm
+        md += ["", "Leave-one-motion-out (train without the motion, test on its held-out styles):", "",
+               table(lm, ["raw", "prior mean", "zero mean"], "held-out motion")]
+    (args.out / "results.json").write_text(json.dumps(result, indent=2))
+    (args.out / "results.md").write_text("\n".join(md) + "\n")
+    print("\n".join(md))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
