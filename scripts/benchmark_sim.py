@@ -81,7 +81,7 @@ def lomo(pairs: list[Pair], config: TrainConfig, engine: str) -> dict[str, dict[
     out: dict[str, dict[str, float]] = {}
     for motion in IN_PLACE:
         train = [p for p in pairs if motion_of(p.name) != motion]
-        test = [p for p in pairs if motion_of(p.name) == motion and style_of(p.name) in TEST_STYLES]
+        test = [p for p in pairs if motion_of(p.name) == motion]   # the whole motion is unseen
         row = {}
         for label, prior in (("prior mean", True), ("zero mean", False)):
             cfg = TrainConfig(**{**config.__dict__, "prior_mean": prior})
@@ -136,7 +136,7 @@ def main() -> int:
     if args.lomo:
         lm = lomo(pairs, config, args.engine)
         result["leave_one_motion_out_cm"] = lm
-        md += ["", "Leave-one-motion-out (train without the motion, test on its held-out styles):", "",
+        md += ["", "Leave-one-motion-out (train on the other motions, test on every clip of the motion):", "",
                table(lm, ["raw", "prior mean", "zero mean"], "held-out motion")]
     (args.out / "results.json").write_text(json.dumps(result, indent=2))
     (args.out / "results.md").write_text("\n".join(md) + "\n")

@@ -100,3 +100,19 @@ def test_bad_model_and_method(trained, tmp_path: Path) -> None:
     res = cli("reconstruct", src, "-o", str(tmp_path / "o.csv"), "--model", str(model), "--method", "magic")
     assert res.returncode == 2 and "unknown method 'magic'" in res.stderr
     assert not (tmp_path / "o.csv").exists()
+
+
+def test_simulate_writes_labelled_pairs(shared_data: Path, tmp_path: Path) -> None:
+    clip = shared_data / "bandai" / "dataset-1" / "dataset-1_bow_active_001.bvh"
+    out = tmp_path / "pairs"
+    res = cli("simulate", str(clip), "-o", str(out), "--seed", "3", "--camera", "distance=3,yaw=20", "-q")
+    assert res.returncode == 0, res.stderr
+    kin = out / "dataset-1_bow_active_001.kinect.csv"
+    text = kin.read_text()
+    assert "SIMULATED" in text and "CC BY-NC 4.0" in text
+    from kinect_recon.io import load_pairs
+    (pair,) = load_pairs(out)
+    assert 2.3 < np.nanmedian(pair.kinect.positions[:, 0, 2]) < 3.7     # hip centre ~3 m away
+    res = cli("simulate", str(clip), "-o", str(out), "--camera", "distance=banana")
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert res.stderr.strip().splitlines()[-1].startswith("error: ") and "distance" in res.stderr

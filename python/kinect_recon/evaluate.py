@@ -7,6 +7,7 @@ from typing import Callable
 
 import numpy as np
 
+from .errors import KinectReconError
 from .io import Pair
 from .sequence import NOT_TRACKED, Sequence
 
@@ -58,6 +59,8 @@ def evaluate_methods(pairs: list[Pair], methods: dict[str, Method], progress: bo
     Returns (overall stats per method, stats per group per method) where ``group(pair_name)``
     names the motion a clip belongs to (for the paper's per-motion table).
     """
+    if not pairs:
+        raise KinectReconError("no pairs to evaluate")
     joints = pairs[0].kinect.skeleton.joints
     overall = {m: ErrorStats(joints) for m in methods}
     grouped: dict[str, dict[str, ErrorStats]] = {}
