@@ -10,7 +10,9 @@ from __future__ import annotations
 
 from .errors import (BVHError, FormatError, KinectReconError, ModelError, NumericalError,
                      SkeletonError)
+from .engine import Reconstructor
 from .io import Pair, load_pairs, read_sequence, write_sequence
+from .model import load_model
 from .sequence import INFERRED, NOT_TRACKED, TRACKED, Sequence
 from .skeletons import KINECT_V1, KINECT_V2, NITE2, Skeleton, get_skeleton
 
@@ -18,7 +20,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "BVHError", "FormatError", "INFERRED", "KINECT_V1", "KINECT_V2", "KinectReconError",
-    "ModelError", "NITE2", "NOT_TRACKED", "NumericalError", "Pair", "Sequence", "Skeleton",
-    "SkeletonError", "TRACKED", "__version__", "get_skeleton", "load_pairs", "read_sequence",
-    "write_sequence",
+    "ModelError", "NITE2", "NOT_TRACKED", "NumericalError", "Pair", "Reconstructor", "Sequence",
+    "Skeleton", "SkeletonError", "TRACKED", "__version__", "get_skeleton", "load_model",
+    "load_pairs", "read_sequence", "write_sequence",
 ]

@@ -1,9 +1,13 @@
 """Type stub of the compiled Rust extension (crates/gpcore-py)."""
 
+from collections.abc import Sequence
+from typing import final
+
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["CoreValueError", "__version__", "kernel_matrix"]
+__all__ = ["CoreValueError", "RustReconstructor", "SparseGP", "__version__", "kernel_matrix",
+           "run_many"]
 __version__: str
 
 class CoreValueError(ValueError): ...
@@ -11,3 +15,105 @@ class CoreValueError(ValueError): ...
 def kernel_matrix(
     a: npt.NDArray[np.float64], b: npt.NDArray[np.float64], t0: float, t1: float, t2: float
 ) -> npt.NDArray[np.float64]: ...
+
+@final
+class SparseGP:
+    """One fitted per-joint sparse GP (the arrays of ``SparseGPModel.to_arrays``)."""
+
+    def __new__(
+        cls,
+        t0: float,
+        t1: float,
+        t2: float,
+        beta: float,
+        z: npt.NDArray[np.float64],
+        alpha: npt.NDArray[np.float64],
+        w: npt.NDArray[np.float64],
+        prior: npt.NDArray[np.float64],
+    ) -> SparseGP: ...
+    @property
+    def n_inducing(self) -> int: ...
+    @property
+    def input_dim(self) -> int: ...
+    def predict(
+        self, x: npt.NDArray[np.float64], include_noise: bool = False
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]: ...
+    def mean_gradient(self, x: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]: ...
+
+@final
+class RustReconstructor:
+    """The online reconstruction of one user's stream, built once from a model's arrays."""
+
+    def __new__(
+        cls,
+        *,
+        parents: Sequence[int],
+        inputs: Sequence[Sequence[int]],
+        root: int,
+        hip_left: int,
+        hip_right: int,
+        spine_top: int,
+        shoulders: tuple[int, int] | None,
+        ref_lengths: npt.NDArray[np.float64],
+        ref_pose: npt.NDArray[np.float64],
+        gps: Sequence[SparseGP | None],
+        var_temporal: npt.NDArray[np.float64],
+        var_offset: npt.NDArray[np.float64],
+        up: str = "camera",
+        w_spatial: float = 0.6,
+        w_temporal: float = 0.2,
+        w_reliability: float = 0.2,
+        w_bone: float = 0.0,
+        form: str = "calibrated",
+        paper_unit: float = 0.01,
+        solver: str = "closed",
+        coupled_inputs: bool = True,
+        gn_iterations: int = 5,
+        gn_tol: float = 1e-6,
+        bone_sd: float = 0.01,
+        max_gap: float = 0.5,
+        frame_dt: float = ...,
+        scale_offsets: bool = True,
+        dead_zone: float = 0.005,
+        length_tol: float = 0.15,
+        inferred: float = 0.3,
+        combine: str = "product",
+    ) -> RustReconstructor: ...
+    @property
+    def n_joints(self) -> int: ...
+    @property
+    def iterations(self) -> int: ...
+    @property
+    def passthrough(self) -> bool: ...
+    @property
+    def was_reset(self) -> bool: ...
+    @property
+    def scale(self) -> float: ...
+    @property
+    def reliability(self) -> npt.NDArray[np.float64]: ...
+    def user_lengths(self) -> npt.NDArray[np.float64]: ...
+    def reset(self) -> None: ...
+    def step(
+        self,
+        positions: npt.NDArray[np.float64],
+        states: npt.NDArray[np.uint8],
+        time: float,
+        out: npt.NDArray[np.float64] | None = None,
+    ) -> npt.NDArray[np.float64]: ...
+    def run(
+        self,
+        positions: npt.NDArray[np.float64],
+        states: npt.NDArray[np.uint8],
+        times: npt.NDArray[np.float64],
+    ) -> npt.NDArray[np.float64]: ...
+    def predict(
+        self, features: npt.NDArray[np.float64]
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]: ...
+
+def run_many(
+    reconstructor: RustReconstructor,
+    positions: Sequence[npt.NDArray[np.float64]],
+    states: Sequence[npt.NDArray[np.uint8]],
+    times: Sequence[npt.NDArray[np.float64]],
+    threads: int = 0,
+) -> list[npt.NDArray[np.float64]]: ...

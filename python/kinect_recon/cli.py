@@ -49,7 +49,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     pairs = load_pairs(*args.pairs_dirs)
     config = TrainConfig(inducing=args.inducing, method=args.gp, fit_frames=args.fit_frames,
                          max_iter=args.max_iter, prior_mean=not args.no_prior_mean, up=args.up,
-                         seed=args.seed)
+                         inputs=args.inputs, seed=args.seed)
     t0 = time.perf_counter()
     if args.tune:
         from .tune import tune_and_train
@@ -141,6 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-prior-mean", action="store_true", help="zero prior mean instead of the mean offset")
     p.add_argument("--up", choices=["camera", "auto"], default="camera",
                    help="vertical axis: camera y (level sensor) or estimated (tilted sensor)")
+    p.add_argument("--inputs", choices=["neighbours", "extended"], default="neighbours",
+                   help="GP input joints: the joint and its neighbours (paper), or two bones away")
     p.add_argument("--tune", action="store_true",
                    help="choose the energy weights by cross-validation on the training pairs")
     p.add_argument("--seed", type=int, default=0)
@@ -154,8 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, metavar="OUTPUT")
     p.add_argument("--model", required=True, metavar="MODEL")
     p.add_argument("--method", default="gp", help="gp (default) or raw")
-    p.add_argument("--engine", choices=["reference"], default="reference",
-                   help="implementation of the gp method (the NumPy reference)")
+    p.add_argument("--engine", choices=["rust", "reference"], default="rust",
+                   help="implementation of the gp method: rust (default) or the NumPy reference")
     p.set_defaults(func=_cmd_reconstruct)
 
     p = sub.add_parser("evaluate", help="compare methods against ground truth",
@@ -165,7 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True, metavar="MODEL")
     p.add_argument("--methods", default="raw,gp", help="comma-separated method names (raw,gp)")
     p.add_argument("--json", metavar="FILE", help="write the figures as JSON (FORMATS.md)")
-    p.add_argument("--engine", choices=["reference"], default="reference")
+    p.add_argument("--engine", choices=["rust", "reference"], default="rust")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(func=_cmd_evaluate)
     return parser

@@ -1,9 +1,37 @@
-//! Pure-Rust core of kinect_recon: the covariance kernel and, later, sparse-GP prediction,
-//! reliability scoring and the per-frame solve. No Python here: `cargo test` and `cargo bench`
+//! Pure-Rust core of `kinect_recon`: the online hot path of the paper's method, numerically the
+//! NumPy reference (`kinect_recon.reference`). No Python here: `cargo test` and `cargo bench`
 //! run without an interpreter; the pyo3 layer lives in `crates/gpcore-py`.
+//!
+//! - [`kernel`]: the covariance function;
+//! - [`sparse_gp`]: per-joint sparse-GP prediction (mean, noisy variance, mean gradient);
+//! - [`skeleton`], [`normalize`]: the bone tree, body frame, retargeting, subject scale;
+//! - [`reliability`]: behaviour, kinematics and tracking reliability;
+//! - [`solver`]: the closed form and the damped Gauss-Newton frame solve;
+//! - [`model`], [`reconstructor`]: the trained model and the stateful per-frame loop;
+//! - [`batch`]: many sequences in parallel.
+// Per-joint quantities live in parallel arrays indexed by joint (positions, variances, weights,
+// reliabilities), as in the reference; index loops over them read as the formulas do.
+#![allow(clippy::needless_range_loop)]
 
+pub mod batch;
 pub mod error;
 pub mod kernel;
+pub mod model;
+pub mod normalize;
+pub mod reconstructor;
+pub mod reliability;
+pub mod skeleton;
+pub mod solver;
+pub mod simd;
+pub mod sparse_gp;
+pub mod synthetic;
+pub mod vec3;
 
-pub use error::CoreError;
-pub use kernel::{KernelParams, kernel_matrix};
+pub use batch::{run_many, SequenceRef};
+pub use error::{CoreError, RunError};
+pub use kernel::{kernel_matrix, KernelParams};
+pub use model::{EnergyConfig, Form, Model, ModelArrays, SolverKind, UpMode};
+pub use reconstructor::{FrameInfo, Reconstructor};
+pub use reliability::{Combine, ReliabilityConfig};
+pub use skeleton::Skeleton;
+pub use sparse_gp::SparseGp;

@@ -1,0 +1,295 @@
+"""Per-frame latency of the reconstruction from Python: the Rust engine against the NumPy
+reference and against GP libraries as peers, all in one run, with the ratios.
+
+    .venv/bin/python benches/bench_frame.py [--model MODEL] [--frames 3000] [--json FILE]
+
+Without ``--model`` a 20-joint kinect_v1 model with M = 128 inducing inputs per joint is trained
+on synthetic pairs (SIMULATED stick figures, ``tests/synthetic.py``; about a minute). Timed:
+
+- ``Reconstructor.step`` per frame (median, p99) over one 3000-frame synthetic sequence, for the
+  closed form and for Gauss-Newton with exactly 5 iterations (``gn_tol=0``); the NumPy reference
+  on the first ``--reference-frames`` frames only (it is slow), which the table says;
+- the GP part alone, all 20 joints of one frame: Rust (one call), the reference's
+  ``predict_one`` loop, GPy 1.15 (``GPy.core.SparseGP`` with the same Z, hyper-parameters and
+  posterior, one ``predict`` per joint), scikit-learn if installed (an exact GP on the same
+  inducing inputs and kernel: a speed peer only);
+- ``run_many`` throughput (frames/s) on 1 and 2 worker threads.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+
+from kinect_recon import _gpcore  # noqa: E402
+from kinect_recon.engine import Reconstructor, build_core, run_many  # noqa: E402
+from kinect_recon.model import Model, load_model  # noqa: E402
+from kinect_recon.reference import normalize as nz  # noqa: E402
+from kinect_recon.reference.reconstructor import Reconstructor as Reference  # noqa: E402
+from kinect_recon.sequence import Sequence  # noqa: E402
+from kinect_recon.train import TrainConfig, train_model  # noqa: E402
+
+GN5 = {"solver": "gauss-newton", "gn_iterations": 5, "gn_tol": 0.0}
+
+
+def synthetic_model(inducing: int) -> Model:
+    from synthetic import synthetic_pair
+    pairs = [synthetic_pair(f"train{i}", 100 + i, frames=300) for i in range(10)]
+    return train_model(pairs, TrainConfig(inducing=inducing, fit_frames=1000, max_iter=50),
+                       progress=False)
+
+
+def test_sequence(frames: int, seed: int = 7) -> Sequence:
+    from synthetic import synthetic_pair
+    return synthetic_pair("bench", seed, frames=frames).kinect
+
+
+def stats_us(ns: list[int]) -> dict[str, float]:
+    a = np.asarray(ns, dtype=np.float64) / 1e3
+    return {"median_us": float(np.median(a)), "p99_us": float(np.percentile(a, 99)),
+            "mean_us": float(a.mean()), "n": int(a.size)}
+
+
+def time_steps(rec, seq: Sequence, frames: int, out: np.ndarray | None = None) -> dict[str, float]:
+    pos, st, tm = seq.positions, seq.states, seq.time
+    ns = []
+    clock = time.perf_counter_ns
+    for t in range(frames):
+        t0 = clock()
+        if out is None:
+            rec.step(pos[t], st[t], tm[t])
+        else:
+            rec.step(pos[t], st[t], tm[t], out=out)
+        ns.append(clock() - t0)
+    return stats_us(ns)
+
+
+def frame_features(model: Model, seq: Sequence, frames: int) -> list[np.ndarray]:
+    """Retarget the first frames as the reconstructor does (observed joints only)."""
+    out = []
+    for t in range(frames):
+        fr = nz.body_frame(seq.positions[t], seq.states[t], model.skeleton)
+        if fr is None:
+            continue
+        xl = nz.to_local(seq.positions[t], *fr)
+        out.append(np.ascontiguousarray(nz.retarget(xl, model.skeleton, model.ref_lengths,
+                                                    model.ref_pose)))
+    return out
+
+
+def gpy_models(model: Model):
+    """One GPy SparseGP per joint carrying exactly our posterior (alpha, W), so its predict is
+    the same GP: mean = k alpha, var = k** - k W k (+ noise)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        import GPy  # type: ignore[import-untyped]
+        from GPy.inference.latent_function_inference import VarDTC
+        from GPy.inference.latent_function_inference.posterior import Posterior
+    out = []
+    for gp in model.gps:
+        if gp is None:
+            out.append(None)
+            continue
+        d = gp.input_dim
+        kern = (GPy.kern.RBF(d, variance=gp.t0, lengthscale=1.0 / np.sqrt(gp.t1))
+                + GPy.kern.Bias(d, variance=gp.t2))
+        m = GPy.core.SparseGP(gp.Z.copy(), np.zeros((gp.n_inducing, 3)), gp.Z.copy(), kern,
+                              GPy.likelihoods.Gaussian(variance=1.0 / gp.beta),
+                              inference_method=VarDTC())
+        kmm = kern.K(gp.Z)
+        m.posterior = Posterior(woodbury_inv=np.array(gp.W), woodbury_vector=np.array(gp.alpha),
+                                K=kmm)
+        out.append(m)
+    return out
+
+
+def inputs_of(model: Model, F: np.ndarray, j: int) -> np.ndarray:
+    return F[list(model.input_joints(j))].reshape(1, -1)
+
+
+def time_gp_peers(model: Model, feats: list[np.ndarray], results: dict) -> None:
+    core = build_core(model, model.energy)
+    ref = Reference(model)
+    clock = time.perf_counter_ns
+
+    ns = []
+    for F in feats:
+        t0 = clock()
+        core.predict(F)
+        ns.append(clock() - t0)
+    results["gp_rust"] = stats_us(ns)
+
+    ns = []
+    for F in feats[:200]:
+        t0 = clock()
+        ref._predict(F, 1.0)
+        ns.append(clock() - t0)
+    results["gp_reference"] = stats_us(ns)
+
+    try:
+        gpys = gpy_models(model)
+    except ImportError as exc:
+        print(f"GPy: skipped ({exc})")
+    else:
+        # Same GP: check the numbers before timing them.
+        F = feats[0]
+        mu, var = core.predict(F)
+        dm, dv = 0.0, 0.0
+        for j, m in enumerate(gpys):
+            if m is None:
+                continue
+            gm, gv = m.predict(inputs_of(model, F, j), include_likelihood=True)
+            dm = max(dm, float(np.max(np.abs(gm[0] + model.gps[j].prior - mu[j]))))
+            dv = max(dv, float(abs(gv[0, 0] - var[j]) / var[j]))
+        results["gpy_max_mean_difference_m"] = dm
+        results["gpy_max_var_relative_difference"] = dv
+        ns = []
+        for F in feats[:200]:
+            xs = [inputs_of(model, F, j) for j in range(len(gpys))]
+            t0 = clock()
+            for m, x in zip(gpys, xs):
+                if m is not None:
+                    m.predict(x, include_likelihood=True)
+            ns.append(clock() - t0)
+        results["gp_gpy"] = stats_us(ns)
+
+    try:
+        from sklearn.gaussian_process import GaussianProcessRegressor  # type: ignore
+        from sklearn.gaussian_process.kernels import RBF, ConstantKernel  # type: ignore
+    except ImportError as exc:
+        print(f"scikit-learn: not available ({exc}), skipped (pip install scikit-learn to include it)")
+        return
+    regs = []
+    for gp in model.gps:
+        if gp is None:
+            regs.append(None)
+            continue
+        kern = (ConstantKernel(gp.t0, "fixed") * RBF(1.0 / np.sqrt(gp.t1), "fixed")
+                + ConstantKernel(gp.t2, "fixed"))
+        reg = GaussianProcessRegressor(kern, alpha=1.0 / gp.beta, optimizer=None)
+        reg.fit(gp.Z, gp.predict(gp.Z)[0])
+        regs.append(reg)
+    ns = []
+    for F in feats[:200]:
+        xs = [inputs_of(model, F, j) for j in range(len(regs))]
+        t0 = clock()
+        for r, x in zip(regs, xs):
+            if r is not None:
+                r.predict(x, return_std=True)
+        ns.append(clock() - t0)
+    results["gp_sklearn_exact"] = stats_us(ns)
+
+
+def time_batch(model: Model, seqs: list[Sequence], options: dict, threads: int) -> float:
+    frames = sum(s.n_frames for s in seqs)
+    run_many(model, seqs[:1], threads=threads, **options)            # warm the pool
+    t0 = time.perf_counter()
+    run_many(model, seqs, threads=threads, **options)
+    return frames / (time.perf_counter() - t0)
+
+
+def work_per_frame(model: Model) -> dict[str, float]:
+    """Arithmetic and W bytes of one frame's GP prediction (the part that scales with M)."""
+    flops, w_bytes, exps = 0.0, 0.0, 0
+    for gp in model.gps:
+        if gp is None:
+            continue
+        m, d = gp.n_inducing, gp.input_dim
+        flops += 3 * m * d + 3 * m + 6 * m + 2 * m * (m + 1) / 2 + 2 * m   # d2, exp arg, mean, kWk
+        w_bytes += 8 * m * (m + 1) / 2                                   # packed upper triangle
+        exps += m
+    return {"gp_flops": flops, "w_bytes": w_bytes, "exps": exps}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", help="model file (default: train one on synthetic pairs)")
+    ap.add_argument("--inducing", type=int, default=128, help="M when training (128)")
+    ap.add_argument("--frames", type=int, default=3000, help="frames of the timed sequence")
+    ap.add_argument("--reference-frames", type=int, default=300,
+                    help="frames timed for the NumPy reference, closed form (GN: a third)")
+    ap.add_argument("--batch-sequences", type=int, default=8)
+    ap.add_argument("--json", help="write the figures to FILE")
+    args = ap.parse_args(argv)
+
+    t0 = time.perf_counter()
+    model = load_model(args.model) if args.model else synthetic_model(args.inducing)
+    ms = sorted({gp.n_inducing for gp in model.gps if gp is not None})
+    print(f"model: {model.skeleton.name}, {model.skeleton.n_joints} joints, M = {ms} "
+          f"({'loaded from ' + args.model if args.model else 'trained on synthetic pairs'}, "
+          f"{time.perf_counter() - t0:.1f} s)")
+    seq = test_sequence(args.frames)
+    results: dict = {"machine": platform.processor() or platform.machine(),
+                     "cpus": os.cpu_count(), "frames": args.frames, "inducing": ms}
+
+    out = np.empty((model.skeleton.n_joints, 3))
+    for name, options, ref_frames in (("closed", {}, args.reference_frames),
+                                      ("gn5", GN5, max(30, args.reference_frames // 3))):
+        rust = Reconstructor(model, **options)
+        time_steps(rust, seq, min(50, args.frames), out)               # warm-up
+        rust.reset()
+        results[f"{name}_rust"] = time_steps(rust, seq, args.frames, out)
+        core = build_core(model, rust.config)
+        results[f"{name}_rust_core"] = time_steps(core, seq, args.frames, out)
+        ref = Reference(model, **options)
+        results[f"{name}_reference"] = time_steps(ref, seq, min(ref_frames, args.frames))
+
+    feats = frame_features(model, seq, min(1000, args.frames))
+    time_gp_peers(model, feats, results)
+
+    batch_seqs = [test_sequence(args.frames, seed=20 + i) for i in range(args.batch_sequences)]
+    for name, options in (("closed", {}), ("gn5", GN5)):
+        seqs = batch_seqs if name == "closed" else batch_seqs[: max(1, len(batch_seqs) // 4)]
+        for threads in (1, 2):
+            results[f"batch_{name}_{threads}threads_fps"] = time_batch(model, seqs, options, threads)
+    results["work"] = work_per_frame(model)
+
+    def row(label: str, key: str, base: str | None = None, note: str = "") -> None:
+        r = results.get(key)
+        if r is None:
+            return
+        ratio = f"{results[key]['median_us'] / results[base]['median_us']:9.1f}x" if base else " " * 10
+        print(f"{label:<50}{r['median_us']:>10.1f}{r['p99_us']:>10.1f}{ratio}  {note}")
+
+    print(f"\n{'per frame, from Python':<50}{'p50 us':>10}{'p99 us':>10}{'vs Rust':>10}")
+    for name, label in (("closed", "closed form"), ("gn5", "Gauss-Newton x5")):
+        row(f"{label}: Rust Reconstructor.step", f"{name}_rust", None,
+            f"({results[f'{name}_rust']['n']} frames)")
+        row(f"{label}: Rust _gpcore step (no wrapper)", f"{name}_rust_core", f"{name}_rust")
+        row(f"{label}: NumPy reference step", f"{name}_reference", f"{name}_rust",
+            f"(first {results[f'{name}_reference']['n']} frames only)")
+    print(f"\n{'GP prediction, all 20 joints of one frame':<50}{'p50 us':>10}{'p99 us':>10}{'vs Rust':>10}")
+    row("Rust (one call)", "gp_rust")
+    row("NumPy reference predict_one x 20", "gp_reference", "gp_rust")
+    row("GPy 1.15 SparseGP.predict x 20 (same GP)", "gp_gpy", "gp_rust",
+        f"(vs Rust: mean {results.get('gpy_max_mean_difference_m', float('nan')):.0e} m, "
+        f"var {results.get('gpy_max_var_relative_difference', float('nan')):.0e} rel.)")
+    row("scikit-learn exact GP on Z, predict x 20", "gp_sklearn_exact", "gp_rust")
+    print("\nrun_many throughput (frames/s)")
+    for name in ("closed", "gn5"):
+        one, two = results[f"batch_{name}_1threads_fps"], results[f"batch_{name}_2threads_fps"]
+        print(f"  {name:<8} 1 thread {one:>10.0f}   2 threads {two:>10.0f}   speed-up {two / one:.2f}")
+    w = results["work"]
+    med = results["gp_rust"]["median_us"] * 1e-6
+    print(f"\nGP work per frame: {w['gp_flops'] / 1e6:.2f} Mflop, {w['exps']} exp, "
+          f"{w['w_bytes'] / 1e6:.2f} MB of W -> {w['gp_flops'] / med / 1e9:.1f} GFLOP/s, "
+          f"{w['w_bytes'] / med / 1e9:.1f} GB/s at the measured GP median")
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2))
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,267 @@
+//! The trained model as the core needs it (built once from the Python `Model`'s arrays) and the
+//! energy options (`kinect_recon.options.EnergyConfig`).
+
+use crate::normalize::reference_directions;
+use crate::reliability::ReliabilityConfig;
+use crate::skeleton::Skeleton;
+use crate::solver::Coupling;
+use crate::sparse_gp::SparseGp;
+use crate::vec3::{load, Vec3};
+use crate::CoreError;
+
+/// Where the vertical comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum UpMode {
+    /// Camera y: a level sensor.
+    Camera,
+    /// The mean spine direction of the first `UP_FRAMES` tracked frames: a tilted sensor.
+    Auto,
+}
+
+/// The units of the energy terms (see `kinect_recon.options`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Form {
+    Calibrated,
+    Paper,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SolverKind {
+    Closed,
+    GaussNewton,
+}
+
+/// The per-frame energy and its solver; defaults and checks are `EnergyConfig`'s.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EnergyConfig {
+    pub w_spatial: f64,
+    pub w_temporal: f64,
+    pub w_reliability: f64,
+    pub w_bone: f64,
+    pub form: Form,
+    pub paper_unit: f64,
+    pub solver: SolverKind,
+    pub coupled_inputs: bool,
+    pub gn_iterations: usize,
+    pub gn_tol: f64,
+    pub bone_sd: f64,
+    pub max_gap: f64,
+    pub frame_dt: f64,
+    pub scale_offsets: bool,
+    pub reliability: ReliabilityConfig,
+}
+
+impl Default for EnergyConfig {
+    fn default() -> Self {
+        Self {
+            w_spatial: 0.6,
+            w_temporal: 0.2,
+            w_reliability: 0.2,
+            w_bone: 0.0,
+            form: Form::Calibrated,
+            paper_unit: 0.01,
+            solver: SolverKind::Closed,
+            coupled_inputs: true,
+            gn_iterations: 5,
+            gn_tol: 1e-6,
+            bone_sd: 0.01,
+            max_gap: 0.5,
+            frame_dt: 1.0 / 30.0,
+            scale_offsets: true,
+            reliability: ReliabilityConfig::default(),
+        }
+    }
+}
+
+impl EnergyConfig {
+    pub fn validate(&self) -> Result<(), CoreError> {
+        let weight = |v: f64| v >= 0.0 && v.is_finite();
+        if ![self.w_spatial, self.w_temporal, self.w_reliability, self.w_bone].into_iter().all(weight) {
+            return Err(CoreError::InvalidParameter { what: "weights w_spatial, w_temporal, w_reliability, w_bone must be finite and >= 0" });
+        }
+        if self.w_spatial + self.w_temporal + self.w_reliability <= 0.0 {
+            return Err(CoreError::InvalidParameter { what: "at least one of w_spatial, w_temporal, w_reliability must be > 0" });
+        }
+        let positive = |v: f64| v > 0.0 && v.is_finite();
+        // max_gap may be infinite (never reset); the others are scales and must be finite.
+        if self.gn_iterations < 1
+            || !positive(self.paper_unit)
+            || !positive(self.bone_sd)
+            || !positive(self.frame_dt)
+            || self.max_gap.is_nan()
+            || self.max_gap <= 0.0
+            || self.gn_tol.is_nan()
+        {
+            return Err(CoreError::InvalidParameter { what: "gn_iterations >= 1; paper_unit, bone_sd, max_gap, frame_dt > 0; gn_tol not NaN" });
+        }
+        self.reliability.validate()
+    }
+}
+
+/// A trained model: skeleton, per-joint GP (or none), reference skeleton and energy scales.
+#[derive(Debug, Clone)]
+pub struct Model {
+    skeleton: Skeleton,
+    inputs: Vec<Vec<usize>>,
+    gps: Vec<Option<SparseGp>>,
+    ref_lengths: Vec<f64>,
+    ref_pose: Vec<Vec3>,
+    ref_dirs: Vec<Vec3>,
+    var_temporal: Vec<f64>,
+    var_offset: Vec<f64>,
+    up: UpMode,
+    coupling: Coupling,
+    /// Per joint, per input joint: its slot in `coupling` (None for the root).
+    input_slots: Vec<Vec<Option<usize>>>,
+    max_inducing: usize,
+    max_input_dim: usize,
+}
+
+/// The model's per-joint arrays, all of length J (`ref_pose` row-major (J, 3)).
+#[derive(Debug, Clone, Copy)]
+pub struct ModelArrays<'a> {
+    pub ref_lengths: &'a [f64],
+    pub ref_pose: &'a [f64],
+    pub var_temporal: &'a [f64],
+    pub var_offset: &'a [f64],
+}
+
+impl Model {
+    /// `inputs[j]`: the joints whose retargeted positions, concatenated, are GP `j`'s input
+    /// (the reference's `Model.input_joints(j)`: `j` then its neighbours).
+    pub fn new(
+        skeleton: Skeleton,
+        inputs: Vec<Vec<usize>>,
+        gps: Vec<Option<SparseGp>>,
+        arrays: ModelArrays<'_>,
+        up: UpMode,
+    ) -> Result<Self, CoreError> {
+        let n = skeleton.n_joints();
+        let shape = |what, got| if got == n { Ok(()) } else { Err(CoreError::ShapeMismatch { what, expected: n, got }) };
+        shape("number of GP input lists (inputs)", inputs.len())?;
+        shape("number of joint GPs", gps.len())?;
+        shape("length of ref_lengths", arrays.ref_lengths.len())?;
+        shape("length of var_temporal", arrays.var_temporal.len())?;
+        shape("length of var_offset", arrays.var_offset.len())?;
+        if arrays.ref_pose.len() != 3 * n {
+            return Err(CoreError::ShapeMismatch { what: "size of ref_pose (J x 3)", expected: 3 * n, got: arrays.ref_pose.len() });
+        }
+        for j in 0..n {
+            let bad = |what| Err(CoreError::InvalidModel { joint: j, what });
+            if inputs[j].iter().any(|&q| q >= n) {
+                return bad("GP input joint index out of range");
+            }
+            if let Some(gp) = &gps[j] {
+                if gp.input_dim() != 3 * inputs[j].len() {
+                    return bad("GP input dimension is not 3 x the number of its input joints");
+                }
+            }
+            if !(arrays.ref_lengths[j].is_finite() && arrays.ref_lengths[j] >= 0.0) {
+                return bad("reference bone length must be finite and >= 0");
+            }
+            if !arrays.ref_pose[3 * j..3 * j + 3].iter().all(|v| v.is_finite()) {
+                return bad("reference pose must be finite");
+            }
+            if !(arrays.var_temporal[j].is_finite() && arrays.var_temporal[j] >= 0.0) {
+                return bad("var_temporal must be finite and >= 0");
+            }
+            if !(arrays.var_offset[j].is_finite() && arrays.var_offset[j] > 0.0) {
+                return bad("var_offset must be finite and > 0");
+            }
+        }
+        let ref_pose: Vec<Vec3> = (0..n).map(|j| load(arrays.ref_pose, j)).collect();
+        let ref_dirs = reference_directions(&skeleton, &ref_pose);
+        let coupling = Coupling::from_inputs(&inputs, skeleton.root());
+        let input_slots = inputs
+            .iter()
+            .enumerate()
+            .map(|(j, inp)| inp.iter().map(|&q| if q == skeleton.root() { None } else { coupling.slot_of(j, q) }).collect())
+            .collect();
+        let max_inducing = gps.iter().flatten().map(SparseGp::n_inducing).max().unwrap_or(0);
+        let max_input_dim = inputs.iter().map(|i| 3 * i.len()).max().unwrap_or(0);
+        Ok(Self {
+            skeleton,
+            inputs,
+            gps,
+            ref_lengths: arrays.ref_lengths.to_vec(),
+            ref_pose,
+            ref_dirs,
+            var_temporal: arrays.var_temporal.to_vec(),
+            var_offset: arrays.var_offset.to_vec(),
+            up,
+            coupling,
+            input_slots,
+            max_inducing,
+            max_input_dim,
+        })
+    }
+
+    /// GP inputs `j` then its neighbours, as the reference's `Model.input_joints`.
+    pub fn neighbour_inputs(skeleton: &Skeleton) -> Vec<Vec<usize>> {
+        (0..skeleton.n_joints()).map(|j| std::iter::once(j).chain(skeleton.neighbours(j)).collect()).collect()
+    }
+
+    pub fn skeleton(&self) -> &Skeleton {
+        &self.skeleton
+    }
+
+    pub fn n_joints(&self) -> usize {
+        self.skeleton.n_joints()
+    }
+
+    pub fn inputs(&self, j: usize) -> &[usize] {
+        &self.inputs[j]
+    }
+
+    pub fn gp(&self, j: usize) -> Option<&SparseGp> {
+        self.gps[j].as_ref()
+    }
+
+    pub fn ref_lengths(&self) -> &[f64] {
+        &self.ref_lengths
+    }
+
+    pub fn ref_pose(&self) -> &[Vec3] {
+        &self.ref_pose
+    }
+
+    pub fn ref_dirs(&self) -> &[Vec3] {
+        &self.ref_dirs
+    }
+
+    pub fn var_temporal(&self) -> &[f64] {
+        &self.var_temporal
+    }
+
+    pub fn var_offset(&self) -> &[f64] {
+        &self.var_offset
+    }
+
+    pub fn up(&self) -> UpMode {
+        self.up
+    }
+
+    pub fn coupling(&self) -> &Coupling {
+        &self.coupling
+    }
+
+    pub(crate) fn input_slots(&self, j: usize) -> &[Option<usize>] {
+        &self.input_slots[j]
+    }
+
+    pub fn max_inducing(&self) -> usize {
+        self.max_inducing
+    }
+
+    pub fn max_input_dim(&self) -> usize {
+        self.max_input_dim
+    }
+
+    /// GP `j`'s input: the positions of its input joints in `posture`, concatenated.
+    #[inline]
+    pub(crate) fn features(&self, posture: &[Vec3], j: usize, out: &mut [f64]) {
+        for (k, &q) in self.inputs[j].iter().enumerate() {
+            out[3 * k..3 * k + 3].copy_from_slice(&posture[q]);
+        }
+    }
+}

@@ -1,0 +1,599 @@
+//! The online reconstruction of one user's skeleton stream, as
+//! `kinect_recon.reference.reconstructor.Reconstructor` (the per-frame steps are listed there).
+//!
+//! A [`Reconstructor`] owns its state (the last two raw postures, reconstructions and times, the
+//! body frame, the bone-length window, the vertical estimate) and every buffer a frame needs,
+//! sized at construction: [`Reconstructor::step`] does not allocate.
+
+use std::sync::Arc;
+
+use crate::model::{EnergyConfig, Form, Model, SolverKind, UpMode};
+use crate::normalize::{body_frame, median_of_sorted, retarget, subject_scale, BodyFrame, CAMERA_UP, NOT_TRACKED, TRACKED};
+use crate::reliability::reliability;
+use crate::solver::{solve_closed, BoneTerm, FrameProblem, GaussNewton, MeanModel};
+use crate::vec3::{add, load, norm, scale, store, sub, Mat3, Vec3, MAT3_ZERO, ZERO};
+use crate::{CoreError, RunError};
+
+/// Variance of `2 M1 - M2` per unit variance of each estimate: `1^2 + 2^2`.
+pub const PREDICTION_VARIANCE_FACTOR: f64 = 5.0;
+/// Frames of tracked bone lengths kept for the user's length estimate.
+pub const BONE_WINDOW: usize = 90;
+/// Tracked frames averaged for the vertical in [`UpMode::Auto`].
+pub const UP_FRAMES: usize = 30;
+
+/// Diagnostics of the last frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FrameInfo {
+    /// The gap before this frame exceeded `max_gap`: the temporal history was dropped.
+    pub reset: bool,
+    /// No body frame yet: the input was returned unchanged.
+    pub passthrough: bool,
+    pub iterations: usize,
+    pub scale: f64,
+}
+
+/// The last [`BONE_WINDOW`] lengths of each bone, kept both in arrival order (to know which
+/// one leaves) and sorted (so the median is a lookup, not a sort per frame).
+#[derive(Debug, Clone)]
+struct BoneWindow {
+    ring: Vec<f64>,
+    sorted: Vec<f64>,
+    count: Vec<usize>,
+}
+
+impl BoneWindow {
+    fn new(n_joints: usize) -> Self {
+        Self { ring: vec![0.0; n_joints * BONE_WINDOW], sorted: vec![0.0; n_joints * BONE_WINDOW], count: vec![0; n_joints] }
+    }
+
+    fn clear(&mut self) {
+        self.count.fill(0);
+    }
+
+    fn push(&mut self, j: usize, value: f64) {
+        let n = self.count[j];
+        let slot = n % BONE_WINDOW;
+        let base = j * BONE_WINDOW;
+        let mut fill = n.min(BONE_WINDOW);
+        let sorted = &mut self.sorted[base..base + BONE_WINDOW];
+        if n >= BONE_WINDOW {
+            let old = self.ring[base + slot];
+            // `old` is in the sorted window (the same bits went into both); `min` only keeps an
+            // impossible miss from indexing past the end.
+            let pos = sorted[..fill].partition_point(|v| v.total_cmp(&old).is_lt()).min(fill - 1);
+            sorted.copy_within(pos + 1..fill, pos);
+            fill -= 1;
+        }
+        let pos = sorted[..fill].partition_point(|v| v.total_cmp(&value).is_lt());
+        sorted.copy_within(pos..fill, pos + 1);
+        sorted[pos] = value;
+        self.ring[base + slot] = value;
+        self.count[j] = n + 1;
+    }
+
+    /// The median of bone `j`'s window (NumPy's median of the same values), None if empty.
+    fn median(&self, j: usize) -> Option<f64> {
+        let fill = self.count[j].min(BONE_WINDOW);
+        (fill > 0).then(|| median_of_sorted(&self.sorted[j * BONE_WINDOW..j * BONE_WINDOW + fill]))
+    }
+}
+
+/// Scratch of the coupled solve's GP mean: retargeted postures and kernel rows for the current
+/// point and a trial point (`cur` says which is which), so a rejected trial costs no gradient.
+#[derive(Debug, Clone)]
+struct CoupledScratch {
+    f: [Vec<Vec3>; 2],
+    e: [Vec<f64>; 2],
+    cur: usize,
+    feat: Vec<f64>,
+    w: Vec<f64>,
+    grad: Vec<f64>,
+}
+
+struct CoupledMean<'a> {
+    model: &'a Model,
+    scale: f64,
+    s: &'a mut CoupledScratch,
+}
+
+impl MeanModel for CoupledMean<'_> {
+    fn mean(&mut self, posture: &[Vec3], mu: &mut [Vec3]) {
+        let (model, s) = (self.model, &mut *self.s);
+        let t = 1 - s.cur;
+        let stride = model.max_inducing();
+        retarget(posture, model.skeleton(), model.ref_lengths(), model.ref_dirs(), &mut s.f[t]);
+        for (j, mj) in mu.iter_mut().enumerate() {
+            *mj = match model.gp(j) {
+                Some(gp) => {
+                    let feat = &mut s.feat[..gp.input_dim()];
+                    model.features(&s.f[t], j, feat);
+                    scale(self.scale, gp.mean_into(feat, &mut s.e[t][j * stride..(j + 1) * stride]))
+                }
+                None => ZERO,
+            };
+        }
+    }
+
+    fn accept(&mut self) {
+        self.s.cur = 1 - self.s.cur;
+    }
+
+    fn gradient(&mut self, dmu: &mut [Mat3]) {
+        let (model, s) = (self.model, &mut *self.s);
+        let (c, stride) = (s.cur, model.max_inducing());
+        dmu.fill(MAT3_ZERO);
+        for j in 0..model.n_joints() {
+            let Some(gp) = model.gp(j) else { continue };
+            let d = gp.input_dim();
+            let feat = &mut s.feat[..d];
+            model.features(&s.f[c], j, feat);
+            gp.mean_gradient_into(feat, &s.e[c][j * stride..(j + 1) * stride], &mut s.w, &mut s.grad);
+            // d x / d M_q ~ I / s and mu = s * mean: the blocks are the kernel gradient's.
+            for (k, slot) in model.input_slots(j).iter().enumerate() {
+                let Some(slot) = *slot else { continue };
+                for (p, row) in dmu[slot].iter_mut().enumerate() {
+                    for (q, v) in row.iter_mut().enumerate() {
+                        *v += s.grad[p * d + 3 * k + q];
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Two-slot history, newest last in the reference's lists.
+#[derive(Debug, Clone)]
+struct History {
+    len: usize,
+    newest: usize,
+    times: [f64; 2],
+    raw: [Vec<Vec3>; 2],
+    rec: [Vec<Vec3>; 2],
+}
+
+impl History {
+    fn new(n: usize) -> Self {
+        Self { len: 0, newest: 0, times: [0.0; 2], raw: [vec![ZERO; n], vec![ZERO; n]], rec: [vec![ZERO; n], vec![ZERO; n]] }
+    }
+
+    fn older(&self) -> usize {
+        1 - self.newest
+    }
+
+    fn push(&mut self, time: f64, raw: &[Vec3], rec: &[Vec3]) {
+        let slot = if self.len == 0 { self.newest } else { self.older() };
+        self.times[slot] = time;
+        self.raw[slot].copy_from_slice(raw);
+        self.rec[slot].copy_from_slice(rec);
+        self.newest = slot;
+        self.len = (self.len + 1).min(2);
+    }
+}
+
+/// The per-frame buffers.
+#[derive(Debug, Clone)]
+struct Scratch {
+    x: Vec<Vec3>,
+    st: Vec<u8>,
+    xl: Vec<Vec3>,
+    xc: Vec<Vec3>,
+    prev: [Vec<Vec3>; 2],
+    p: Vec<Vec3>,
+    f: Vec<Vec3>,
+    mu: Vec<Vec3>,
+    var: Vec<f64>,
+    y: Vec<Vec3>,
+    m: Vec<Vec3>,
+    b: Vec<f64>,
+    c: Vec<f64>,
+    r: Vec<f64>,
+    rel: Vec<f64>,
+    user_len: Vec<f64>,
+    ratios: Vec<f64>,
+    feat: Vec<f64>,
+    k: Vec<f64>,
+}
+
+/// Online reconstruction of one user's stream with a trained [`Model`].
+pub struct Reconstructor {
+    model: Arc<Model>,
+    config: EnergyConfig,
+    hist: History,
+    frame: Option<BodyFrame>,
+    /// The last frame's imputed body-frame observation, once there is one: what a joint that is
+    /// not tracked takes (held, not extrapolated, as the reference).
+    held: Vec<Vec3>,
+    has_held: bool,
+    bones: BoneWindow,
+    up_sum: Vec3,
+    up_n: usize,
+    info: FrameInfo,
+    s: Scratch,
+    coupled: CoupledScratch,
+    gn: GaussNewton,
+}
+
+impl Reconstructor {
+    pub fn new(model: Arc<Model>, config: EnergyConfig) -> Result<Self, CoreError> {
+        config.validate()?;
+        let n = model.n_joints();
+        let (mm, md) = (model.max_inducing(), model.max_input_dim());
+        let v3 = || vec![ZERO; n];
+        let s = Scratch {
+            x: v3(),
+            st: vec![0; n],
+            xl: v3(),
+            xc: v3(),
+            prev: [v3(), v3()],
+            p: v3(),
+            f: v3(),
+            mu: v3(),
+            var: vec![0.0; n],
+            y: v3(),
+            m: v3(),
+            b: vec![0.0; n],
+            c: vec![0.0; n],
+            r: vec![0.0; n],
+            rel: vec![0.0; n],
+            user_len: vec![0.0; n],
+            ratios: vec![0.0; n],
+            feat: vec![0.0; md],
+            k: vec![0.0; mm],
+        };
+        let coupled = CoupledScratch { f: [v3(), v3()], e: [vec![0.0; n * mm], vec![0.0; n * mm]], cur: 0, feat: vec![0.0; md], w: vec![0.0; 3 * mm], grad: vec![0.0; 3 * md] };
+        let gn = GaussNewton::new(model.coupling().clone());
+        Ok(Self {
+            hist: History::new(n),
+            frame: None,
+            held: vec![ZERO; n],
+            has_held: false,
+            bones: BoneWindow::new(n),
+            up_sum: ZERO,
+            up_n: 0,
+            info: FrameInfo { scale: 1.0, ..FrameInfo::default() },
+            s,
+            coupled,
+            gn,
+            model,
+            config,
+        })
+    }
+
+    pub fn model(&self) -> &Arc<Model> {
+        &self.model
+    }
+
+    pub fn config(&self) -> &EnergyConfig {
+        &self.config
+    }
+
+    pub fn n_joints(&self) -> usize {
+        self.model.n_joints()
+    }
+
+    /// Diagnostics of the last frame.
+    pub fn info(&self) -> FrameInfo {
+        self.info
+    }
+
+    /// The reliability of the last frame that was not passed through.
+    pub fn reliability(&self) -> &[f64] {
+        &self.s.r
+    }
+
+    /// Forget the user: history, body frame, bone lengths, vertical estimate.
+    pub fn reset(&mut self) {
+        self.hist.len = 0;
+        self.frame = None;
+        self.has_held = false;
+        self.bones.clear();
+        self.up_sum = ZERO;
+        self.up_n = 0;
+        self.info = FrameInfo { scale: 1.0, ..FrameInfo::default() };
+    }
+
+    /// The user's bone lengths so far (the reference lengths where no bone was seen yet).
+    pub fn user_lengths(&self, out: &mut [f64]) -> Result<(), CoreError> {
+        check_len("user_lengths out", self.n_joints(), out.len())?;
+        fill_user_lengths(&self.bones, &self.model, out);
+        Ok(())
+    }
+
+    /// GP means and noisy variances of every joint at a retargeted body-frame posture
+    /// (`features` (J, 3) row-major), unscaled: the reference's `_predict(F, 1.0)`.
+    pub fn predict(&mut self, features: &[f64], mu: &mut [f64], var: &mut [f64]) -> Result<(), CoreError> {
+        let n = self.n_joints();
+        check_len("features (J x 3)", 3 * n, features.len())?;
+        check_len("mean out (J x 3)", 3 * n, mu.len())?;
+        check_len("variance out", n, var.len())?;
+        for j in 0..n {
+            self.s.f[j] = load(features, j);
+        }
+        self.predict_all(1.0);
+        for j in 0..n {
+            store(mu, j, self.s.mu[j]);
+        }
+        var.copy_from_slice(&self.s.var);
+        Ok(())
+    }
+
+    /// `s.mu`, `s.var` from the retargeted posture in `s.f`.
+    fn predict_all(&mut self, scale_: f64) {
+        let (model, s) = (&*self.model, &mut self.s);
+        for j in 0..model.n_joints() {
+            let Some(gp) = model.gp(j) else {
+                s.mu[j] = ZERO;
+                s.var[j] = 1.0;
+                continue;
+            };
+            let feat = &mut s.feat[..gp.input_dim()];
+            model.features(&s.f, j, feat);
+            let (m, v) = gp.predict_into(feat, &mut s.k, true);
+            s.mu[j] = scale(scale_, m);
+            s.var[j] = v * scale_ * scale_;
+        }
+    }
+
+    fn up(&mut self) -> Vec3 {
+        if self.model.up() == UpMode::Camera {
+            return CAMERA_UP;
+        }
+        let sk = self.model.skeleton();
+        let (r, t) = (sk.root(), sk.spine_top());
+        if self.up_n < UP_FRAMES && self.s.st[r] == TRACKED && self.s.st[t] == TRACKED {
+            let d = sub(self.s.x[t], self.s.x[r]);
+            let n = norm(d);
+            if n > 1e-6 {
+                self.up_sum = add(self.up_sum, [d[0] / n, d[1] / n, d[2] / n]);
+                self.up_n += 1;
+            }
+        }
+        if self.up_n == 0 {
+            return CAMERA_UP;
+        }
+        let n = norm(self.up_sum);
+        [self.up_sum[0] / n, self.up_sum[1] / n, self.up_sum[2] / n]
+    }
+
+    /// Reconstruct one frame: `positions` (J, 3) row-major, metres, camera space; `states` (J)
+    /// 0/1/2; `time` seconds. The result goes to `out` (J, 3). Non-finite joints count as not
+    /// tracked. Errors leave the state untouched.
+    pub fn step(&mut self, positions: &[f64], states: &[u8], time: f64, out: &mut [f64]) -> Result<FrameInfo, CoreError> {
+        let n = self.n_joints();
+        check_len("positions (J x 3)", 3 * n, positions.len())?;
+        check_len("states", n, states.len())?;
+        check_len("out (J x 3)", 3 * n, out.len())?;
+        if !time.is_finite() {
+            return Err(CoreError::NonFiniteTime { time });
+        }
+        if let Some((joint, &value)) = states.iter().enumerate().find(|(_, &v)| v > TRACKED) {
+            return Err(CoreError::InvalidState { joint, value });
+        }
+        let mut info = FrameInfo { scale: 1.0, ..FrameInfo::default() };
+        if self.hist.len > 0 {
+            let previous = self.hist.times[self.hist.newest];
+            let dt = time - previous;
+            if dt <= 0.0 {
+                return Err(CoreError::TimeNotIncreasing { previous, time });
+            }
+            if dt > self.config.max_gap {
+                self.hist.len = 0;
+                info.reset = true;
+            }
+        }
+        // --- validated: from here on the frame changes the state.
+        for (j, &state) in states.iter().enumerate() {
+            let p = load(positions, j);
+            let finite = p.iter().all(|v| v.is_finite());
+            self.s.st[j] = if finite { state } else { NOT_TRACKED };
+            self.s.x[j] = if self.s.st[j] == NOT_TRACKED { [f64::NAN; 3] } else { p };
+        }
+        for &(p, c) in self.model.skeleton().bones() {
+            if self.s.st[c] == TRACKED && self.s.st[p] == TRACKED {
+                self.bones.push(c, norm(sub(self.s.x[c], self.s.x[p])));
+            }
+        }
+        fill_user_lengths(&self.bones, &self.model, &mut self.s.user_len);
+        let scale_ = if self.config.scale_offsets { subject_scale(&self.s.user_len, self.model.ref_lengths(), &mut self.s.ratios) } else { 1.0 };
+        info.scale = scale_;
+        let up = self.up();
+        let Some(frame) = body_frame(&self.s.x, &self.s.st, self.model.skeleton(), up).or(self.frame) else {
+            // Nothing to anchor the body to yet: pass the input through.
+            out.copy_from_slice(positions);
+            info.passthrough = true;
+            self.info = info;
+            return Ok(info);
+        };
+        self.frame = Some(frame);
+        info.iterations = self.solve_frame(&frame, time, scale_);
+        for j in 0..n {
+            let m = frame.to_camera(self.s.m[j]);
+            store(out, j, m);
+            self.s.m[j] = m;
+        }
+        self.hist.push(time, &self.s.xc, &self.s.m);
+        self.info = info;
+        Ok(info)
+    }
+
+    /// Steps 4-7 of the reference in the body frame; the body-frame result is left in `s.m`,
+    /// the imputed camera-space observation in `s.xc`. Returns the solver's iterations.
+    fn solve_frame(&mut self, frame: &BodyFrame, time: f64, scale_: f64) -> usize {
+        let n = self.n_joints();
+        let cfg = self.config;
+        for j in 0..n {
+            self.s.xl[j] = frame.to_local(self.s.x[j]);
+        }
+        let hist = &self.hist;
+        let (newest, older) = (hist.newest, hist.older());
+        for (k, slot) in [newest, older].into_iter().take(hist.len).enumerate() {
+            for j in 0..n {
+                self.s.prev[k][j] = frame.to_local(hist.rec[slot][j]);
+            }
+        }
+        let has_p = hist.len > 0;
+        self.s.b.fill(0.0);
+        if has_p {
+            let dt = time - hist.times[newest];
+            let g = if hist.len == 2 {
+                let dt1 = hist.times[newest] - hist.times[older];
+                let ratio = dt / dt1;
+                for j in 0..n {
+                    let (p1, p2) = (self.s.prev[0][j], self.s.prev[1][j]);
+                    self.s.p[j] = add(p1, scale(ratio, sub(p1, p2)));
+                }
+                2.0 * (cfg.frame_dt * cfg.frame_dt) / (dt * (dt + dt1))
+            } else {
+                self.s.p.copy_from_slice(&self.s.prev[0]);
+                let q = cfg.frame_dt / dt;
+                q * q
+            };
+            self.s.b.fill(cfg.w_temporal * g * g);
+        }
+        let model = &*self.model;
+        for j in 0..n {
+            if self.s.st[j] == NOT_TRACKED {
+                self.s.xl[j] = if self.has_held { self.held[j] } else { scale(scale_, model.ref_pose()[j]) };
+            }
+            self.s.xc[j] = frame.to_camera(self.s.xl[j]);
+        }
+        self.held.copy_from_slice(&self.s.xl);
+        self.has_held = true;
+        retarget(&self.s.xl, model.skeleton(), model.ref_lengths(), model.ref_dirs(), &mut self.s.f);
+        self.predict_all(scale_);
+        let model = &*self.model;
+        let s = &mut self.s;
+        let history = (self.hist.len == 2).then(|| (&self.hist.raw[newest][..], &self.hist.raw[older][..]));
+        reliability(&s.xc, &s.st, history, model.skeleton(), &s.user_len, &cfg.reliability, &mut s.rel, &mut s.r);
+        let pu2 = cfg.paper_unit * cfg.paper_unit;
+        for j in 0..n {
+            let kr = match cfg.form {
+                Form::Calibrated => {
+                    s.b[j] /= 2.0 * (model.var_temporal()[j] + PREDICTION_VARIANCE_FACTOR * s.var[j]);
+                    1.0 / (2.0 * model.var_offset()[j])
+                }
+                Form::Paper => {
+                    s.b[j] /= pu2;
+                    1.0 / pu2
+                }
+            };
+            s.c[j] = cfg.w_reliability * kr;
+        }
+        let pb = FrameProblem { x: &s.xl, mu: &s.mu, var: &s.var, p: has_p.then_some(&s.p[..]), a: cfg.w_spatial / 2.0, b: &s.b, c: &s.c, r: &s.r };
+        match cfg.solver {
+            SolverKind::Closed => {
+                solve_closed(&pb, &mut s.y);
+                for j in 0..n {
+                    s.m[j] = add(s.xl[j], s.y[j]);
+                }
+                1
+            }
+            SolverKind::GaussNewton => {
+                let kb = match cfg.form {
+                    Form::Calibrated => 1.0 / (2.0 * (cfg.bone_sd * cfg.bone_sd)),
+                    Form::Paper => 1.0 / pu2,
+                };
+                let bone = (cfg.w_bone > 0.0).then_some(BoneTerm { weight: cfg.w_bone * kb, lengths: &s.user_len });
+                let m0 = if has_p { &s.prev[0][..] } else { &s.xl[..] };
+                let mut coupled = CoupledMean { model, scale: scale_, s: &mut self.coupled };
+                let mean: Option<&mut dyn MeanModel> = if cfg.coupled_inputs { Some(&mut coupled) } else { None };
+                let res = self.gn.solve(&pb, m0, model.skeleton(), mean, bone, cfg.gn_iterations, cfg.gn_tol);
+                s.m.copy_from_slice(self.gn.solution());
+                res.iterations
+            }
+        }
+    }
+
+    /// Reconstruct a sequence frame by frame, continuing the current state: `positions`
+    /// (T, J, 3), `states` (T, J), `times` (T), `out` (T, J, 3), all row-major.
+    pub fn run(&mut self, positions: &[f64], states: &[u8], times: &[f64], out: &mut [f64]) -> Result<(), RunError> {
+        let n = self.n_joints();
+        let t = times.len();
+        check_len("positions (T x J x 3)", 3 * n * t, positions.len())?;
+        check_len("states (T x J)", n * t, states.len())?;
+        check_len("out (T x J x 3)", 3 * n * t, out.len())?;
+        for (i, &time) in times.iter().enumerate() {
+            let (pos, st) = (&positions[3 * n * i..3 * n * (i + 1)], &states[n * i..n * (i + 1)]);
+            self.step(pos, st, time, &mut out[3 * n * i..3 * n * (i + 1)]).map_err(|e| RunError::new(e).at_frame(i))?;
+        }
+        Ok(())
+    }
+}
+
+fn fill_user_lengths(bones: &BoneWindow, model: &Model, out: &mut [f64]) {
+    out.copy_from_slice(model.ref_lengths());
+    for (j, o) in out.iter_mut().enumerate() {
+        if model.skeleton().parent(j).is_some() {
+            if let Some(m) = bones.median(j) {
+                *o = m;
+            }
+        }
+    }
+}
+
+fn check_len(what: &'static str, expected: usize, got: usize) -> Result<(), CoreError> {
+    if expected == got {
+        Ok(())
+    } else {
+        Err(CoreError::ShapeMismatch { what, expected, got })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::{kinect_v1_model, kinect_v1_sequence};
+
+    #[test]
+    fn reset_rules_passthrough_and_errors() {
+        let model = kinect_v1_model(16, 2, UpMode::Camera);
+        let mut rec = Reconstructor::new(model, EnergyConfig::default()).unwrap();
+        let (pos, mut states, _) = kinect_v1_sequence(6, 1);
+        let mut out = vec![0.0; 60];
+        // No root and no hips: nothing to anchor the body to, the input comes back unchanged.
+        for j in [0, 12, 16] {
+            states[j] = NOT_TRACKED;
+        }
+        let info = rec.step(&pos[..60], &states[..20], 0.0, &mut out).unwrap();
+        assert!(info.passthrough && out == pos[..60]);
+        // Time is not checked against a passed-through frame; then it must increase.
+        let info = rec.step(&pos[60..120], &[TRACKED; 20], -1.0, &mut out).unwrap();
+        assert!(!info.passthrough && !info.reset && info.iterations == 1);
+        let err = rec.step(&pos[120..180], &[TRACKED; 20], -1.0, &mut out).unwrap_err();
+        assert!(matches!(err, CoreError::TimeNotIncreasing { .. }));
+        assert!(matches!(rec.step(&pos[120..180], &[3; 20], 0.0, &mut out), Err(CoreError::InvalidState { joint: 0, value: 3 })));
+        assert!(matches!(rec.step(&pos[120..180], &[TRACKED; 20], f64::NAN, &mut out), Err(CoreError::NonFiniteTime { .. })));
+        assert!(matches!(rec.step(&pos[120..170], &[TRACKED; 20], 0.0, &mut out), Err(CoreError::ShapeMismatch { .. })));
+        // A gap longer than max_gap drops the temporal history.
+        assert!(!rec.step(&pos[120..180], &[TRACKED; 20], -1.0 + 1.0 / 30.0, &mut out).unwrap().reset);
+        assert!(rec.step(&pos[180..240], &[TRACKED; 20], 5.0, &mut out).unwrap().reset);
+        // A NaN joint counts as not tracked: its reliability is 0 and the output stays finite.
+        let mut p = pos[240..300].to_vec();
+        p[3 * 7 + 1] = f64::NAN;
+        rec.step(&p, &[TRACKED; 20], 5.1, &mut out).unwrap();
+        assert!(out.iter().all(|v| v.is_finite()));
+        assert!(rec.reliability()[7].abs() < 1e-300);
+        rec.reset();
+        assert!(rec.step(&pos[..60], &[TRACKED; 20], 0.0, &mut out).is_ok());
+    }
+
+    #[test]
+    fn bone_window_median_matches_a_sort_of_the_last_values() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let mut w = BoneWindow::new(2);
+        let mut all = Vec::new();
+        assert!(w.median(1).is_none());
+        for i in 0..400 {
+            // Repeated values test removal of duplicates.
+            let v = if i % 7 == 0 { 0.5 } else { rng.random_range(0.2..0.6) };
+            w.push(1, v);
+            all.push(v);
+            let start = all.len().saturating_sub(BONE_WINDOW);
+            let mut window = all[start..].to_vec();
+            let want = crate::normalize::median_in_place(&mut window);
+            assert_eq!(w.median(1), Some(want));
+        }
+        assert!(w.median(0).is_none());
+    }
+}

@@ -1,0 +1,245 @@
+//! Prediction of one fitted per-joint sparse GP, as `SparseGPModel.predict_one` of
+//! `kinect_recon.reference.sparse_gp` (formulas there): with `k = k(x, Z)`,
+//!
+//! ```text
+//! mean(x)       = prior + k alpha                                    O(M D + M P)
+//! var_latent(x) = max(t0 + t2 - k W k^T, VARIANCE_FLOOR (t0 + t2))   O(M^2)
+//! var_noisy(x)  = var_latent(x) + 1/beta
+//! d mean / d x  = -t1 sum_m alpha_m^T t0 exp(-t1/2 |x - z_m|^2) (x - z_m)
+//! ```
+//!
+//! Training stays in Python; this is the per-frame path, so nothing here allocates: the caller
+//! passes scratch slices of length `M`. The arrays are stored for the loops of [`crate::simd`]:
+//! `Z` and `alpha` dimension-major (each loop runs over the M inducing inputs), and `W`, which is
+//! symmetric, as its packed upper triangle. `W` is the largest array (M^2 per joint, 2.6 MB for
+//! 20 joints at M = 128), and for a whole frame reading it is what bounds the time: the packed
+//! half is read at the cache's bandwidth instead of memory's.
+
+use faer::MatRef;
+
+use crate::simd;
+use crate::vec3::Vec3;
+use crate::CoreError;
+
+/// Floor of the latent predictive variance, relative to the prior variance `t0 + t2`.
+pub const VARIANCE_FLOOR: f64 = 1e-12;
+/// Output dimension: the GPs predict 3-D offsets.
+pub const OUTPUTS: usize = 3;
+
+#[derive(Debug, Clone)]
+pub struct SparseGp {
+    t0: f64,
+    t1: f64,
+    t2: f64,
+    beta: f64,
+    /// Inducing inputs, dimension-major: `zt[d * M + i] = Z[i, d]`.
+    zt: Vec<f64>,
+    /// `alpha_t[p * M + i] = alpha[i, p]`.
+    alpha_t: Vec<f64>,
+    /// Upper triangle of `(W + W^T) / 2`, row by row.
+    w_packed: Vec<f64>,
+    prior: Vec3,
+    m: usize,
+    d: usize,
+}
+
+impl SparseGp {
+    /// A GP from its stored arrays (`to_arrays` of the reference). Every array must be finite
+    /// and the hyper-parameters finite and strictly positive.
+    pub fn new(
+        params: [f64; 4],
+        z: MatRef<'_, f64>,
+        alpha: MatRef<'_, f64>,
+        w: MatRef<'_, f64>,
+        prior: &[f64],
+    ) -> Result<Self, CoreError> {
+        let [t0, t1, t2, beta] = params;
+        if !params.iter().all(|v| v.is_finite() && *v > 0.0) {
+            return Err(CoreError::InvalidParameter { what: "GP hyper-parameters t0, t1, t2, beta must be finite and > 0" });
+        }
+        let (m, d) = (z.nrows(), z.ncols());
+        if m == 0 || d == 0 {
+            return Err(CoreError::InvalidParameter { what: "GP inducing inputs Z must be a non-empty (M, D) array" });
+        }
+        if alpha.nrows() != m {
+            return Err(CoreError::ShapeMismatch { what: "rows of GP alpha", expected: m, got: alpha.nrows() });
+        }
+        if alpha.ncols() != OUTPUTS {
+            return Err(CoreError::ShapeMismatch { what: "columns of GP alpha", expected: OUTPUTS, got: alpha.ncols() });
+        }
+        if w.nrows() != m || w.ncols() != m {
+            return Err(CoreError::ShapeMismatch { what: "rows and columns of GP W", expected: m, got: if w.nrows() == m { w.ncols() } else { w.nrows() } });
+        }
+        if prior.len() != OUTPUTS {
+            return Err(CoreError::ShapeMismatch { what: "length of GP prior", expected: OUTPUTS, got: prior.len() });
+        }
+        let finite = |a: MatRef<'_, f64>| (0..a.nrows()).all(|i| (0..a.ncols()).all(|j| a[(i, j)].is_finite()));
+        if !(finite(z) && finite(alpha) && finite(w) && prior.iter().all(|v| v.is_finite())) {
+            return Err(CoreError::InvalidParameter { what: "GP arrays must be finite" });
+        }
+        let dim_major = |a: MatRef<'_, f64>| (0..a.ncols()).flat_map(|j| (0..a.nrows()).map(move |i| a[(i, j)])).collect::<Vec<_>>();
+        // The reference stores W symmetrised; averaging again is exact for it and makes any
+        // other W the symmetric matrix with the same quadratic form.
+        let w_packed = (0..m).flat_map(|i| (i..m).map(move |j| if i == j { w[(i, i)] } else { 0.5 * (w[(i, j)] + w[(j, i)]) })).collect();
+        Ok(Self { t0, t1, t2, beta, zt: dim_major(z), alpha_t: dim_major(alpha), w_packed, prior: [prior[0], prior[1], prior[2]], m, d })
+    }
+
+    pub fn n_inducing(&self) -> usize {
+        self.m
+    }
+
+    pub fn input_dim(&self) -> usize {
+        self.d
+    }
+
+    /// `[t0, t1, t2, beta]`.
+    pub fn params(&self) -> [f64; 4] {
+        [self.t0, self.t1, self.t2, self.beta]
+    }
+
+    /// `k = k(x, Z) = t0 exp(-t1/2 |x - z_m|^2) + t2` into `k` (M), and the mean
+    /// `prior + k alpha`.
+    ///
+    /// The squared distance is summed in dimension order and the exponent is
+    /// `(-0.5 t1) * d2`, as the reference's `kernel_matrix`.
+    #[inline]
+    pub fn mean_into(&self, x: &[f64], k: &mut [f64]) -> Vec3 {
+        let m = self.m;
+        let k = &mut k[..m];
+        simd::kernel_row(&x[..self.d], &self.zt, -0.5 * self.t1, self.t0, self.t2, k);
+        let mut mean = [0.0; 3];
+        for (p, mp) in mean.iter_mut().enumerate() {
+            *mp = self.prior[p] + simd::dot(k, &self.alpha_t[p * m..(p + 1) * m]);
+        }
+        mean
+    }
+
+    /// Mean and variance at one input `x` (D); `k` is scratch of length M.
+    /// The variance is the latent one, floored, plus the noise `1/beta` with `include_noise`.
+    pub fn predict_into(&self, x: &[f64], k: &mut [f64], include_noise: bool) -> (Vec3, f64) {
+        let mean = self.mean_into(x, k);
+        let quad = simd::packed_quadratic_form(&self.w_packed, &k[..self.m]);
+        let prior_var = self.t0 + self.t2;
+        let latent = (prior_var - quad).max(VARIANCE_FLOOR * prior_var);
+        (mean, if include_noise { latent + 1.0 / self.beta } else { latent })
+    }
+
+    /// `d mean / d x` (3 x D, row-major into `grad`) from `k` as left by [`Self::mean_into`]
+    /// at the same `x`; `w` is scratch of length 3 M.
+    pub fn mean_gradient_into(&self, x: &[f64], k: &[f64], w: &mut [f64], grad: &mut [f64]) {
+        let (m, d) = (self.m, self.d);
+        let c = -self.t1;
+        // w_p[i] = -t1 alpha[i, p] t0 exp(...): the kernel row without its bias t2.
+        for p in 0..OUTPUTS {
+            let (wp, ap) = (&mut w[p * m..(p + 1) * m], &self.alpha_t[p * m..(p + 1) * m]);
+            for ((wi, ai), ki) in wp.iter_mut().zip(ap).zip(&k[..m]) {
+                *wi = (c * ai) * (ki - self.t2);
+            }
+        }
+        for (dd, &xd) in x[..d].iter().enumerate() {
+            let zd = &self.zt[dd * m..(dd + 1) * m];
+            for p in 0..OUTPUTS {
+                grad[p * d + dd] = simd::weighted_diff_sum(&w[p * m..(p + 1) * m], xd, zd);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    use faer::Mat;
+
+    fn random_gp(rng: &mut ChaCha8Rng, m: usize, d: usize) -> (SparseGp, Mat<f64>, Mat<f64>, Mat<f64>) {
+        let z = Mat::from_fn(m, d, |_, _| rng.random_range(-1.0..1.0));
+        let alpha = Mat::from_fn(m, 3, |_, _| rng.random_range(-0.5..0.5));
+        let b = Mat::from_fn(m, m, |_, _| rng.random_range(-0.1..0.1));
+        let w = Mat::from_fn(m, m, |i, j| (0..m).map(|k| b[(i, k)] * b[(j, k)]).sum::<f64>());
+        let gp = SparseGp::new([0.8, 1.7, 0.05, 50.0], z.as_ref(), alpha.as_ref(), w.as_ref(), &[0.1, -0.2, 0.3]).unwrap();
+        (gp, z, alpha, w)
+    }
+
+    #[test]
+    fn predict_matches_direct_formulas() {
+        let mut rng = ChaCha8Rng::seed_from_u64(42);
+        for &(m, d) in &[(1, 3), (7, 6), (24, 15), (64, 9)] {
+            let (gp, z, alpha, w) = random_gp(&mut rng, m, d);
+            let mut k = vec![0.0; m];
+            for _ in 0..5 {
+                let x: Vec<f64> = (0..d).map(|_| rng.random_range(-1.2..1.2)).collect();
+                let kd: Vec<f64> = (0..m)
+                    .map(|i| {
+                        let d2: f64 = (0..d).map(|c| (x[c] - z[(i, c)]).powi(2)).sum();
+                        0.8 * (-0.5 * 1.7 * d2).exp() + 0.05
+                    })
+                    .collect();
+                let (mean, var) = gp.predict_into(&x, &mut k, true);
+                for p in 0..3 {
+                    let want = [0.1, -0.2, 0.3][p] + (0..m).map(|i| kd[i] * alpha[(i, p)]).sum::<f64>();
+                    assert!((mean[p] - want).abs() < 1e-12 * (1.0 + want.abs()));
+                }
+                let quad: f64 = (0..m).map(|i| (0..m).map(|j| kd[i] * w[(i, j)] * kd[j]).sum::<f64>()).sum();
+                let want = (0.85 - quad).max(1e-12 * 0.85) + 1.0 / 50.0;
+                assert!((var - want).abs() < 1e-12 * want, "var {var} want {want}");
+                let (_, latent) = gp.predict_into(&x, &mut k, false);
+                assert!((var - latent - 0.02).abs() < 1e-15);
+            }
+        }
+    }
+
+    #[test]
+    fn variance_floor_applies_before_noise() {
+        // W = Kmm^-1-like huge values push the latent variance negative: the floor catches it.
+        let z = Mat::from_fn(2, 3, |i, j| (i + j) as f64 * 0.1);
+        let alpha = Mat::<f64>::zeros(2, 3);
+        let w = Mat::from_fn(2, 2, |i, j| if i == j { 1e6 } else { 0.0 });
+        let gp = SparseGp::new([1.0, 1.0, 0.5, 10.0], z.as_ref(), alpha.as_ref(), w.as_ref(), &[0.0; 3]).unwrap();
+        let mut k = [0.0; 2];
+        let (_, var) = gp.predict_into(&[0.0; 3], &mut k, true);
+        assert!((var - (1e-12 * 1.5 + 0.1)).abs() < 1e-16);
+    }
+
+    #[test]
+    fn gradient_matches_finite_differences() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let (gp, _, _, _) = random_gp(&mut rng, 20, 9);
+        let mut e = vec![0.0; 20];
+        let x: Vec<f64> = (0..9).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let mut grad = vec![0.0; 27];
+        gp.mean_into(&x, &mut e);
+        gp.mean_gradient_into(&x, &e, &mut vec![0.0; 60], &mut grad);
+        let h = 1e-6;
+        for c in 0..9 {
+            let (mut xp, mut xm) = (x.clone(), x.clone());
+            xp[c] += h;
+            xm[c] -= h;
+            let (mp, mm) = (gp.mean_into(&xp, &mut e), gp.mean_into(&xm, &mut e));
+            for p in 0..3 {
+                let fd = (mp[p] - mm[p]) / (2.0 * h);
+                assert!((grad[p * 9 + c] - fd).abs() < 1e-7, "grad {} fd {fd}", grad[p * 9 + c]);
+            }
+        }
+    }
+
+    #[test]
+    fn rejects_bad_arrays() {
+        let z = Mat::<f64>::zeros(4, 3);
+        let a = Mat::<f64>::zeros(4, 3);
+        let w = Mat::<f64>::zeros(4, 4);
+        let ok = |p: [f64; 4]| SparseGp::new(p, z.as_ref(), a.as_ref(), w.as_ref(), &[0.0; 3]);
+        assert!(ok([1.0, 1.0, 1.0, 1.0]).is_ok());
+        assert!(ok([0.0, 1.0, 1.0, 1.0]).is_err());
+        assert!(ok([1.0, f64::NAN, 1.0, 1.0]).is_err());
+        let w3 = Mat::<f64>::zeros(3, 4);
+        assert!(SparseGp::new([1.0; 4], z.as_ref(), a.as_ref(), w3.as_ref(), &[0.0; 3]).is_err());
+        let a2 = Mat::<f64>::zeros(4, 2);
+        assert!(SparseGp::new([1.0; 4], z.as_ref(), a2.as_ref(), w.as_ref(), &[0.0; 3]).is_err());
+        assert!(SparseGp::new([1.0; 4], z.as_ref(), a.as_ref(), w.as_ref(), &[0.0; 2]).is_err());
+        let mut bad = Mat::<f64>::zeros(4, 3);
+        bad[(1, 1)] = f64::INFINITY;
+        assert!(SparseGp::new([1.0; 4], bad.as_ref(), a.as_ref(), w.as_ref(), &[0.0; 3]).is_err());
+    }
+}

@@ -1,0 +1,166 @@
+"""The fast path: :class:`Reconstructor` runs the paper's online method in the Rust core.
+
+Same signature and results (to 1e-9 m, see ``tests/test_parity.py``) as the NumPy reference
+:class:`kinect_recon.reference.reconstructor.Reconstructor`; the Rust object is built once from
+the :class:`~kinect_recon.model.Model` and each :meth:`Reconstructor.step` costs microseconds,
+with the GIL released while it runs.
+
+A Reconstructor belongs to one thread at a time: calling it from a second thread while a call
+is running raises ``RuntimeError``. Separate Reconstructors run concurrently; :func:`run_many`
+runs many sequences in parallel.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence as Seq
+
+import numpy as np
+import numpy.typing as npt
+
+from . import _gpcore
+from .errors import FormatError
+from .model import Model
+from .options import EnergyConfig
+from .reference.reconstructor import FrameInfo
+from .sequence import Sequence
+from .skeletons import Skeleton
+
+__all__ = ["Reconstructor", "run_many"]
+
+
+def _shoulders(skeleton: Skeleton) -> tuple[int, int] | None:
+    """The (left, right) pair the body frame falls back to: the reference's mirrored children
+    of ``spine_top`` (see :func:`kinect_recon.reference.normalize.body_frame`)."""
+    kids = [c for c in skeleton.children[skeleton.spine_top] if skeleton.mirror[c] != c]
+    if len(kids) != 2:
+        return None
+    left = kids[0] if "Left" in skeleton.joints[kids[0]] else kids[1]
+    return left, skeleton.mirror[left]
+
+
+def _gp(gp: Any) -> _gpcore.SparseGP | None:
+    if gp is None:
+        return None
+    c = np.ascontiguousarray
+    return _gpcore.SparseGP(gp.t0, gp.t1, gp.t2, gp.beta, c(gp.Z, dtype=np.float64),
+                            c(gp.alpha, dtype=np.float64), c(gp.W, dtype=np.float64),
+                            c(gp.prior, dtype=np.float64))
+
+
+def build_core(model: Model, config: EnergyConfig) -> _gpcore.RustReconstructor:
+    """The Rust reconstructor of ``model`` with the energy options ``config``."""
+    sk = model.skeleton
+    rel = config.reliability
+    f64 = np.float64
+    return _gpcore.RustReconstructor(
+        parents=list(sk.parents), inputs=[list(model.input_joints(j)) for j in range(sk.n_joints)],
+        root=sk.root,
+        hip_left=sk.hip_left, hip_right=sk.hip_right, spine_top=sk.spine_top,
+        shoulders=_shoulders(sk),
+        ref_lengths=np.ascontiguousarray(model.ref_lengths, dtype=f64),
+        ref_pose=np.ascontiguousarray(model.ref_pose, dtype=f64),
+        gps=[_gp(gp) for gp in model.gps],
+        var_temporal=np.ascontiguousarray(model.var_temporal, dtype=f64),
+        var_offset=np.ascontiguousarray(model.var_offset, dtype=f64),
+        up=model.up, w_spatial=config.w_spatial, w_temporal=config.w_temporal,
+        w_reliability=config.w_reliability, w_bone=config.w_bone, form=config.form,
+        paper_unit=config.paper_unit, solver=config.solver, coupled_inputs=config.coupled_inputs,
+        gn_iterations=config.gn_iterations, gn_tol=config.gn_tol, bone_sd=config.bone_sd,
+        max_gap=config.max_gap, frame_dt=config.frame_dt, scale_offsets=config.scale_offsets,
+        dead_zone=rel.dead_zone, length_tol=rel.length_tol, inferred=rel.inferred,
+        combine=rel.combine)
+
+
+def _states(states: npt.ArrayLike) -> np.ndarray:
+    st = np.asarray(states)
+    if st.dtype != np.uint8 or not st.flags.c_contiguous:
+        st = np.ascontiguousarray(st.astype(np.uint8))  # as the reference: astype(uint8)
+    return st
+
+
+class Reconstructor:
+    """Online reconstruction of one user's skeleton stream with a trained :class:`Model`.
+
+    ``Reconstructor(model, **options)``: options override the model's energy settings (see
+    :class:`kinect_recon.options.EnergyConfig`; reliability options may be given flat).
+    """
+
+    def __init__(self, model: Model, **options: Any) -> None:
+        self.model = model
+        self.skeleton = model.skeleton
+        self.config = model.energy.replace(**options) if options else model.energy
+        self._core = build_core(model, self.config)
+
+    @property
+    def core(self) -> _gpcore.RustReconstructor:
+        """The Rust object (for :func:`run_many` and diagnostics)."""
+        return self._core
+
+    def reset(self) -> None:
+        """Forget the user: history, bone lengths, vertical estimate."""
+        self._core.reset()
+
+    @property
+    def info(self) -> FrameInfo:
+        """Diagnostics of the last frame (built on access; the hot path keeps them in Rust)."""
+        c = self._core
+        passthrough = c.passthrough
+        return FrameInfo(reset=c.was_reset, passthrough=passthrough, iterations=c.iterations,
+                         scale=c.scale, reliability=None if passthrough else c.reliability)
+
+    def user_lengths(self) -> np.ndarray:
+        """The user's bone lengths so far (reference lengths where no bone was seen yet)."""
+        return self._core.user_lengths()
+
+    def step(self, positions: npt.ArrayLike, states: npt.ArrayLike, time: float,
+             out: np.ndarray | None = None) -> np.ndarray:
+        """Reconstruct one frame: positions (J,3) metres camera space, states (J,), time (s).
+
+        With ``out`` (a writeable C-contiguous float64 (J,3) array, not ``positions``) the
+        result is written there and no array is allocated.
+        """
+        J = self.skeleton.n_joints
+        X = np.asarray(positions, dtype=np.float64)
+        if not X.flags.c_contiguous:
+            X = np.ascontiguousarray(X)
+        st = _states(states)
+        if X.shape != (J, 3) or st.shape != (J,):
+            raise FormatError(f"step expects positions ({J}, 3) and states ({J},) for "
+                              f"{self.skeleton.name}, got {X.shape} and {st.shape}")
+        try:
+            return self._core.step(X, st, float(time), out)
+        except _gpcore.CoreValueError as exc:
+            # The package's error for bad frame data, as the reference raises (a ValueError too).
+            raise FormatError(str(exc)) from None
+
+    def run(self, positions: npt.ArrayLike, states: npt.ArrayLike,
+            times: npt.ArrayLike) -> np.ndarray:
+        """Reconstruct a whole sequence (T,J,3) frame by frame, continuing the current state."""
+        positions, states, times = np.asarray(positions), np.asarray(states), np.asarray(times)
+        T = positions.shape[0] if positions.ndim == 3 else -1
+        if positions.ndim != 3 or states.shape[:1] != (T,) or times.shape != (T,):
+            raise FormatError(f"run expects positions (T, J, 3), states (T, J), times (T,); got "
+                              f"{positions.shape}, {states.shape}, {times.shape}")
+        J = self.skeleton.n_joints
+        if positions.shape[1:] != (J, 3) or states.shape != (T, J):
+            raise FormatError(f"run expects positions ({T}, {J}, 3) and states ({T}, {J}) for "
+                              f"{self.skeleton.name}, got {positions.shape} and {states.shape}")
+        try:
+            return self._core.run(np.ascontiguousarray(positions, dtype=np.float64), _states(states),
+                                  np.ascontiguousarray(times, dtype=np.float64))
+        except _gpcore.CoreValueError as exc:
+            raise FormatError(str(exc)) from None
+
+
+def run_many(model: Model, sequences: Seq[Sequence], threads: int = 0,
+             **options: Any) -> list[np.ndarray]:
+    """Reconstruct many sequences in parallel (``threads`` workers; 0: one per core), each from
+    a fresh state, with the GIL released: the result of ``Reconstructor(model, **options).run``
+    on each, in order."""
+    core = Reconstructor(model, **options).core
+    try:
+        return _gpcore.run_many(core, [s.positions for s in sequences],
+                                [_states(s.states) for s in sequences],
+                                [s.time for s in sequences], threads=threads)
+    except _gpcore.CoreValueError as exc:
+        raise FormatError(str(exc)) from None
