@@ -184,6 +184,8 @@ def test_step_refuses_bad_input(model) -> None:
         rec.step(test.kinect.positions[1], test.kinect.states[1], 0.0)
     with pytest.raises(FormatError, match=r"positions \(20, 3\)"):
         rec.step(np.zeros((19, 3)), np.zeros(19), 1.0)
+    with pytest.raises(FormatError, match="states must be 0"):
+        rec.step(test.kinect.positions[2], np.full(20, 3), 2.0)
     with pytest.raises(TypeError, match="unknown reconstruction options"):
         Reconstructor(model, w_spacial=1.0)
     with pytest.raises(ValueError, match="solver"):

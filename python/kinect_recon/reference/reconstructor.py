@@ -164,6 +164,8 @@ class Reconstructor:
         time = float(time)
         if not np.isfinite(time):
             raise FormatError(f"time must be finite, got {time!r}")
+        if st.size and not np.all(np.isin(st, (0, 1, 2))):
+            raise FormatError("states must be 0 (not tracked), 1 (inferred) or 2 (tracked)")
         st = st.astype(np.uint8)
         st[~np.all(np.isfinite(X), axis=1)] = NOT_TRACKED
         X[st == NOT_TRACKED] = np.nan
