@@ -114,7 +114,12 @@ FORMAT_VERSION: int = 1
 _LOG_2PI = math.log(2.0 * math.pi)
 # Training bounds, relative to the data scale (see `_log_bounds`): wide enough never to bind on
 # sensible data, narrow enough that Kmm, Lambda and A stay finite and factorisable.
-_T0_RANGE = (1e-4, 1e4)
+# The signal variance is capped at 100x the targets' second moment: a latent offset far larger
+# than any offset seen is no sensible prior, and letting t0 grow (the optimiser trades it against
+# the noise) makes W = Kmm^-1 - Sigma huge, so that t0 + t2 - k W k loses 6 digits to cancellation
+# (measured: the prediction moved 1e-8 m with summation order at t0 <= 1e4 x, 1e-10 m at 100 x,
+# with the same held-out error on the simulated benchmark).
+_T0_RANGE = (1e-4, 1e2)
 _T1_RANGE = (1e-4, 1e4)
 _T2_RANGE = (1e-8, 1e4)
 _NOISE_RANGE = (1e-6, 1e2)
