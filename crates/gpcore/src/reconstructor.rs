@@ -363,6 +363,29 @@ impl Reconstructor {
         check_len("positions (J x 3)", 3 * n, positions.len())?;
         check_len("states", n, states.len())?;
         check_len("out (J x 3)", 3 * n, out.len())?;
+        let last = (self.hist.len > 0).then(|| self.hist.times[self.hist.newest]);
+        let (mut info, frame) = self.prepare(positions, states, time, last)?;
+        if info.reset {
+            self.hist.len = 0;
+        }
+        let Some(frame) = frame else {
+            // Nothing to anchor the body to yet: pass the input through.
+            out.copy_from_slice(positions);
+            self.info = info;
+            return Ok(info);
+        };
+        self.predict_all(info.scale);
+        info.iterations = self.finish(&frame, time, info.scale, out);
+        self.info = info;
+        Ok(info)
+    }
+
+    /// Validation and steps 1-4 of the reference up to the retargeted posture: everything of
+    /// a frame that does not depend on earlier solutions. `last` is the time of the newest
+    /// frame in the history, if any. On success `s.st`, `s.xl` (imputed body-frame observation),
+    /// `s.xc`, `s.f`, `s.user_len` hold the frame; None as the frame means pass-through. The
+    /// history is not touched (the caller drops it where `reset` says so).
+    fn prepare(&mut self, positions: &[f64], states: &[u8], time: f64, last: Option<f64>) -> Result<(FrameInfo, Option<BodyFrame>), CoreError> {
         if !time.is_finite() {
             return Err(CoreError::NonFiniteTime { time });
         }
@@ -370,14 +393,12 @@ impl Reconstructor {
             return Err(CoreError::InvalidState { joint, value });
         }
         let mut info = FrameInfo { scale: 1.0, ..FrameInfo::default() };
-        if self.hist.len > 0 {
-            let previous = self.hist.times[self.hist.newest];
+        if let Some(previous) = last {
             let dt = time - previous;
             if dt <= 0.0 {
                 return Err(CoreError::TimeNotIncreasing { previous, time });
             }
             if dt > self.config.max_gap {
-                self.hist.len = 0;
                 info.reset = true;
             }
         }
@@ -398,32 +419,43 @@ impl Reconstructor {
         info.scale = scale_;
         let up = self.up();
         let Some(frame) = body_frame(&self.s.x, &self.s.st, self.model.skeleton(), up).or(self.frame) else {
-            // Nothing to anchor the body to yet: pass the input through.
-            out.copy_from_slice(positions);
             info.passthrough = true;
-            self.info = info;
-            return Ok(info);
+            return Ok((info, None));
         };
         self.frame = Some(frame);
-        info.iterations = self.solve_frame(&frame, time, scale_);
+        let model = &*self.model;
+        for j in 0..model.n_joints() {
+            self.s.xl[j] = frame.to_local(self.s.x[j]);
+            if self.s.st[j] == NOT_TRACKED {
+                self.s.xl[j] = if self.has_held { self.held[j] } else { scale(scale_, model.ref_pose()[j]) };
+            }
+            self.s.xc[j] = frame.to_camera(self.s.xl[j]);
+        }
+        self.held.copy_from_slice(&self.s.xl);
+        self.has_held = true;
+        retarget(&self.s.xl, model.skeleton(), model.ref_lengths(), model.ref_dirs(), &mut self.s.f);
+        Ok((info, Some(frame)))
+    }
+
+    /// Steps 5-7 of the reference from a prepared frame with `s.mu`, `s.var` predicted: the
+    /// temporal prediction, reliability, the solve; the camera-space result goes to `out` and
+    /// the history. Returns the solver's iterations.
+    fn finish(&mut self, frame: &BodyFrame, time: f64, scale_: f64, out: &mut [f64]) -> usize {
+        let n = self.n_joints();
+        let iterations = self.solve_frame(frame, time, scale_);
         for j in 0..n {
             let m = frame.to_camera(self.s.m[j]);
             store(out, j, m);
             self.s.m[j] = m;
         }
         self.hist.push(time, &self.s.xc, &self.s.m);
-        self.info = info;
-        Ok(info)
+        iterations
     }
 
-    /// Steps 4-7 of the reference in the body frame; the body-frame result is left in `s.m`,
-    /// the imputed camera-space observation in `s.xc`. Returns the solver's iterations.
+    /// The body-frame part of [`Self::finish`]: the result is left in `s.m`.
     fn solve_frame(&mut self, frame: &BodyFrame, time: f64, scale_: f64) -> usize {
         let n = self.n_joints();
         let cfg = self.config;
-        for j in 0..n {
-            self.s.xl[j] = frame.to_local(self.s.x[j]);
-        }
         let hist = &self.hist;
         let (newest, older) = (hist.newest, hist.older());
         for (k, slot) in [newest, older].into_iter().take(hist.len).enumerate() {
@@ -450,17 +482,6 @@ impl Reconstructor {
             };
             self.s.b.fill(cfg.w_temporal * g * g);
         }
-        let model = &*self.model;
-        for j in 0..n {
-            if self.s.st[j] == NOT_TRACKED {
-                self.s.xl[j] = if self.has_held { self.held[j] } else { scale(scale_, model.ref_pose()[j]) };
-            }
-            self.s.xc[j] = frame.to_camera(self.s.xl[j]);
-        }
-        self.held.copy_from_slice(&self.s.xl);
-        self.has_held = true;
-        retarget(&self.s.xl, model.skeleton(), model.ref_lengths(), model.ref_dirs(), &mut self.s.f);
-        self.predict_all(scale_);
         let model = &*self.model;
         let s = &mut self.s;
         let history = (self.hist.len == 2).then(|| (&self.hist.raw[newest][..], &self.hist.raw[older][..]));
@@ -504,20 +525,157 @@ impl Reconstructor {
         }
     }
 
-    /// Reconstruct a sequence frame by frame, continuing the current state: `positions`
-    /// (T, J, 3), `states` (T, J), `times` (T), `out` (T, J, 3), all row-major.
+    /// Reconstruct a sequence, continuing the current state: `positions` (T, J, 3), `states`
+    /// (T, J), `times` (T), `out` (T, J, 3), all row-major. The outputs, the state left and the
+    /// error (frames before the failing one are done) are those of calling [`Self::step`] frame
+    /// by frame; where the GP inputs do not depend on the solution (the closed form, or
+    /// Gauss-Newton without coupled inputs) the GP predictions of a block of frames are made
+    /// joint by joint (see [`Self::run_blocked`]), which reads each joint's GP once per block
+    /// instead of once per frame.
     pub fn run(&mut self, positions: &[f64], states: &[u8], times: &[f64], out: &mut [f64]) -> Result<(), RunError> {
         let n = self.n_joints();
         let t = times.len();
         check_len("positions (T x J x 3)", 3 * n * t, positions.len())?;
         check_len("states (T x J)", n * t, states.len())?;
         check_len("out (T x J x 3)", 3 * n * t, out.len())?;
+        if self.config.solver == SolverKind::Closed || !self.config.coupled_inputs {
+            return self.run_blocked(positions, states, times, out);
+        }
+        self.run_frame_by_frame(positions, states, times, out)
+    }
+
+    /// [`Self::run`] one [`Self::step`] at a time (shapes checked by the caller).
+    pub fn run_frame_by_frame(&mut self, positions: &[f64], states: &[u8], times: &[f64], out: &mut [f64]) -> Result<(), RunError> {
+        let n = self.n_joints();
         for (i, &time) in times.iter().enumerate() {
             let (pos, st) = (&positions[3 * n * i..3 * n * (i + 1)], &states[n * i..n * (i + 1)]);
             self.step(pos, st, time, &mut out[3 * n * i..3 * n * (i + 1)]).map_err(|e| RunError::new(e).at_frame(i))?;
         }
         Ok(())
     }
+
+    /// [`Self::run`] by blocks of [`RUN_BLOCK`] frames, exact restructuring of the frame loop
+    /// for GP inputs that do not depend on the solution: pass 1 runs the sequential part that
+    /// precedes the GP (validation, bone lengths, body frame, imputation, retargeting) and keeps
+    /// each frame's retargeted posture; pass 2 predicts every frame's GP means and variances
+    /// joint by joint (one joint's arrays stay in cache across the block; the arithmetic per
+    /// frame is that of [`Self::step`], so the bits are too); pass 3 runs the sequential
+    /// rest (temporal prediction, reliability, solve).
+    fn run_blocked(&mut self, positions: &[f64], states: &[u8], times: &[f64], out: &mut [f64]) -> Result<(), RunError> {
+        let n = self.n_joints();
+        let total = times.len();
+        let cap = total.min(RUN_BLOCK);
+        let mut blk = Block {
+            xl: vec![ZERO; cap * n],
+            xc: vec![ZERO; cap * n],
+            f: vec![ZERO; cap * n],
+            st: vec![0; cap * n],
+            user_len: vec![0.0; cap * n],
+            mu: vec![ZERO; cap * n],
+            var: vec![0.0; cap * n],
+            frames: Vec::with_capacity(cap),
+        };
+        // The history's newest time as pass 1 sees it (pass 3 pushes later).
+        let mut last = (self.hist.len > 0).then(|| self.hist.times[self.hist.newest]);
+        let mut start = 0;
+        while start < total {
+            let end = (start + RUN_BLOCK).min(total);
+            blk.frames.clear();
+            let mut failed = None;
+            // Pass 1.
+            for i in start..end {
+                let (pos, st) = (&positions[3 * n * i..3 * n * (i + 1)], &states[n * i..n * (i + 1)]);
+                match self.prepare(pos, st, times[i], last) {
+                    Err(e) => {
+                        failed = Some(RunError::new(e).at_frame(i));
+                        break;
+                    }
+                    Ok((info, frame)) => {
+                        let b = blk.frames.len();
+                        if info.reset {
+                            last = None;
+                        }
+                        if frame.is_some() {
+                            last = Some(times[i]);
+                            let r = b * n..(b + 1) * n;
+                            blk.xl[r.clone()].copy_from_slice(&self.s.xl);
+                            blk.xc[r.clone()].copy_from_slice(&self.s.xc);
+                            blk.f[r.clone()].copy_from_slice(&self.s.f);
+                            blk.st[r.clone()].copy_from_slice(&self.s.st);
+                            blk.user_len[r].copy_from_slice(&self.s.user_len);
+                        }
+                        blk.frames.push((info, frame));
+                    }
+                }
+            }
+            // Pass 2, as `predict_all` frame by frame.
+            let model = &*self.model;
+            for j in 0..n {
+                let gp = model.gp(j);
+                for (b, (info, frame)) in blk.frames.iter().enumerate() {
+                    if frame.is_none() {
+                        continue;
+                    }
+                    let (mu, var) = (&mut blk.mu[b * n + j], &mut blk.var[b * n + j]);
+                    let Some(gp) = gp else {
+                        *mu = ZERO;
+                        *var = 1.0;
+                        continue;
+                    };
+                    let feat = &mut self.s.feat[..gp.input_dim()];
+                    model.features(&blk.f[b * n..(b + 1) * n], j, feat);
+                    let (m, v) = gp.predict_into(feat, &mut self.s.k, true);
+                    let sc = info.scale;
+                    *mu = scale(sc, m);
+                    *var = v * sc * sc;
+                }
+            }
+            // Pass 3.
+            for (b, &(mut info, frame)) in blk.frames.iter().enumerate() {
+                let i = start + b;
+                let o = &mut out[3 * n * i..3 * n * (i + 1)];
+                if info.reset {
+                    self.hist.len = 0;
+                }
+                let Some(frame) = frame else {
+                    o.copy_from_slice(&positions[3 * n * i..3 * n * (i + 1)]);
+                    self.info = info;
+                    continue;
+                };
+                let r = b * n..(b + 1) * n;
+                self.s.xl.copy_from_slice(&blk.xl[r.clone()]);
+                self.s.xc.copy_from_slice(&blk.xc[r.clone()]);
+                self.s.st.copy_from_slice(&blk.st[r.clone()]);
+                self.s.user_len.copy_from_slice(&blk.user_len[r.clone()]);
+                self.s.mu.copy_from_slice(&blk.mu[r.clone()]);
+                self.s.var.copy_from_slice(&blk.var[r]);
+                info.iterations = self.finish(&frame, times[i], info.scale, o);
+                self.info = info;
+            }
+            if let Some(e) = failed {
+                // The last good frame's scratch is what `step` would have left.
+                return Err(e);
+            }
+            start = end;
+        }
+        Ok(())
+    }
+}
+
+/// Frames per block of [`Reconstructor::run_blocked`]: the block's arrays (about 100 doubles a
+/// joint a frame) stay in the L2 cache beside one joint's GP.
+pub const RUN_BLOCK: usize = 128;
+
+/// Per-frame arrays of one block of [`Reconstructor::run_blocked`], (frame, joint) row-major.
+struct Block {
+    xl: Vec<Vec3>,
+    xc: Vec<Vec3>,
+    f: Vec<Vec3>,
+    st: Vec<u8>,
+    user_len: Vec<f64>,
+    mu: Vec<Vec3>,
+    var: Vec<f64>,
+    frames: Vec<(FrameInfo, Option<BodyFrame>)>,
 }
 
 fn fill_user_lengths(bones: &BoneWindow, model: &Model, out: &mut [f64]) {
@@ -595,5 +753,59 @@ mod tests {
             assert_eq!(w.median(1), Some(want));
         }
         assert!(w.median(0).is_none());
+    }
+}
+
+#[cfg(test)]
+mod run_tests {
+    use super::*;
+    use crate::synthetic::{kinect_v1_model, kinect_v1_sequence};
+
+    /// `run` (blocked where the mode allows) against `step` frame by frame: the same bits, the
+    /// same state after, the same error at the same frame, across block boundaries, resets,
+    /// passed-through and non-finite frames.
+    #[test]
+    fn run_equals_step_by_step() {
+        let t = 2 * RUN_BLOCK + 37;
+        let model = kinect_v1_model(16, 2, UpMode::Auto);
+        let (mut pos, mut states, _) = kinect_v1_sequence(t, 4);
+        let mut times: Vec<f64> = (0..t).map(|i| i as f64 / 30.0).collect();
+        // Passthrough at the start (no root, no hips), a gap, a NaN joint, not-tracked joints.
+        for j in [0, 12, 16] {
+            states[j] = NOT_TRACKED;
+            states[20 + j] = NOT_TRACKED;
+        }
+        for time in &mut times[RUN_BLOCK - 3..] {
+            *time += 2.0;
+        }
+        pos[3 * (20 * 50 + 7) + 1] = f64::NAN;
+        for i in 60..90 {
+            states[20 * i + 9] = NOT_TRACKED;
+            states[20 * i + 14] = 1;
+        }
+        let gn = |coupled| EnergyConfig { solver: SolverKind::GaussNewton, coupled_inputs: coupled, gn_iterations: 3, ..EnergyConfig::default() };
+        let configs = [EnergyConfig::default(), EnergyConfig { scale_offsets: false, form: Form::Paper, ..EnergyConfig::default() }, gn(false), gn(true)];
+        for cfg in configs {
+            let mut a = Reconstructor::new(Arc::clone(&model), cfg).unwrap();
+            let mut b = Reconstructor::new(Arc::clone(&model), cfg).unwrap();
+            let (mut oa, mut ob) = (vec![0.0; 60 * t], vec![0.0; 60 * t]);
+            a.run(&pos, &states, &times, &mut oa).unwrap();
+            b.run_frame_by_frame(&pos, &states, &times, &mut ob).unwrap();
+            assert!(oa.iter().zip(&ob).all(|(x, y)| x.to_bits() == y.to_bits()), "{cfg:?}");
+            assert_eq!(a.info(), b.info());
+            assert_eq!(a.reliability(), b.reliability());
+            // Continuing the state, with an error mid-block: frames before it are done.
+            let mut t2: Vec<f64> = times.iter().map(|v| v + 10.0).collect();
+            t2[RUN_BLOCK + 5] = t2[RUN_BLOCK + 4];
+            let (mut oa, mut ob) = (vec![0.0; 60 * t], vec![0.0; 60 * t]);
+            let ea = a.run(&pos, &states, &t2, &mut oa).unwrap_err();
+            let eb = b.run_frame_by_frame(&pos, &states, &t2, &mut ob).unwrap_err();
+            assert_eq!(format!("{ea}"), format!("{eb}"));
+            assert!(oa.iter().zip(&ob).all(|(x, y)| x.to_bits() == y.to_bits()));
+            let (mut ra, mut rb) = (vec![0.0; 60], vec![0.0; 60]);
+            a.step(&pos[..60], &states[40..60], 1e3, &mut ra).unwrap();
+            b.step(&pos[..60], &states[40..60], 1e3, &mut rb).unwrap();
+            assert_eq!(ra, rb);
+        }
     }
 }
