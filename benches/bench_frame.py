@@ -32,7 +32,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from kinect_recon import _gpcore  # noqa: E402
 from kinect_recon.engine import Reconstructor, build_core, run_many  # noqa: E402
 from kinect_recon.model import Model, load_model  # noqa: E402
 from kinect_recon.reference import normalize as nz  # noqa: E402

@@ -124,7 +124,6 @@ def _read_csv(path: Path) -> Sequence:
     named: str | None = None
     header: list[str] | None = None
     skeleton: Skeleton | None = None
-    times: list[float] = []
     rows: list[list[float]] = []
     first_comment = True
     with open(path, encoding="utf-8-sig") as fh:
