@@ -155,7 +155,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("input", metavar="INPUT")
     p.add_argument("-o", "--output", required=True, metavar="OUTPUT")
     p.add_argument("--model", required=True, metavar="MODEL")
-    p.add_argument("--method", default="gp", help="gp (default) or raw")
+    p.add_argument("--method", default="gp",
+                   help="gp (default), raw, or a filter baseline: holt, one-euro, kalman")
     p.add_argument("--engine", choices=["rust", "reference"], default="rust",
                    help="implementation of the gp method: rust (default) or the NumPy reference")
     p.set_defaults(func=_cmd_reconstruct)
@@ -165,7 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "error (cm) per motion and overall.")
     p.add_argument("pairs_dir", metavar="PAIRS_DIR")
     p.add_argument("--model", required=True, metavar="MODEL")
-    p.add_argument("--methods", default="raw,gp", help="comma-separated method names (raw,gp)")
+    p.add_argument("--methods", default="raw,gp",
+                   help="comma-separated method names (raw,gp); also holt, one-euro, kalman")
     p.add_argument("--json", metavar="FILE", help="write the figures as JSON (FORMATS.md)")
     p.add_argument("--engine", choices=["rust", "reference"], default="rust")
     p.add_argument("-q", "--quiet", action="store_true")

@@ -10,7 +10,8 @@ from .errors import KinectReconError
 from .model import Model
 from .sequence import Sequence
 
-METHODS = ("gp", "raw")
+METHODS = ("gp", "raw", "holt", "one-euro", "kalman")
+FILTER_METHODS = ("holt", "one-euro", "kalman")
 
 MethodFn = Callable[[Sequence], np.ndarray]
 
@@ -18,8 +19,27 @@ MethodFn = Callable[[Sequence], np.ndarray]
 ENGINES = ("rust", "reference")
 
 
+def filter_settings(name: str, model: Model, **options) -> dict:
+    """The settings of filter ``name``: tuned ones from ``model.extras_meta["filters"][name]``
+    where the model has them, overridden by ``options``; the filter's defaults otherwise."""
+    tuned = model.extras_meta.get("filters", {}) if isinstance(model.extras_meta, dict) else {}
+    settings = dict(tuned.get(name, {}) if isinstance(tuned, dict) else {})
+    settings.update(options)
+    return settings
+
+
 def make_method(name: str, model: Model, engine: str = "rust", **options) -> MethodFn:
-    """A function sequence -> reconstructed positions (T, J, 3) for the method ``name``."""
+    """A function sequence -> reconstructed positions (T, J, 3) for the method ``name``.
+
+    ``options`` go to the gp reconstructor, or for a filter baseline override its settings.
+    """
+    if name in FILTER_METHODS:
+        from .baselines.filters import make_filter
+        filt = make_filter(name, filter_settings(name, model, **options))   # validates up front
+
+        def run_filter(seq: Sequence) -> np.ndarray:
+            return filt.run(seq.positions, seq.states, seq.time)
+        return run_filter
     if name == "raw":
         return lambda seq: seq.positions.copy()
     if name == "gp":
