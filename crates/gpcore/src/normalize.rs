@@ -130,6 +130,9 @@ pub fn median_in_place(values: &mut [f64]) -> f64 {
 }
 
 /// The median of an already sorted slice.
+// `(a + b) / 2` on purpose, not `f64::midpoint`: it is what NumPy's median computes, and bone
+// lengths are far from overflow.
+#[allow(clippy::manual_midpoint)]
 pub fn median_of_sorted(sorted: &[f64]) -> f64 {
     let n = sorted.len();
     match n {

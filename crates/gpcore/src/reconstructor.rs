@@ -191,6 +191,9 @@ struct Scratch {
     user_len: Vec<f64>,
     ratios: Vec<f64>,
     feat: Vec<f64>,
+    /// Features of four frames (`max_input_dim` apart), for the blocked predictions.
+    feat4: Vec<f64>,
+    /// Kernel rows of up to four frames.
     k: Vec<f64>,
 }
 
@@ -238,7 +241,8 @@ impl Reconstructor {
             user_len: vec![0.0; n],
             ratios: vec![0.0; n],
             feat: vec![0.0; md],
-            k: vec![0.0; mm],
+            feat4: vec![0.0; 4 * md],
+            k: vec![0.0; 4 * mm],
         };
         let coupled = CoupledScratch { f: [v3(), v3()], e: [vec![0.0; n * mm], vec![0.0; n * mm]], cur: 0, feat: vec![0.0; md], w: vec![0.0; 3 * mm], grad: vec![0.0; 3 * md] };
         let gn = GaussNewton::new(model.coupling().clone());
@@ -554,6 +558,49 @@ impl Reconstructor {
         Ok(())
     }
 
+    /// Pass 2 of [`Self::run_blocked`]: every frame's GP means and variances, joint by joint.
+    fn predict_block(&mut self, blk: &mut Block) {
+        let n = self.n_joints();
+        // As `predict_all` frame by frame; four frames share each sweep over the
+        // joint's `W` (`predict4_into` gives each frame the bits of `predict_into`).
+        let model = &*self.model;
+        let md = model.max_input_dim();
+        for j in 0..n {
+            let Some(gp) = model.gp(j) else {
+                for (b, (_, frame)) in blk.frames.iter().enumerate() {
+                    if frame.is_some() {
+                        blk.mu[b * n + j] = ZERO;
+                        blk.var[b * n + j] = 1.0;
+                    }
+                }
+                continue;
+            };
+            let d = gp.input_dim();
+            let mut pending = [0usize; 4];
+            let mut np = 0;
+            for (b, (_, frame)) in blk.frames.iter().enumerate() {
+                if frame.is_none() {
+                    continue;
+                }
+                model.features(&blk.f[b * n..(b + 1) * n], j, &mut self.s.feat4[np * md..np * md + d]);
+                pending[np] = b;
+                np += 1;
+                if np == 4 {
+                    let fe = &self.s.feat4;
+                    let res = gp.predict4_into([&fe[..d], &fe[md..md + d], &fe[2 * md..2 * md + d], &fe[3 * md..3 * md + d]], &mut self.s.k, true);
+                    for (&bb, r) in pending.iter().zip(res) {
+                        put_prediction(&mut blk.mu, &mut blk.var, bb * n + j, blk.frames[bb].0.scale, r);
+                    }
+                    np = 0;
+                }
+            }
+            for (f, &bb) in pending[..np].iter().enumerate() {
+                let r = gp.predict_into(&self.s.feat4[f * md..f * md + d], &mut self.s.k, true);
+                put_prediction(&mut blk.mu, &mut blk.var, bb * n + j, blk.frames[bb].0.scale, r);
+            }
+        }
+    }
+
     /// [`Self::run`] by blocks of [`RUN_BLOCK`] frames, exact restructuring of the frame loop
     /// for GP inputs that do not depend on the solution: pass 1 runs the sequential part that
     /// precedes the GP (validation, bone lengths, body frame, imputation, retargeting) and keeps
@@ -608,28 +655,8 @@ impl Reconstructor {
                     }
                 }
             }
-            // Pass 2, as `predict_all` frame by frame.
-            let model = &*self.model;
-            for j in 0..n {
-                let gp = model.gp(j);
-                for (b, (info, frame)) in blk.frames.iter().enumerate() {
-                    if frame.is_none() {
-                        continue;
-                    }
-                    let (mu, var) = (&mut blk.mu[b * n + j], &mut blk.var[b * n + j]);
-                    let Some(gp) = gp else {
-                        *mu = ZERO;
-                        *var = 1.0;
-                        continue;
-                    };
-                    let feat = &mut self.s.feat[..gp.input_dim()];
-                    model.features(&blk.f[b * n..(b + 1) * n], j, feat);
-                    let (m, v) = gp.predict_into(feat, &mut self.s.k, true);
-                    let sc = info.scale;
-                    *mu = scale(sc, m);
-                    *var = v * sc * sc;
-                }
-            }
+            // Pass 2.
+            self.predict_block(&mut blk);
             // Pass 3.
             for (b, &(mut info, frame)) in blk.frames.iter().enumerate() {
                 let i = start + b;
@@ -676,6 +703,13 @@ struct Block {
     mu: Vec<Vec3>,
     var: Vec<f64>,
     frames: Vec<(FrameInfo, Option<BodyFrame>)>,
+}
+
+/// One frame's scaled GP prediction into the block, as `predict_all`.
+#[inline]
+fn put_prediction(mu: &mut [Vec3], var: &mut [f64], idx: usize, sc: f64, (m, v): (Vec3, f64)) {
+    mu[idx] = scale(sc, m);
+    var[idx] = v * sc * sc;
 }
 
 fn fill_user_lengths(bones: &BoneWindow, model: &Model, out: &mut [f64]) {

@@ -27,6 +27,16 @@ macro_rules! dispatch {
 /// `zt` (`zt[d * m + i]`); the squared distance is summed over dimensions in order, from 0,
 /// exactly as the reference's `squared_distances`.
 pub fn kernel_row(x: &[f64], zt: &[f64], c: f64, t0: f64, t2: f64, k: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        // Elementwise work, mostly the exponential's polynomial: 8 lanes where the CPU has
+        // them, lane for lane the same operations (the same bits).
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports AVX-512F (checked just above).
+            unsafe { avx512::kernel_row_impl(x, zt, c, t0, t2, k) };
+            return;
+        }
+    }
     dispatch!(kernel_row_impl, kernel_row_impl_body(x, zt, c, t0, t2, k));
 }
 
@@ -39,6 +49,18 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
 /// (`W[i][i..]` at offset `i m - i (i - 1) / 2`): half the memory traffic of the full matrix.
 pub fn packed_quadratic_form(w: &[f64], k: &[f64]) -> f64 {
     dispatch!(packed_quadratic_form_impl, packed_quadratic_form_body(w, k))
+}
+
+/// [`packed_quadratic_form`] of four vectors in one sweep over `W` (read once for the four):
+/// each result has exactly the bits of its own [`packed_quadratic_form`].
+pub fn packed_quadratic_form4(w: &[f64], ks: [&[f64]; 4]) -> [f64; 4] {
+    dispatch!(packed_quadratic_form4_impl, packed_quadratic_form4_body(w, ks))
+}
+
+/// [`weighted_diff_sum`] of the three rows of `w` (3 x `z.len()`, row-major) in one pass over
+/// `z`: each result has exactly the bits of its own [`weighted_diff_sum`].
+pub fn weighted_diff_sum3(w: &[f64], x: f64, z: &[f64]) -> [f64; 3] {
+    dispatch!(weighted_diff_sum3_impl, weighted_diff_sum3_body(w, x, z))
 }
 
 /// `sum_i w_i (x - z_i)`: one entry of the mean gradient.
@@ -105,14 +127,30 @@ macro_rules! kernel_row_body {
     () => {
         #[inline(always)]
         pub fn kernel_row_impl_body(x: &[f64], zt: &[f64], c: f64, t0: f64, t2: f64, k: &mut [f64]) {
+            // Blocks of inducing inputs with their squared distances held in registers across
+            // the dimensions: each lane still sums `0 + diff_0^2 + diff_1^2 + ...` in order.
+            const BLOCK: usize = 16;
             let m = k.len();
-            k.fill(0.0);
-            for (d, &xd) in x.iter().enumerate() {
-                let zd = &zt[d * m..(d + 1) * m];
-                for (acc, z) in k.iter_mut().zip(zd) {
-                    let diff = xd - z;
-                    *acc += diff * diff;
+            let blocks = m / BLOCK;
+            for bl in 0..blocks {
+                let o = bl * BLOCK;
+                let mut acc = [0.0f64; BLOCK];
+                for (d, &xd) in x.iter().enumerate() {
+                    let zd = &zt[d * m + o..d * m + o + BLOCK];
+                    for (a, z) in acc.iter_mut().zip(zd) {
+                        let diff = xd - z;
+                        *a += diff * diff;
+                    }
                 }
+                k[o..o + BLOCK].copy_from_slice(&acc);
+            }
+            for (i, ki) in k.iter_mut().enumerate().skip(blocks * BLOCK) {
+                let mut acc = 0.0;
+                for (d, &xd) in x.iter().enumerate() {
+                    let diff = xd - zt[d * m + i];
+                    acc += diff * diff;
+                }
+                *ki = acc;
             }
             for v in k.iter_mut() {
                 *v = t0 * super::exp_lane(c * *v) + t2;
@@ -155,6 +193,17 @@ mod generic {
     }
 
     #[inline(always)]
+    pub fn packed_quadratic_form4_body(w: &[f64], ks: [&[f64]; 4]) -> [f64; 4] {
+        ks.map(|k| packed_quadratic_form_body(w, k))
+    }
+
+    #[inline(always)]
+    pub fn weighted_diff_sum3_body(w: &[f64], x: f64, z: &[f64]) -> [f64; 3] {
+        let m = z.len();
+        [0, 1, 2].map(|p| weighted_diff_sum_body(&w[p * m..(p + 1) * m], x, z))
+    }
+
+    #[inline(always)]
     pub fn weighted_diff_sum_body(w: &[f64], x: f64, z: &[f64]) -> f64 {
         let (mut lo, mut hi) = ([0.0; 4], [0.0; 4]);
         let (cw, cz) = (w.chunks_exact(super::LANES), z.chunks_exact(super::LANES));
@@ -166,6 +215,17 @@ mod generic {
             }
         }
         super::reduce(lo, hi) + tail
+    }
+}
+
+/// The kernel row compiled for AVX-512F; callers check the CPU first.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    kernel_row_body!();
+
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn kernel_row_impl(x: &[f64], zt: &[f64], c: f64, t0: f64, t2: f64, k: &mut [f64]) {
+        kernel_row_impl_body(x, zt, c, t0, t2, k);
     }
 }
 
@@ -246,6 +306,88 @@ mod avx2 {
     }
 
     #[target_feature(enable = "avx2")]
+    pub unsafe fn weighted_diff_sum3_impl(w: &[f64], x: f64, z: &[f64]) -> [f64; 3] {
+        use std::arch::x86_64::{_mm256_add_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_set1_pd, _mm256_setzero_pd, _mm256_storeu_pd, _mm256_sub_pd};
+        let n = z.len();
+        let w = &w[..3 * n];
+        let chunks = n / super::LANES;
+        let xv = _mm256_set1_pd(x);
+        let mut lo = [_mm256_setzero_pd(); 3];
+        let mut hi = [_mm256_setzero_pd(); 3];
+        for i in 0..chunks {
+            let o = i * super::LANES;
+            // SAFETY: o + 8 <= n; row p of w is w[p n..(p + 1) n] (length checked above).
+            unsafe {
+                let d0 = _mm256_sub_pd(xv, _mm256_loadu_pd(z.as_ptr().add(o)));
+                let d1 = _mm256_sub_pd(xv, _mm256_loadu_pd(z.as_ptr().add(o + 4)));
+                for p in 0..3 {
+                    let wp = w.as_ptr().add(p * n + o);
+                    lo[p] = _mm256_add_pd(lo[p], _mm256_mul_pd(_mm256_loadu_pd(wp), d0));
+                    hi[p] = _mm256_add_pd(hi[p], _mm256_mul_pd(_mm256_loadu_pd(wp.add(4)), d1));
+                }
+            }
+        }
+        let t = chunks * super::LANES;
+        let mut out = [0.0; 3];
+        for p in 0..3 {
+            let (mut l, mut h) = ([0.0; 4], [0.0; 4]);
+            // SAFETY: four f64 each.
+            unsafe {
+                _mm256_storeu_pd(l.as_mut_ptr(), lo[p]);
+                _mm256_storeu_pd(h.as_mut_ptr(), hi[p]);
+            }
+            let tail: f64 = w[p * n + t..(p + 1) * n].iter().zip(&z[t..n]).map(|(a, b)| a * (x - b)).sum();
+            out[p] = super::reduce(l, h) + tail;
+        }
+        out
+    }
+
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn packed_quadratic_form4_impl(w: &[f64], ks: [&[f64]; 4]) -> [f64; 4] {
+        use std::arch::x86_64::{_mm256_add_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_setzero_pd, _mm256_storeu_pd};
+        let m = ks[0].len();
+        let ks = ks.map(|k| &k[..m]);
+        let w = &w[..m * (m + 1) / 2];
+        let mut total = [0.0; 4];
+        let mut off = 0;
+        for i in 0..m {
+            let n = m - i - 1;
+            let row = &w[off + 1..off + 1 + n];
+            let chunks = n / super::LANES;
+            let mut lo = [_mm256_setzero_pd(); 4];
+            let mut hi = [_mm256_setzero_pd(); 4];
+            for c in 0..chunks {
+                let o = c * super::LANES;
+                // SAFETY: o + 8 <= n = len of `row` and of every `ks[f][i + 1..]`.
+                unsafe {
+                    let w0 = _mm256_loadu_pd(row.as_ptr().add(o));
+                    let w1 = _mm256_loadu_pd(row.as_ptr().add(o + 4));
+                    for f in 0..4 {
+                        let kf = ks[f].as_ptr().add(i + 1 + o);
+                        lo[f] = _mm256_add_pd(lo[f], _mm256_mul_pd(w0, _mm256_loadu_pd(kf)));
+                        hi[f] = _mm256_add_pd(hi[f], _mm256_mul_pd(w1, _mm256_loadu_pd(kf.add(4))));
+                    }
+                }
+            }
+            let t = chunks * super::LANES;
+            for f in 0..4 {
+                let (mut l, mut h) = ([0.0; 4], [0.0; 4]);
+                // SAFETY: four f64 each.
+                unsafe {
+                    _mm256_storeu_pd(l.as_mut_ptr(), lo[f]);
+                    _mm256_storeu_pd(h.as_mut_ptr(), hi[f]);
+                }
+                let k = ks[f];
+                let tail: f64 = row[t..n].iter().zip(&k[i + 1 + t..m]).map(|(x, y)| x * y).sum();
+                let off_diag = super::reduce(l, h) + tail;
+                total[f] += k[i] * (w[off] * k[i] + 2.0 * off_diag);
+            }
+            off += m - i;
+        }
+        total
+    }
+
+    #[target_feature(enable = "avx2")]
     pub unsafe fn packed_quadratic_form_impl(w: &[f64], k: &[f64]) -> f64 {
         let m = k.len();
         let mut total = 0.0;
@@ -289,6 +431,16 @@ mod tests {
             assert_eq!(dot(&a, &b).to_bits(), generic::dot_body(&a, &b).to_bits());
             assert_eq!(weighted_diff_sum(&a, 0.2, &b).to_bits(), generic::weighted_diff_sum_body(&a, 0.2, &b).to_bits());
             assert_eq!(packed_quadratic_form(&packed, &a).to_bits(), generic::packed_quadratic_form_body(&packed, &a).to_bits());
+            let ks: Vec<Vec<f64>> = (0..4).map(|f| (0..m).map(|i| ((i + 3 * f) as f64 * 0.41).cos()).collect()).collect();
+            let q4 = packed_quadratic_form4(&packed, [&ks[0], &ks[1], &ks[2], &ks[3]]);
+            for f in 0..4 {
+                assert_eq!(q4[f].to_bits(), packed_quadratic_form(&packed, &ks[f]).to_bits());
+            }
+            let w3: Vec<f64> = (0..3 * m).map(|i| (i as f64 * 0.29).sin()).collect();
+            let s3 = weighted_diff_sum3(&w3, 0.2, &b);
+            for p in 0..3 {
+                assert_eq!(s3[p].to_bits(), weighted_diff_sum(&w3[p * m..(p + 1) * m], 0.2, &b).to_bits());
+            }
             let zt: Vec<f64> = (0..3 * m).map(|i| (i as f64 * 0.17).sin()).collect();
             let (mut k1, mut k2) = (vec![0.0; m], vec![0.0; m]);
             kernel_row(&[0.1, 0.2, -0.3], &zt, -1.3, 0.7, 0.01, &mut k1);

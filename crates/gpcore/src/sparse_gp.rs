@@ -124,6 +124,24 @@ impl SparseGp {
         (mean, if include_noise { latent + 1.0 / self.beta } else { latent })
     }
 
+    /// [`Self::predict_into`] at four inputs at once, with the same bits for each: `W` is read
+    /// once for the four variances. `k` is scratch of length 4 M.
+    pub fn predict4_into(&self, xs: [&[f64]; 4], k: &mut [f64], include_noise: bool) -> [(Vec3, f64); 4] {
+        let m = self.m;
+        let (k01, k23) = k[..4 * m].split_at_mut(2 * m);
+        let (k0, k1) = k01.split_at_mut(m);
+        let (k2, k3) = k23.split_at_mut(m);
+        let means = [self.mean_into(xs[0], k0), self.mean_into(xs[1], k1), self.mean_into(xs[2], k2), self.mean_into(xs[3], k3)];
+        let quads = simd::packed_quadratic_form4(&self.w_packed, [k0, k1, k2, k3]);
+        let prior_var = self.t0 + self.t2;
+        let mut out = [([0.0; 3], 0.0); 4];
+        for f in 0..4 {
+            let latent = (prior_var - quads[f]).max(VARIANCE_FLOOR * prior_var);
+            out[f] = (means[f], if include_noise { latent + 1.0 / self.beta } else { latent });
+        }
+        out
+    }
+
     /// `d mean / d x` (3 x D, row-major into `grad`) from `k` as left by [`Self::mean_into`]
     /// at the same `x`; `w` is scratch of length 3 M.
     pub fn mean_gradient_into(&self, x: &[f64], k: &[f64], w: &mut [f64], grad: &mut [f64]) {
@@ -138,8 +156,9 @@ impl SparseGp {
         }
         for (dd, &xd) in x[..d].iter().enumerate() {
             let zd = &self.zt[dd * m..(dd + 1) * m];
-            for p in 0..OUTPUTS {
-                grad[p * d + dd] = simd::weighted_diff_sum(&w[p * m..(p + 1) * m], xd, zd);
+            let sums = simd::weighted_diff_sum3(&w[..OUTPUTS * m], xd, zd);
+            for (p, v) in sums.into_iter().enumerate() {
+                grad[p * d + dd] = v;
             }
         }
     }
@@ -184,6 +203,14 @@ mod tests {
                 let quad: f64 = (0..m).map(|i| (0..m).map(|j| kd[i] * w[(i, j)] * kd[j]).sum::<f64>()).sum();
                 let want = (0.85 - quad).max(1e-12 * 0.85) + 1.0 / 50.0;
                 assert!((var - want).abs() < 1e-12 * want, "var {var} want {want}");
+                let mut k4 = vec![0.0; 4 * m];
+                let xs: Vec<Vec<f64>> = (0..4u8).map(|f| x.iter().map(|v| v + 0.1 * f64::from(f)).collect()).collect();
+                let four = gp.predict4_into([&xs[0], &xs[1], &xs[2], &xs[3]], &mut k4, true);
+                for f in 0..4 {
+                    let one = gp.predict_into(&xs[f], &mut k, true);
+                    assert_eq!(format!("{:?}", four[f]), format!("{one:?}"));
+                    assert_eq!(four[f].1.to_bits(), one.1.to_bits());
+                }
                 let (_, latent) = gp.predict_into(&x, &mut k, false);
                 assert!((var - latent - 0.02).abs() < 1e-15);
             }
