@@ -1,7 +1,6 @@
-"""Real pairs, provisionally: KERAAL group 3 (real Kinect v2 + Vicon) through the test-only
-conversion in tests/keraal_pairs.py (rows stretched, 8 ART targets as joints, one Kabsch
-registration; the full importer with lag estimation comes with the evaluation issue).
-Trains on repetitions C-0 and C-1 of the three exercises and evaluates on C-2.
+"""Real pairs: KERAAL group 3 (REAL Kinect v2 + Vicon) through the importer
+(`kinect-recon import-keraal`: lag by cross-correlation, 9 ART targets as joints, Kabsch on the
+torso). Trains on repetitions C-0 and C-1 of the three exercises and evaluates on C-2.
 
     python scripts/keraal_quick.py
 """

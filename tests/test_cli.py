@@ -116,3 +116,14 @@ def test_simulate_writes_labelled_pairs(shared_data: Path, tmp_path: Path) -> No
     res = cli("simulate", str(clip), "-o", str(out), "--camera", "distance=banana")
     assert res.returncode == 2 and "Traceback" not in res.stderr
     assert res.stderr.strip().splitlines()[-1].startswith("error: ") and "distance" in res.stderr
+
+
+def test_import_keraal_writes_real_pairs(shared_data: Path, tmp_path: Path) -> None:
+    res = cli("import-keraal", str(shared_data / "keraal"), "-o", str(tmp_path / "k"), "-q")
+    assert res.returncode == 0, res.stderr
+    from kinect_recon.io import load_pairs
+    pairs = load_pairs(tmp_path / "k")
+    assert len(pairs) == 9 and pairs[0].kinect.skeleton.name == "kinect_v2"
+    assert "registration" in res.stdout.lower() or "rms" in res.stdout.lower()
+    res = cli("import-keraal", str(tmp_path / "nothing"), "-o", str(tmp_path / "x"))
+    assert res.returncode == 2 and "not a directory" in res.stderr

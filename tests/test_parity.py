@@ -218,10 +218,34 @@ def test_real_keraal_sequence_if_available() -> None:
                         progress=False)
     k = pairs[-1].kinect
     n = min(k.n_frames, 150)
-    for options in ({}, {"solver": "gauss-newton"}, {"solver": "gauss-newton", "coupled_inputs": False}):
+    for options in ({}, {"solver": "gauss-newton", "coupled_inputs": False}):
         want = Reference(model, **options).run(k.positions[:n], k.states[:n], k.time[:n])
         got = Reconstructor(model, **options).run(k.positions[:n], k.states[:n], k.time[:n])
         np.testing.assert_allclose(got, want, atol=ATOL, rtol=0)
+
+
+def test_real_keraal_coupled_gauss_newton_within_the_references_round_off(monkeypatch) -> None:
+    """Coupled Gauss-Newton on real data: where five iterations do not converge (joints without
+    a GP beside ones with), round-off is amplified in the reference itself (measured 7e-8 m
+    against another summation order), so Rust is held to that spread instead of 1e-9."""
+    shared = Path(__file__).resolve().parents[2] / "shared" / "data"
+    if not (shared / "keraal").is_dir():
+        pytest.skip(f"KERAAL data not found under {shared}")
+    from keraal_pairs import keraal_pairs
+    pairs = keraal_pairs(shared)
+    model = train_model(pairs[:-1], TrainConfig(inducing=24, fit_frames=300, max_iter=0),
+                        progress=False)
+    k = pairs[-1].kinect
+    n = min(k.n_frames, 150)
+    options = {"solver": "gauss-newton"}
+    want = Reference(model, **options).run(k.positions[:n], k.states[:n], k.time[:n])
+    got = Reconstructor(model, **options).run(k.positions[:n], k.states[:n], k.time[:n])
+    monkeypatch.setattr(SparseGPModel, "predict_one", alternative_order_predict_one)
+    again = Reference(model, **options).run(k.positions[:n], k.states[:n], k.time[:n])
+    noise = float(np.nanmax(np.abs(again - want)))
+    err = float(np.nanmax(np.abs(got - want)))
+    assert err <= max(ATOL, REFERENCE_NOISE_FACTOR * noise), (err, noise)
+    assert err <= 1e-6, err
 
 
 # ------------------------------------------------------------------------------------------------

@@ -112,6 +112,14 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_import_keraal(args: argparse.Namespace) -> int:
+    from .keraal import format_reports, import_keraal
+
+    reports = import_keraal(Path(args.source), Path(args.output), progress=not args.quiet)
+    print(format_reports(reports))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="kinect-recon", description=__doc__.splitlines()[0])
     from . import __version__
@@ -129,6 +137,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=[".csv", ".npz"], default=".csv", help="output file type")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("import-keraal", help="import the KERAAL dataset (REAL Kinect v2 + Vicon) as pairs",
+                       description="Convert KERAAL group-3 recordings (Kinect v2 + Vicon/ART) into paired "
+                                   "folders: resampled, lag-corrected, mapped to kinect_v2, registered.")
+    p.add_argument("source", metavar="KERAAL_DIR", help="the dataset root or its group3 folder")
+    p.add_argument("-o", "--output", required=True, metavar="PAIRS_DIR")
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(func=_cmd_import_keraal)
 
     p = sub.add_parser("train", help="learn a model from paired data",
                        description="Learn a per-joint sparse-GP reconstruction model from paired folders.")

@@ -1,0 +1,343 @@
+"""Importer of the KERAAL dataset (real Kinect v2 + Vicon/ART recordings) into paired folders.
+
+KERAAL (Nguyen, Devanne et al.) group 3 holds simultaneous recordings of one healthy participant:
+``group3/kinect/G3-Kinect-NAME.txt`` and ``group3/vicon/G3-Vicon-NAME.txt``. Both are plain text,
+one row per frame, whitespace-separated, no time stamps:
+
+- Kinect: 25 joints (SDK 2.0 ``JointType`` order = ``kinect_v2``) x ``x y z qx qy qz qw``, metres,
+  camera space, about 30 fps, no tracking state (a joint at exactly ``0,0,0`` is not tracked).
+- Vicon: 17 ART rigid-body targets x ``x y z qx qy qz qw``, millimetres, the lab's world frame,
+  about twice as many rows over the same time window. A target at exactly ``0,0,0`` is taken as
+  lost (seen in one recording).
+
+:func:`import_keraal` writes, per recording, ``NAME.kinect.csv`` and ``NAME.mocap.csv``
+(FORMATS.md, ``kinect_v2`` joint set, same rows and ``time`` column):
+
+1. **Time**: ``time = frame index / 30.0`` s in both files. This is an *assumption* (the nominal
+   Kinect v2 rate); the files carry no time stamps, and dropped Kinect frames cannot be detected.
+2. **Synchronisation**: the Vicon rows are stretched linearly onto the Kinect frames (first row on
+   frame 0, last row on the last frame), then a residual lag is estimated by cross-correlating a
+   motion signal, the frame-to-frame speed summed over all mapped points (smoothed over 5
+   frames; speed is rotation-invariant, so it needs no registration), over integer lags within
+   +-0.5 s, refined to a fraction of a frame by a parabola through the peak. The Vicon rows are
+   re-sampled shifted by that lag: ``mocap[t] = vicon_stretched(t + lag)``. Frames the shifted
+   window does not cover get state 0 in the mocap file.
+3. **Mapping** (quaternions of both files are not used). ART targets are rigid bodies strapped on
+   body segments, not joint centres; a target stands for a joint only where it sits on or next to
+   that joint. Measured on the 9 recordings after registration, mean distance target -> joint:
+
+   ======  ================  ==================  =========================================
+   ART id  target            Kinect v2 joint     why
+   ======  ================  ==================  =========================================
+   14      Head              Head                on the head; 8-10 cm (18 cm in ELK)
+   7       Right Shoulder    ShoulderRight       on the shoulder; 7-14 cm
+   8       Left Shoulder     ShoulderLeft        on the shoulder; 8-11 cm
+   4       Chest             SpineMid            10-14 cm from SpineMid, 14-18 cm from
+                                                 SpineShoulder, offset nearly constant
+   13      Hips              SpineBase           4-7 cm
+   9       Right Hand        HandRight           8-12 cm (Kinect hand tracking is poor in ELK)
+   10      Left Hand         HandLeft            12-25 cm
+   11      Right Foot        AnkleRight          7-18 cm; nearer and far steadier than the
+                                                 Kinect FootRight joint (std 1 vs 5 cm, RTK)
+   12      Left Foot         AnkleLeft           as AnkleRight
+   0, 1    Forearms          (none)              mid-segment; the elbow/wrist are not there
+   2, 3    Arms (upper)      (none)              mid-segment
+   5, 6    Thighs            (none)              mid-segment; not a hip or knee centre
+   15, 16  Tibias            (none)              mid-segment; not a knee or ankle centre
+   ======  ================  ==================  =========================================
+
+   Every other joint (Neck, SpineShoulder, elbows, wrists, hand tips, thumbs, hips, knees, feet)
+   has state 0 and position 0 in every mocap row. No midpoint of two segment targets is used as a
+   joint (the midpoint of arm and forearm targets is not an elbow).
+4. **Registration**: one rigid transform (Kabsch, rotation + translation, no scale) from the
+   Vicon frame (converted to metres) onto the Kinect camera space, estimated on the torso points
+   only (Head, ShoulderLeft, ShoulderRight, SpineMid/Chest, SpineBase/Hips) over every frame where
+   both the Kinect joint and the target are valid. The RMS residual over those points (cm) is
+   reported; it includes the target-to-joint-centre offsets (surface vs. centre), so it is a few
+   centimetres even for perfect data.
+
+Source and licence: the KERAAL project (Nguyen, Devanne et al.); the code repository is BSD-2,
+no separate data licence is stated; research use.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import FormatError
+from .io import write_pair
+from .sequence import NOT_TRACKED, TRACKED, Sequence
+from .skeletons import get_skeleton
+
+FPS = 30.0
+MAX_LAG_S = 0.5
+SMOOTH_FRAMES = 5
+KINECT_JOINTS = 25
+VICON_TARGETS = 17
+VALUES = 7  # x y z qx qy qz qw
+
+TARGET_NAMES = ("Right Forearm", "Left Forearm", "Right Arm", "Left Arm", "Chest", "Right Thigh",
+                "Left Thigh", "Right Shoulder", "Left Shoulder", "Right Hand", "Left Hand",
+                "Right Foot", "Left Foot", "Hips", "Head", "Right Tibia", "Left Tibia")
+
+#: ART target index -> the Kinect v2 joint it stands for (see the module docstring).
+TARGET_TO_JOINT: dict[int, str] = {14: "Head", 7: "ShoulderRight", 8: "ShoulderLeft", 4: "SpineMid",
+                                   13: "SpineBase", 9: "HandRight", 10: "HandLeft",
+                                   11: "AnkleRight", 12: "AnkleLeft"}
+#: Targets used for the rigid registration (torso only).
+TORSO_TARGETS: tuple[int, ...] = (14, 7, 8, 4, 13)
+
+LICENCE = ("source: KERAAL project (Nguyen, Devanne et al.), group 3; code repository BSD-2, "
+           "no separate data licence stated; research use")
+
+
+@dataclass
+class KeraalReport:
+    """What the importer measured on one recording."""
+
+    name: str
+    frames: int
+    lag_frames: float
+    lag_seconds: float
+    correlation: float
+    registration_rms_cm: float
+    joints_with_truth: tuple[str, ...]
+    vicon_rows: int = 0
+    kinect_file: Path | None = None
+    vicon_file: Path | None = None
+    #: Vicon (metres) -> Kinect camera space: ``kinect ~= rotation @ vicon + translation``.
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3), repr=False)
+    translation: np.ndarray = field(default_factory=lambda: np.zeros(3), repr=False)
+
+
+# ---------------------------------------------------------------- reading
+
+def read_keraal_txt(path: Path, items: int) -> np.ndarray:
+    """``(rows, items, 7)`` float64 from a KERAAL text file; :class:`FormatError` on bad input."""
+    path = Path(path)
+    ncol = items * VALUES
+    rows: list[list[float]] = []
+    try:
+        fh = open(path, encoding="utf-8")
+    except OSError as exc:
+        raise FormatError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    with fh:
+        try:
+            for lineno, line in enumerate(fh, start=1):
+                cells = line.split()
+                if not cells:
+                    continue
+                if len(cells) != ncol:
+                    raise FormatError(f"{path}:{lineno}: expected {ncol} values ({items} x 7), "
+                                      f"got {len(cells)}")
+                try:
+                    row = [float(c) for c in cells]
+                except ValueError:
+                    bad = next(c for c in cells if not _is_float(c))
+                    raise FormatError(f"{path}:{lineno}: {bad!r} is not a number") from None
+                if not all(np.isfinite(row)):
+                    raise FormatError(f"{path}:{lineno}: non-finite value")
+                rows.append(row)
+        except UnicodeDecodeError:
+            raise FormatError(f"{path}: not a text file") from None
+    if not rows:
+        raise FormatError(f"{path}: empty file (no data rows)")
+    if len(rows) < 2:
+        raise FormatError(f"{path}: only one data row; a recording needs at least 2")
+    return np.array(rows, dtype=np.float64).reshape(-1, items, VALUES)
+
+
+def _is_float(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+def find_keraal_pairs(src_dir: Path) -> list[tuple[str, Path, Path]]:
+    """``(name, kinect_txt, vicon_txt)`` under the dataset root or a group folder, sorted."""
+    src_dir = Path(src_dir)
+    if not src_dir.is_dir():
+        raise FormatError(f"{src_dir}: not a directory")
+    groups = [src_dir] if (src_dir / "kinect").is_dir() else sorted(
+        p for p in src_dir.iterdir() if (p / "kinect").is_dir() or (p / "vicon").is_dir())
+    out = []
+    for g in groups:
+        kin = {p.name[len("G3-Kinect-"):-4]: p for p in sorted((g / "kinect").glob("G3-Kinect-*.txt"))}
+        vic = {p.name[len("G3-Vicon-"):-4]: p for p in sorted((g / "vicon").glob("G3-Vicon-*.txt"))}
+        for name, p in kin.items():
+            if name not in vic:
+                raise FormatError(f"{p}: no matching {g / 'vicon' / f'G3-Vicon-{name}.txt'}")
+        for name, p in vic.items():
+            if name not in kin:
+                raise FormatError(f"{p}: no matching {g / 'kinect' / f'G3-Kinect-{name}.txt'}")
+        out.extend((name, kin[name], vic[name]) for name in sorted(kin))
+    if not out:
+        raise FormatError(f"{src_dir}: no KERAAL recordings found (expected group3/kinect/G3-Kinect-*.txt "
+                          "and group3/vicon/G3-Vicon-*.txt, or kinect/ and vicon/ directly)")
+    names = [n for n, _, _ in out]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise FormatError(f"{src_dir}: recording name {dup[0]!r} found in more than one group")
+    return out
+
+
+# ---------------------------------------------------------------- numerics
+
+def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``R, t`` minimising ``sum |R src_i + t - dst_i|^2`` (proper rotation, no scale)."""
+    cs, cd = src.mean(0), dst.mean(0)
+    U, _, Vt = np.linalg.svd((src - cs).T @ (dst - cd))
+    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    return R, cd - R @ cs
+
+
+def resample(vicon: np.ndarray, frames: int, lag: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Vicon positions ``(N, n, 3)`` stretched onto ``frames`` rows, shifted by ``lag`` frames.
+
+    Returns ``(positions (frames, n, 3), valid (frames, n))``. A row is invalid where the shifted
+    source falls outside the recording or either neighbouring Vicon row has the target at 0,0,0.
+    """
+    n_rows = vicon.shape[0]
+    scale = (n_rows - 1) / (frames - 1) if frames > 1 else 0.0
+    src = (np.arange(frames) + lag) * scale
+    inside = (src >= -1e-9) & (src <= n_rows - 1 + 1e-9)
+    s = np.clip(src, 0, n_rows - 1)
+    i0 = np.minimum(np.floor(s).astype(int), n_rows - 2) if n_rows > 1 else np.zeros(frames, int)
+    i1 = np.minimum(i0 + 1, n_rows - 1)
+    w = (s - i0)[:, None, None]
+    pos = (1 - w) * vicon[i0] + w * vicon[i1]
+    ok_row = np.any(vicon != 0, axis=2)
+    valid = inside[:, None] & ok_row[i0] & ok_row[i1]
+    return pos, valid
+
+
+def _motion_signal(pos: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Frame-to-frame speed summed over points (invalid steps count 0), smoothed."""
+    step = np.linalg.norm(np.diff(pos, axis=0), axis=2)
+    ok = valid[1:] & valid[:-1]
+    s = np.where(ok, step, 0.0).sum(axis=1)
+    if SMOOTH_FRAMES > 1 and s.size >= SMOOTH_FRAMES:
+        s = np.convolve(s, np.ones(SMOOTH_FRAMES) / SMOOTH_FRAMES, mode="same")
+    return s
+
+
+def _corr(a: np.ndarray, b: np.ndarray) -> float:
+    a, b = a - a.mean(), b - b.mean()
+    den = np.sqrt((a * a).sum() * (b * b).sum())
+    return float((a * b).sum() / den) if den > 0 else 0.0
+
+
+def estimate_lag(sig_kinect: np.ndarray, sig_vicon: np.ndarray, max_lag: int) -> tuple[float, float]:
+    """``(lag, peak)``: ``sig_kinect[t]`` best matches ``sig_vicon[t + lag]``; sub-frame lag."""
+    n = min(sig_kinect.size, sig_vicon.size)
+    max_lag = max(0, min(max_lag, n - 3))
+    lags = np.arange(-max_lag, max_lag + 1)
+    cs = np.array([_corr(sig_kinect[max(0, -L):n - max(0, L)], sig_vicon[max(0, L):n - max(0, -L)])
+                   for L in lags])
+    k = int(np.argmax(cs))
+    lag = float(lags[k])
+    if 0 < k < len(cs) - 1:
+        y0, y1, y2 = cs[k - 1], cs[k], cs[k + 1]
+        den = y0 - 2 * y1 + y2
+        if den < 0:
+            lag += float(np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5))
+    return lag, float(cs[k])
+
+
+# ---------------------------------------------------------------- import
+
+def convert_pair(name: str, kinect_file: Path, vicon_file: Path) -> tuple[Sequence, Sequence, KeraalReport]:
+    """Read, synchronise, map and register one recording."""
+    skel = get_skeleton("kinect_v2")
+    k = read_keraal_txt(kinect_file, KINECT_JOINTS)[:, :, :3]
+    v = read_keraal_txt(vicon_file, VICON_TARGETS)[:, :, :3] / 1000.0
+    T = k.shape[0]
+    kvalid = np.any(k != 0, axis=2)
+    kstates = np.where(kvalid, TRACKED, NOT_TRACKED).astype(np.uint8)
+
+    targets = list(TARGET_TO_JOINT)
+    jidx = [skel.index(TARGET_TO_JOINT[t]) for t in targets]
+
+    # 1. stretch, 2. lag by motion-speed cross-correlation
+    v0, ok0 = resample(v, T, 0.0)
+    sig_k = _motion_signal(k[:, jidx], kvalid[:, jidx])
+    sig_v = _motion_signal(v0[:, targets], ok0[:, targets])
+    lag, peak = estimate_lag(sig_k, sig_v, int(round(MAX_LAG_S * FPS)))
+    vr, vok = resample(v, T, lag)
+
+    # 3. registration on torso points
+    torso = [targets.index(t) for t in TORSO_TARGETS]
+    tj = [jidx[i] for i in torso]
+    tt = [targets[i] for i in torso]
+    both = kvalid[:, tj] & vok[:, tt]
+    if both.sum() < 3:
+        raise FormatError(f"{vicon_file}: fewer than 3 torso points valid in both files; cannot register")
+    src, dst = vr[:, tt][both], k[:, tj][both]
+    R, t = kabsch(src, dst)
+    rms_cm = float(np.sqrt(np.mean(np.sum((src @ R.T + t - dst) ** 2, axis=1)))) * 100.0
+
+    mocap = np.zeros((T, skel.n_joints, 3))
+    mstates = np.zeros((T, skel.n_joints), np.uint8)
+    for target, j in zip(targets, jidx):
+        ok = vok[:, target]
+        mocap[ok, j] = vr[ok, target] @ R.T + t
+        mstates[ok, j] = TRACKED
+
+    time = np.arange(T) / FPS
+    report = KeraalReport(
+        name=name, frames=T, lag_frames=lag, lag_seconds=lag / FPS, correlation=peak,
+        registration_rms_cm=rms_cm,
+        joints_with_truth=tuple(j for j in skel.joints if np.any(mstates[:, skel.index(j)])),
+        vicon_rows=v.shape[0], kinect_file=Path(kinect_file), vicon_file=Path(vicon_file),
+        rotation=R, translation=t)
+    return (Sequence(time, k, kstates, skel), Sequence(time, mocap, mstates, skel), report)
+
+
+def _comments(r: KeraalReport) -> list[str]:
+    mapping = ", ".join(f"{TARGET_NAMES[t]}->{j}" for t, j in TARGET_TO_JOINT.items())
+    return [
+        "REAL data: KERAAL dataset, Kinect v2 and Vicon/ART recorded simultaneously (not simulated)",
+        f"source kinect file: {r.kinect_file.parent.parent.name}/{r.kinect_file.parent.name}/{r.kinect_file.name}",
+        f"source vicon file: {r.vicon_file.parent.parent.name}/{r.vicon_file.parent.name}/{r.vicon_file.name}",
+        "time: frame index / 30.0 s (assumed 30 fps; the source files carry no time stamps)",
+        "kinect: positions as recorded (metres, camera space); state 0 where a joint is exactly 0,0,0, else 2",
+        f"mocap: ART targets (mm -> m) mapped as {mapping}; every other joint state 0",
+        f"sync: {r.vicon_rows} Vicon rows stretched linearly onto {r.frames} Kinect frames, then shifted by "
+        f"lag {r.lag_frames:+.2f} frames ({r.lag_seconds:+.4f} s); motion-speed correlation peak {r.correlation:.3f}",
+        "registration: one rigid transform (Kabsch, no scale) Vicon -> Kinect on torso points "
+        f"(Head, shoulders, Chest->SpineMid, Hips->SpineBase); RMS residual {r.registration_rms_cm:.2f} cm",
+        LICENCE,
+    ]
+
+
+def import_keraal(src_dir: Path, out_dir: Path, progress: bool = True) -> list[KeraalReport]:
+    """Import every KERAAL recording under ``src_dir`` into the paired folder ``out_dir``."""
+    found = find_keraal_pairs(Path(src_dir))
+    out_dir = Path(out_dir)
+    reports = []
+    for name, kf, vf in found:
+        kinect, mocap, report = convert_pair(name, kf, vf)
+        write_pair(out_dir, name, kinect, mocap, ".csv", _comments(report))
+        reports.append(report)
+        if progress:
+            print(f"keraal: {name}: {report.frames} frames, lag {report.lag_frames:+.2f} frames, "
+                  f"corr {report.correlation:.3f}, registration {report.registration_rms_cm:.2f} cm",
+                  file=sys.stderr)
+    return reports
+
+
+def format_reports(reports: list[KeraalReport]) -> str:
+    """A Markdown table of the reports."""
+    lines = ["| recording | frames | lag (frames) | lag (s) | correlation | registration RMS (cm) | joints with truth |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for r in reports:
+        lines.append(f"| {r.name} | {r.frames} | {r.lag_frames:+.2f} | {r.lag_seconds:+.4f} | "
+                     f"{r.correlation:.3f} | {r.registration_rms_cm:.2f} | {len(r.joints_with_truth)} |")
+    return "\n".join(lines) + "\n"
