@@ -153,15 +153,8 @@ def time_gp_peers(model: Model, feats: list[np.ndarray], results: dict) -> None:
             dv = max(dv, float(abs(gv[0, 0] - var[j]) / var[j]))
         results["gpy_max_mean_difference_m"] = dm
         results["gpy_max_var_relative_difference"] = dv
-        ns = []
-        for F in feats[:200]:
-            xs = [inputs_of(model, F, j) for j in range(len(gpys))]
-            t0 = clock()
-            for m, x in zip(gpys, xs):
-                if m is not None:
-                    m.predict(x, include_likelihood=True)
-            ns.append(clock() - t0)
-        results["gp_gpy"] = stats_us(ns)
+        results["gp_gpy"] = time_per_joint_peer(
+            model, feats, gpys, lambda m, x: m.predict(x, include_likelihood=True))
 
     try:
         from sklearn.gaussian_process import GaussianProcessRegressor  # type: ignore
@@ -179,15 +172,23 @@ def time_gp_peers(model: Model, feats: list[np.ndarray], results: dict) -> None:
         reg = GaussianProcessRegressor(kern, alpha=1.0 / gp.beta, optimizer=None)
         reg.fit(gp.Z, gp.predict(gp.Z)[0])
         regs.append(reg)
+    results["gp_sklearn_exact"] = time_per_joint_peer(
+        model, feats, regs, lambda r, x: r.predict(x, return_std=True))
+
+
+def time_per_joint_peer(model: Model, feats: list[np.ndarray], peers: list, predict) -> dict:
+    """A peer library's prediction of one frame's GP inputs for every joint (``peers[j]`` the
+    peer's model of joint j, None without a GP), over the first 200 frames."""
+    clock = time.perf_counter_ns
     ns = []
     for F in feats[:200]:
-        xs = [inputs_of(model, F, j) for j in range(len(regs))]
+        xs = [inputs_of(model, F, j) for j in range(len(peers))]
         t0 = clock()
-        for r, x in zip(regs, xs):
-            if r is not None:
-                r.predict(x, return_std=True)
+        for peer, x in zip(peers, xs):
+            if peer is not None:
+                predict(peer, x)
         ns.append(clock() - t0)
-    results["gp_sklearn_exact"] = stats_us(ns)
+    return stats_us(ns)
 
 
 def time_batch(model: Model, seqs: list[Sequence], options: dict, threads: int) -> float:

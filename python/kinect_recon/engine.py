@@ -88,7 +88,7 @@ class Reconstructor:
     def __init__(self, model: Model, **options: Any) -> None:
         self.model = model
         self.skeleton = model.skeleton
-        self.config = model.energy.replace(**options) if options else model.energy
+        self.config = model.energy_with(**options)
         self._core = build_core(model, self.config)
 
     @property

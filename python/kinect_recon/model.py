@@ -72,6 +72,10 @@ class Model:
                 raise ModelError(f"GP of {self.skeleton.joints[j]} takes {gp.input_dim} inputs, "
                                  f"expected {3 * len(self.input_joints(j))}")
 
+    def energy_with(self, **options: Any) -> EnergyConfig:
+        """The model's energy settings with ``options`` overriding them (a Reconstructor's)."""
+        return self.energy.replace(**options) if options else self.energy
+
     def input_joints(self, j: int) -> tuple[int, ...]:
         """The joints whose normalised positions form joint j's GP input (see :func:`gp_input_joints`)."""
         return gp_input_joints(self.skeleton, j, self.inputs)

@@ -63,7 +63,7 @@ class Reconstructor:
     def __init__(self, model: Model, **options: Any) -> None:
         self.model = model
         self.skeleton = model.skeleton
-        self.config = model.energy.replace(**options) if options else model.energy
+        self.config = model.energy_with(**options)
         self._inputs = [np.array(model.input_joints(j)) for j in range(self.skeleton.n_joints)]
         self.reset()
 
