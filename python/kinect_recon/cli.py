@@ -71,6 +71,15 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load_model(arg: str | None, skeleton: str):
+    """The model named on the command line (``--model``), checked against the data's joint set."""
+    from .model import load_model
+    if arg is None:
+        from .errors import ModelError
+        raise ModelError("no --model given")
+    return load_model(arg, skeleton=skeleton)
+
+
 def _reconstruct_fn(model, method: str, engine: str):
     from .methods import make_method
     return make_method(method, model, engine=engine)
@@ -78,10 +87,9 @@ def _reconstruct_fn(model, method: str, engine: str):
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
     from .io import read_sequence, write_sequence
-    from .model import load_model
 
     seq = read_sequence(args.input)
-    model = load_model(args.model, skeleton=seq.skeleton.name)
+    model = _load_model(args.model, seq.skeleton.name)
     out = _reconstruct_fn(model, args.method, args.engine)(seq)
     write_sequence(seq.with_positions(out), args.output,
                    comments=[f"reconstructed by kinect-recon {args.method} from {Path(args.input).name}"])
@@ -93,10 +101,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     from .evaluate import evaluate_methods, motion_of
     from .io import load_pairs
-    from .model import load_model
 
     pairs = load_pairs(args.pairs_dir)
-    model = load_model(args.model, skeleton=pairs[0].kinect.skeleton.name)
+    model = _load_model(args.model, pairs[0].kinect.skeleton.name)
     names = [m.strip() for m in args.methods.split(",") if m.strip()]
     methods = {n: _reconstruct_fn(model, n, args.engine) for n in names}
     overall, grouped = evaluate_methods(pairs, methods, progress=not args.quiet, group=motion_of)
