@@ -78,7 +78,8 @@ def well_conditioned():
 def hard_sequence(seed: int = 77, frames: int = 120) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A test recording with every special case: no body frame at the start (pass-through),
     random drops, a missing root (hip-midpoint origin), missing hips and shoulders (previous
-    body frame), NaN/inf in tracked joints, a dropped frame (irregular dt) and a gap > max_gap."""
+    body frame), NaN/inf in tracked joints, a dropped frame (irregular dt), a gap > max_gap and,
+    in longer recordings, frames with nothing tracked (held) and another person (a teleport)."""
     pair = synthetic_pair("test", seed, frames=frames)
     pos, st, tm = pair.kinect.positions.copy(), pair.kinect.states.copy(), pair.kinect.time.copy()
     rng = np.random.default_rng(seed)
@@ -94,6 +95,10 @@ def hard_sequence(seed: int = 77, frames: int = 120) -> tuple[np.ndarray, np.nda
     pos[52, 3] = -np.inf
     tm[70:] += 2 / 30
     tm[90:] += 1.0
+    if frames > 110:
+        st[100:104] = 0
+        pos[102] = np.nan
+        pos[110:] += np.array([1.5, 0.0, 0.3])
     return pos, st, tm
 
 
@@ -120,11 +125,17 @@ def alternative_order_predict_one(self: SparseGPModel, x, *, include_noise: bool
 @pytest.mark.parametrize("options", OPTIONS)
 def test_matches_reference_to_1e_9_m(well_conditioned, options) -> None:
     pos, st, tm = hard_sequence()
-    want = Reference(well_conditioned, **options).run(pos, st, tm)
-    got = Reconstructor(well_conditioned, **options).run(pos, st, tm)
+    want, want_status = Reference(well_conditioned, **options).run(pos, st, tm, return_status=True)
+    got, got_status = Reconstructor(well_conditioned, **options).run(pos, st, tm, return_status=True)
     np.testing.assert_allclose(got[3:], want[3:], atol=ATOL, rtol=0)
-    # The first frames have no body frame: both pass the input through, NaN and all.
+    # The first frames have no body frame: both pass the input through.
     np.testing.assert_array_equal(got[:3], want[:3])
+    np.testing.assert_array_equal(got_status, want_status)
+    assert np.all(np.isfinite(got))
+    # Nothing tracked: the last output is held; another person 1.5 m away: a reset.
+    assert list(got_status[100:104]) == [1] * 4 and got_status[110] == 2 and got_status[90] == 2
+    np.testing.assert_array_equal(got[100:104], np.broadcast_to(got[99], (4, 20, 3)))
+    assert np.all(got_status[[0, 50, 99, 105, 119]] == 0)
 
 
 @pytest.mark.parametrize("options", [pytest.param({}, id="closed"),
@@ -163,8 +174,9 @@ def test_frame_diagnostics_match_step_by_step(well_conditioned) -> None:
         np.testing.assert_allclose(got, want, atol=ATOL, rtol=0)
         a, b = ref.info, fast.info
         assert (a.reset, a.passthrough, a.iterations) == (b.reset, b.passthrough, b.iterations), t
+        assert (a.held, a.teleport, ref.last_status) == (b.held, b.teleport, fast.last_status), t
         assert b.scale == pytest.approx(a.scale, rel=1e-14)
-        if not a.passthrough:
+        if not (a.passthrough or a.held):
             np.testing.assert_allclose(b.reliability, a.reliability, atol=1e-12)
         np.testing.assert_allclose(fast.user_lengths(), ref.user_lengths(), rtol=1e-14)
     assert ref.info.iterations > 1

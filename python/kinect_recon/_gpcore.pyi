@@ -72,6 +72,8 @@ class RustReconstructor:
         gn_tol: float = 1e-6,
         bone_sd: float = 0.01,
         max_gap: float = 0.5,
+        teleport_speed: float = 5.0,
+        teleport_min: float = 0.3,
         frame_dt: float = ...,
         scale_offsets: bool = True,
         dead_zone: float = 0.005,
@@ -87,6 +89,12 @@ class RustReconstructor:
     def passthrough(self) -> bool: ...
     @property
     def was_reset(self) -> bool: ...
+    @property
+    def teleported(self) -> bool: ...
+    @property
+    def held(self) -> bool: ...
+    @property
+    def status(self) -> int: ...
     @property
     def scale(self) -> float: ...
     @property
@@ -105,6 +113,7 @@ class RustReconstructor:
         positions: npt.NDArray[np.float64],
         states: npt.NDArray[np.uint8],
         times: npt.NDArray[np.float64],
+        status: npt.NDArray[np.uint8] | None = None,
     ) -> npt.NDArray[np.float64]: ...
     def predict(
         self, features: npt.NDArray[np.float64]

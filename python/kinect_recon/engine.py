@@ -21,7 +21,7 @@ from . import _gpcore
 from .errors import FormatError
 from .model import Model
 from .options import EnergyConfig
-from .reference.reconstructor import FrameInfo
+from .reference.reconstructor import STATUS_NAMES, FrameInfo
 from .sequence import Sequence
 from .skeletons import Skeleton
 
@@ -66,7 +66,8 @@ def build_core(model: Model, config: EnergyConfig) -> _gpcore.RustReconstructor:
         w_reliability=config.w_reliability, w_bone=config.w_bone, form=config.form,
         paper_unit=config.paper_unit, solver=config.solver, coupled_inputs=config.coupled_inputs,
         gn_iterations=config.gn_iterations, gn_tol=config.gn_tol, bone_sd=config.bone_sd,
-        max_gap=config.max_gap, frame_dt=config.frame_dt, scale_offsets=config.scale_offsets,
+        max_gap=config.max_gap, teleport_speed=config.teleport_speed,
+        teleport_min=config.teleport_min, frame_dt=config.frame_dt, scale_offsets=config.scale_offsets,
         dead_zone=rel.dead_zone, length_tol=rel.length_tol, inferred=rel.inferred,
         combine=rel.combine)
 
@@ -104,9 +105,16 @@ class Reconstructor:
     def info(self) -> FrameInfo:
         """Diagnostics of the last frame (built on access; the hot path keeps them in Rust)."""
         c = self._core
-        passthrough = c.passthrough
-        return FrameInfo(reset=c.was_reset, passthrough=passthrough, iterations=c.iterations,
-                         scale=c.scale, reliability=None if passthrough else c.reliability)
+        unanchored = c.passthrough or c.held
+        return FrameInfo(reset=c.was_reset, teleport=c.teleported, held=c.held,
+                         passthrough=c.passthrough, iterations=c.iterations, scale=c.scale,
+                         reliability=None if unanchored else c.reliability)
+
+    @property
+    def last_status(self) -> str:
+        """What happened to the last frame: ``"ok"``, ``"held"`` (nothing tracked: the previous
+        output repeated) or ``"reset"`` (a long gap or another person: the state was dropped)."""
+        return STATUS_NAMES[self._core.status]
 
     def user_lengths(self) -> np.ndarray:
         """The user's bone lengths so far (reference lengths where no bone was seen yet)."""
@@ -133,9 +141,13 @@ class Reconstructor:
             # The package's error for bad frame data, as the reference raises (a ValueError too).
             raise FormatError(str(exc)) from None
 
-    def run(self, positions: npt.ArrayLike, states: npt.ArrayLike,
-            times: npt.ArrayLike) -> np.ndarray:
-        """Reconstruct a whole sequence (T,J,3) frame by frame, continuing the current state."""
+    def run(self, positions: npt.ArrayLike, states: npt.ArrayLike, times: npt.ArrayLike,
+            return_status: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """Reconstruct a whole sequence (T,J,3) frame by frame, continuing the current state.
+
+        With ``return_status`` also each frame's status code (T,) uint8: 0 ok, 1 held, 2 reset
+        (see :attr:`last_status`).
+        """
         positions, states, times = np.asarray(positions), np.asarray(states), np.asarray(times)
         T = positions.shape[0] if positions.ndim == 3 else -1
         if positions.ndim != 3 or states.shape[:1] != (T,) or times.shape != (T,):
@@ -145,11 +157,13 @@ class Reconstructor:
         if positions.shape[1:] != (J, 3) or states.shape != (T, J):
             raise FormatError(f"run expects positions ({T}, {J}, 3) and states ({T}, {J}) for "
                               f"{self.skeleton.name}, got {positions.shape} and {states.shape}")
+        status = np.zeros(T, dtype=np.uint8) if return_status else None
         try:
-            return self._core.run(np.ascontiguousarray(positions, dtype=np.float64), _states(states),
-                                  np.ascontiguousarray(times, dtype=np.float64))
+            out = self._core.run(np.ascontiguousarray(positions, dtype=np.float64), _states(states),
+                                 np.ascontiguousarray(times, dtype=np.float64), status)
         except _gpcore.CoreValueError as exc:
             raise FormatError(str(exc)) from None
+        return (out, status) if status is not None else out
 
 
 def run_many(model: Model, sequences: Seq[Sequence], threads: int = 0,

@@ -58,6 +58,8 @@ class EnergyConfig:
     gn_tol: float = 1e-6          # m: stop when the largest update is below this
     bone_sd: float = 0.01         # m: bone-length deviation scale of E_B (calibrated form)
     max_gap: float = 0.5          # s: a longer gap between frames resets the temporal history
+    teleport_speed: float = 5.0   # m/s: a faster root jump (beyond teleport_min) is another person
+    teleport_min: float = 0.3     # m: root jump always allowed between frames (inf: never reset)
     frame_dt: float = 1.0 / 30.0  # s: nominal frame step the temporal term is scaled to
     scale_offsets: bool = True    # rescale offsets by the user's size against the reference
     reliability: ReliabilityConfig = field(default_factory=ReliabilityConfig)
@@ -76,6 +78,8 @@ class EnergyConfig:
         if not (self.gn_iterations >= 1 and self.paper_unit > 0 and self.bone_sd > 0
                 and self.max_gap > 0 and self.frame_dt > 0):
             raise ValueError("gn_iterations >= 1; paper_unit, bone_sd, max_gap, frame_dt > 0")
+        if not (self.teleport_speed > 0 and self.teleport_min >= 0):
+            raise ValueError("teleport_speed > 0 and teleport_min >= 0 (either may be inf)")
 
     def replace(self, **changes: Any) -> "EnergyConfig":
         """A copy with some options changed; reliability options may be given flat."""
@@ -96,3 +100,16 @@ class EnergyConfig:
         d = dict(d)
         rel = ReliabilityConfig(**d.pop("reliability", {}))
         return cls(reliability=rel, **d)
+
+
+#: The energy-term ablation (the paper's Table 3): label -> options overriding the model's energy.
+#: ``E_B`` is the bone-length term, which only the Gauss-Newton solver has; its weight 0.1 is a
+#: fixed choice (the one the real-pairs test uses), not tuned on any evaluation data.
+ABLATION: dict[str, dict[str, Any]] = {
+    "E_S": {"w_temporal": 0.0, "w_reliability": 0.0},
+    "E_S+E_T": {"w_reliability": 0.0},
+    "E_S+E_R": {"w_temporal": 0.0},
+    "all": {},
+    "all (gauss-newton)": {"solver": "gauss-newton"},
+    "all+E_B (gauss-newton)": {"solver": "gauss-newton", "w_bone": 0.1},
+}

@@ -254,7 +254,8 @@ impl PyReconstructor {
         *, parents, inputs, root, hip_left, hip_right, spine_top, shoulders, ref_lengths, ref_pose, gps,
         var_temporal, var_offset, up = "camera", w_spatial = 0.6, w_temporal = 0.2, w_reliability = 0.2,
         w_bone = 0.0, form = "calibrated", paper_unit = 0.01, solver = "closed", coupled_inputs = true,
-        gn_iterations = 5, gn_tol = 1e-6, bone_sd = 0.01, max_gap = 0.5, frame_dt = 1.0 / 30.0,
+        gn_iterations = 5, gn_tol = 1e-6, bone_sd = 0.01, max_gap = 0.5, teleport_speed = 5.0,
+        teleport_min = 0.3, frame_dt = 1.0 / 30.0,
         scale_offsets = true, dead_zone = 0.005, length_tol = 0.15, inferred = 0.3, combine = "product"
     ))]
     #[allow(clippy::too_many_arguments, clippy::fn_params_excessive_bools)] // one keyword per option
@@ -284,6 +285,8 @@ impl PyReconstructor {
         gn_tol: f64,
         bone_sd: f64,
         max_gap: f64,
+        teleport_speed: f64,
+        teleport_min: f64,
         frame_dt: f64,
         scale_offsets: bool,
         dead_zone: f64,
@@ -314,6 +317,8 @@ impl PyReconstructor {
             gn_tol,
             bone_sd,
             max_gap,
+            teleport_speed,
+            teleport_min,
             frame_dt,
             scale_offsets,
             reliability: ReliabilityConfig { dead_zone, length_tol, inferred, combine: parse_combine(combine)? },
@@ -340,10 +345,28 @@ impl PyReconstructor {
         Ok(Self::borrow(slf)?.core.info().passthrough)
     }
 
-    /// Whether the gap before the last frame reset the temporal history.
+    /// Whether the state was reset before the last frame (a long gap or a teleport).
     #[getter]
     fn was_reset(slf: &Bound<'_, Self>) -> PyResult<bool> {
         Ok(Self::borrow(slf)?.core.info().reset)
+    }
+
+    /// Whether the root teleported before the last frame (another person: everything reset).
+    #[getter]
+    fn teleported(slf: &Bound<'_, Self>) -> PyResult<bool> {
+        Ok(Self::borrow(slf)?.core.info().teleport)
+    }
+
+    /// Whether the last frame had nothing tracked and held the previous output.
+    #[getter]
+    fn held(slf: &Bound<'_, Self>) -> PyResult<bool> {
+        Ok(Self::borrow(slf)?.core.info().held)
+    }
+
+    /// The last frame's status code: 0 ok, 1 held, 2 reset.
+    #[getter]
+    fn status(slf: &Bound<'_, Self>) -> PyResult<u8> {
+        Ok(Self::borrow(slf)?.core.info().status() as u8)
     }
 
     /// The user's size against the reference skeleton used in the last frame.
@@ -412,15 +435,18 @@ impl PyReconstructor {
         Ok(out)
     }
 
-    /// run(positions, states, times) -> (T, J, 3)
+    /// run(positions, states, times, status=None) -> (T, J, 3)
     ///
     /// Reconstruct a whole sequence frame by frame, continuing the current state: `positions`
-    /// (T, J, 3) float64, `states` (T, J) uint8, `times` (T,) float64, all C-contiguous.
+    /// (T, J, 3) float64, `states` (T, J) uint8, `times` (T,) float64, all C-contiguous. With
+    /// `status` (a writeable C-contiguous (T,) uint8 array) each frame's status code goes there.
+    #[pyo3(signature = (positions, states, times, status = None))]
     fn run<'py>(
         slf: &Bound<'py, Self>,
         positions: PyReadonlyArrayDyn<'py, f64>,
         states: PyReadonlyArrayDyn<'py, u8>,
         times: PyReadonlyArrayDyn<'py, f64>,
+        status: Option<Bound<'py, PyArrayDyn<u8>>>,
     ) -> PyResult<Bound<'py, PyArray3<f64>>> {
         let py = slf.py();
         let mut this = Self::borrow_mut(slf)?;
@@ -433,8 +459,17 @@ impl PyReconstructor {
         {
             let mut rw = out.try_readwrite().map_err(|e| PyValueError::new_err(e.to_string()))?;
             let out_s = rw.as_slice_mut().map_err(|e| PyValueError::new_err(e.to_string()))?;
+            let mut status_rw = match &status {
+                Some(a) => Some(a.try_readwrite().map_err(|e| PyValueError::new_err(format!("status must be a writeable array ({e})")))?),
+                None => None,
+            };
+            let status_s = match status_rw.as_mut() {
+                Some(rw) if rw.shape() == [t] => Some(rw.as_slice_mut().map_err(|_| PyValueError::new_err("status must be a C-contiguous array"))?),
+                Some(rw) => return Err(PyValueError::new_err(format!("status must have shape ({t},), got {}", shape_str(rw.shape())))),
+                None => None,
+            };
             let core = &mut this.core;
-            py.detach(|| core.run(pos, st, tm, out_s)).map_err(map_run_err)?;
+            py.detach(|| core.run_with_status(pos, st, tm, out_s, status_s)).map_err(map_run_err)?;
         }
         Ok(out)
     }

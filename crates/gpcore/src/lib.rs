@@ -31,7 +31,7 @@ pub use batch::{run_many, SequenceRef};
 pub use error::{CoreError, RunError};
 pub use kernel::{kernel_matrix, KernelParams};
 pub use model::{EnergyConfig, Form, Model, ModelArrays, SolverKind, UpMode};
-pub use reconstructor::{FrameInfo, Reconstructor};
+pub use reconstructor::{FrameInfo, FrameStatus, Reconstructor};
 pub use reliability::{Combine, ReliabilityConfig};
 pub use skeleton::Skeleton;
 pub use sparse_gp::SparseGp;

@@ -46,6 +46,11 @@ pub struct EnergyConfig {
     pub gn_tol: f64,
     pub bone_sd: f64,
     pub max_gap: f64,
+    /// m/s: a root that moves faster than this (beyond `teleport_min`) between two frames is a
+    /// different person (a user id handed over by the tracker): the state is reset.
+    pub teleport_speed: f64,
+    /// m: the root jump always allowed between two frames (tracker jitter and glitches).
+    pub teleport_min: f64,
     pub frame_dt: f64,
     pub scale_offsets: bool,
     pub reliability: ReliabilityConfig,
@@ -66,6 +71,8 @@ impl Default for EnergyConfig {
             gn_tol: 1e-6,
             bone_sd: 0.01,
             max_gap: 0.5,
+            teleport_speed: 5.0,
+            teleport_min: 0.3,
             frame_dt: 1.0 / 30.0,
             scale_offsets: true,
             reliability: ReliabilityConfig::default(),
@@ -93,6 +100,10 @@ impl EnergyConfig {
             || self.gn_tol.is_nan()
         {
             return Err(CoreError::InvalidParameter { what: "gn_iterations >= 1; paper_unit, bone_sd, max_gap, frame_dt > 0; gn_tol not NaN" });
+        }
+        // Either may be infinite (never a teleport).
+        if self.teleport_speed.is_nan() || self.teleport_speed <= 0.0 || self.teleport_min.is_nan() || self.teleport_min < 0.0 {
+            return Err(CoreError::InvalidParameter { what: "teleport_speed > 0 and teleport_min >= 0 (either may be infinite)" });
         }
         self.reliability.validate()
     }

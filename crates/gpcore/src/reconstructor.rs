@@ -21,15 +21,47 @@ pub const BONE_WINDOW: usize = 90;
 /// Tracked frames averaged for the vertical in [`UpMode::Auto`].
 pub const UP_FRAMES: usize = 30;
 
-/// Diagnostics of the last frame.
+/// Diagnostics of the last frame (independent flags, as the reference's `FrameInfo`).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[allow(clippy::struct_excessive_bools)]
 pub struct FrameInfo {
-    /// The gap before this frame exceeded `max_gap`: the temporal history was dropped.
+    /// The state was dropped before this frame: the gap exceeded `max_gap` (temporal history)
+    /// or the root teleported (everything, see `teleport`).
     pub reset: bool,
-    /// No body frame yet: the input was returned unchanged.
+    /// The root jumped further than a person moves (`teleport_speed`, `teleport_min`): another
+    /// person took over the stream and the user's state was forgotten.
+    pub teleport: bool,
+    /// No joint of the frame was tracked or inferred (or all were non-finite): the output holds
+    /// the previous output (zeros before any).
+    pub held: bool,
+    /// No body frame yet: the input was returned (non-finite joints as zeros).
     pub passthrough: bool,
     pub iterations: usize,
     pub scale: f64,
+}
+
+/// What happened to a frame, as one code (the Python `last_status` and `run`'s status array).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum FrameStatus {
+    /// Reconstructed (or passed through) normally.
+    Ok = 0,
+    /// Nothing tracked: the previous output was held.
+    Held = 1,
+    /// The state was reset before this frame (a long gap or a teleport).
+    Reset = 2,
+}
+
+impl FrameInfo {
+    pub fn status(&self) -> FrameStatus {
+        if self.held {
+            FrameStatus::Held
+        } else if self.reset {
+            FrameStatus::Reset
+        } else {
+            FrameStatus::Ok
+        }
+    }
 }
 
 /// The last [`BONE_WINDOW`] lengths of each bone, kept both in arrival order (to know which
@@ -210,6 +242,11 @@ pub struct Reconstructor {
     bones: BoneWindow,
     up_sum: Vec3,
     up_n: usize,
+    /// The root's last non-missing position and its time, for the teleport test.
+    last_root: Option<(Vec3, f64)>,
+    /// The last output in camera space (what a held frame repeats), once there is one.
+    last_out: Vec<Vec3>,
+    has_last_out: bool,
     info: FrameInfo,
     s: Scratch,
     coupled: CoupledScratch,
@@ -254,6 +291,9 @@ impl Reconstructor {
             bones: BoneWindow::new(n),
             up_sum: ZERO,
             up_n: 0,
+            last_root: None,
+            last_out: vec![ZERO; n],
+            has_last_out: false,
             info: FrameInfo { scale: 1.0, ..FrameInfo::default() },
             s,
             coupled,
@@ -285,15 +325,40 @@ impl Reconstructor {
         &self.s.r
     }
 
-    /// Forget the user: history, body frame, bone lengths, vertical estimate.
+    /// Forget the user: history, body frame, bone lengths, vertical estimate, last output.
     pub fn reset(&mut self) {
         self.hist.len = 0;
+        self.forget_user();
+        self.has_last_out = false;
+        self.info = FrameInfo { scale: 1.0, ..FrameInfo::default() };
+    }
+
+    /// The per-user state `prepare` owns (all but the history and the last output).
+    fn forget_user(&mut self) {
         self.frame = None;
         self.has_held = false;
         self.bones.clear();
         self.up_sum = ZERO;
         self.up_n = 0;
-        self.info = FrameInfo { scale: 1.0, ..FrameInfo::default() };
+        self.last_root = None;
+    }
+
+    /// The output of a frame with no body frame: the previous output where `info.held`, else
+    /// the input; non-finite joints as zeros. It becomes the last output.
+    fn unanchored_output(&mut self, info: &FrameInfo, positions: &[f64], out: &mut [f64]) {
+        for j in 0..self.n_joints() {
+            let p = load(positions, j);
+            let v = if info.held && self.has_last_out {
+                self.last_out[j]
+            } else if !info.held && p.iter().all(|v| v.is_finite()) {
+                p
+            } else {
+                ZERO
+            };
+            store(out, j, v);
+            self.last_out[j] = v;
+        }
+        self.has_last_out = true;
     }
 
     /// The user's bone lengths so far (the reference lengths where no bone was seen yet).
@@ -373,8 +438,8 @@ impl Reconstructor {
             self.hist.len = 0;
         }
         let Some(frame) = frame else {
-            // Nothing to anchor the body to yet: pass the input through.
-            out.copy_from_slice(positions);
+            // Nothing tracked (hold), or nothing to anchor the body to yet (pass through).
+            self.unanchored_output(&info, positions, out);
             self.info = info;
             return Ok(info);
         };
@@ -412,6 +477,22 @@ impl Reconstructor {
             let finite = p.iter().all(|v| v.is_finite());
             self.s.st[j] = if finite { state } else { NOT_TRACKED };
             self.s.x[j] = if self.s.st[j] == NOT_TRACKED { [f64::NAN; 3] } else { p };
+        }
+        if self.s.st.iter().all(|&v| v == NOT_TRACKED) {
+            info.held = true;
+            return Ok((info, None));
+        }
+        let root = self.model.skeleton().root();
+        if self.s.st[root] != NOT_TRACKED {
+            let x = self.s.x[root];
+            if let Some((p, t)) = self.last_root {
+                if norm(sub(x, p)) > self.config.teleport_min + self.config.teleport_speed * (time - t) {
+                    self.forget_user();
+                    info.reset = true;
+                    info.teleport = true;
+                }
+            }
+            self.last_root = Some((x, time));
         }
         for &(p, c) in self.model.skeleton().bones() {
             if self.s.st[c] == TRACKED && self.s.st[p] == TRACKED {
@@ -452,6 +533,8 @@ impl Reconstructor {
             store(out, j, m);
             self.s.m[j] = m;
         }
+        self.last_out.copy_from_slice(&self.s.m);
+        self.has_last_out = true;
         self.hist.push(time, &self.s.xc, &self.s.m);
         iterations
     }
@@ -537,23 +620,34 @@ impl Reconstructor {
     /// joint by joint (see [`Self::run_blocked`]), which reads each joint's GP once per block
     /// instead of once per frame.
     pub fn run(&mut self, positions: &[f64], states: &[u8], times: &[f64], out: &mut [f64]) -> Result<(), RunError> {
+        self.run_with_status(positions, states, times, out, None)
+    }
+
+    /// [`Self::run`], also writing each frame's [`FrameStatus`] code to `status` (T) if given.
+    pub fn run_with_status(&mut self, positions: &[f64], states: &[u8], times: &[f64], out: &mut [f64], status: Option<&mut [u8]>) -> Result<(), RunError> {
         let n = self.n_joints();
         let t = times.len();
         check_len("positions (T x J x 3)", 3 * n * t, positions.len())?;
         check_len("states (T x J)", n * t, states.len())?;
         check_len("out (T x J x 3)", 3 * n * t, out.len())?;
-        if self.config.solver == SolverKind::Closed || !self.config.coupled_inputs {
-            return self.run_blocked(positions, states, times, out);
+        if let Some(st) = status.as_deref() {
+            check_len("status (T)", t, st.len())?;
         }
-        self.run_frame_by_frame(positions, states, times, out)
+        if self.config.solver == SolverKind::Closed || !self.config.coupled_inputs {
+            return self.run_blocked(positions, states, times, out, status);
+        }
+        self.run_frame_by_frame(positions, states, times, out, status)
     }
 
-    /// [`Self::run`] one [`Self::step`] at a time (shapes checked by the caller).
-    pub fn run_frame_by_frame(&mut self, positions: &[f64], states: &[u8], times: &[f64], out: &mut [f64]) -> Result<(), RunError> {
+    /// [`Self::run_with_status`] one [`Self::step`] at a time (shapes checked by the caller).
+    pub fn run_frame_by_frame(&mut self, positions: &[f64], states: &[u8], times: &[f64], out: &mut [f64], mut status: Option<&mut [u8]>) -> Result<(), RunError> {
         let n = self.n_joints();
         for (i, &time) in times.iter().enumerate() {
             let (pos, st) = (&positions[3 * n * i..3 * n * (i + 1)], &states[n * i..n * (i + 1)]);
-            self.step(pos, st, time, &mut out[3 * n * i..3 * n * (i + 1)]).map_err(|e| RunError::new(e).at_frame(i))?;
+            let info = self.step(pos, st, time, &mut out[3 * n * i..3 * n * (i + 1)]).map_err(|e| RunError::new(e).at_frame(i))?;
+            if let Some(s) = status.as_deref_mut() {
+                s[i] = info.status() as u8;
+            }
         }
         Ok(())
     }
@@ -608,7 +702,7 @@ impl Reconstructor {
     /// joint by joint (one joint's arrays stay in cache across the block; the arithmetic per
     /// frame is that of [`Self::step`], so the bits are too); pass 3 runs the sequential
     /// rest (temporal prediction, reliability, solve).
-    fn run_blocked(&mut self, positions: &[f64], states: &[u8], times: &[f64], out: &mut [f64]) -> Result<(), RunError> {
+    fn run_blocked(&mut self, positions: &[f64], states: &[u8], times: &[f64], out: &mut [f64], mut status: Option<&mut [u8]>) -> Result<(), RunError> {
         let n = self.n_joints();
         let total = times.len();
         let cap = total.min(RUN_BLOCK);
@@ -665,8 +759,11 @@ impl Reconstructor {
                     self.hist.len = 0;
                 }
                 let Some(frame) = frame else {
-                    o.copy_from_slice(&positions[3 * n * i..3 * n * (i + 1)]);
+                    self.unanchored_output(&info, &positions[3 * n * i..3 * n * (i + 1)], o);
                     self.info = info;
+                    if let Some(st) = status.as_deref_mut() {
+                        st[i] = info.status() as u8;
+                    }
                     continue;
                 };
                 let r = b * n..(b + 1) * n;
@@ -678,6 +775,9 @@ impl Reconstructor {
                 self.s.var.copy_from_slice(&blk.var[r]);
                 info.iterations = self.finish(&frame, times[i], info.scale, o);
                 self.info = info;
+                if let Some(st) = status.as_deref_mut() {
+                    st[i] = info.status() as u8;
+                }
             }
             if let Some(e) = failed {
                 // The last good frame's scratch is what `step` would have left.
@@ -770,6 +870,45 @@ mod tests {
     }
 
     #[test]
+    fn nothing_tracked_holds_the_last_output_and_a_teleport_resets() {
+        let model = kinect_v1_model(16, 2, UpMode::Camera);
+        let mut rec = Reconstructor::new(model, EnergyConfig::default()).unwrap();
+        let (pos, _, _) = kinect_v1_sequence(8, 3);
+        let (mut out, mut held) = (vec![0.0; 60], vec![1.0; 60]);
+        // Before any output, a frame with nothing tracked (or all NaN) gives zeros, flagged.
+        let info = rec.step(&[f64::NAN; 60], &[TRACKED; 20], 0.0, &mut held).unwrap();
+        assert!(info.held && info.status() == FrameStatus::Held && held.iter().all(|&v| v == 0.0));
+        for i in 0..3 {
+            rec.step(&pos[60 * i..60 * (i + 1)], &[TRACKED; 20], 0.1 + i as f64 / 30.0, &mut out).unwrap();
+        }
+        let lengths = {
+            let mut l = vec![0.0; 20];
+            rec.user_lengths(&mut l).unwrap();
+            l
+        };
+        let info = rec.step(&pos[180..240], &[NOT_TRACKED; 20], 0.2, &mut held).unwrap();
+        assert!(info.held && held == out);
+        // Held frames leave the user's state alone: the next frame continues from the last one.
+        let info = rec.step(&pos[180..240], &[TRACKED; 20], 0.2 + 1.0 / 30.0, &mut out).unwrap();
+        assert_eq!(info.status(), FrameStatus::Ok);
+        // The root 2 m away one frame later: another person, the user's bone lengths are dropped.
+        let mut far = pos[240..300].to_vec();
+        for v in far.chunks_exact_mut(3) {
+            v[0] += 2.0;
+        }
+        let info = rec.step(&far, &[TRACKED; 20], 0.2 + 2.0 / 30.0, &mut out).unwrap();
+        assert!(info.teleport && info.status() == FrameStatus::Reset);
+        let mut after = vec![0.0; 20];
+        rec.user_lengths(&mut after).unwrap();
+        assert_ne!(after, lengths);
+        // A slow walk of the same distance is no teleport.
+        let cfg = EnergyConfig::default();
+        assert!(2.0 > cfg.teleport_min + cfg.teleport_speed / 30.0 && 2.0 < cfg.teleport_min + cfg.teleport_speed * 1.0);
+        let info = rec.step(&pos[240..300], &[TRACKED; 20], 1.1, &mut out).unwrap();
+        assert!(!info.teleport);
+    }
+
+    #[test]
     fn bone_window_median_matches_a_sort_of_the_last_values() {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
@@ -817,15 +956,27 @@ mod run_tests {
             states[20 * i + 9] = NOT_TRACKED;
             states[20 * i + 14] = 1;
         }
+        // Nothing tracked for a while (held), then another person 1.5 m away (teleport).
+        for i in 100..110 {
+            states[20 * i..20 * (i + 1)].fill(NOT_TRACKED);
+        }
+        for v in pos[60 * (RUN_BLOCK + 20)..].chunks_exact_mut(3) {
+            v[0] += 1.5;
+        }
         let gn = |coupled| EnergyConfig { solver: SolverKind::GaussNewton, coupled_inputs: coupled, gn_iterations: 3, ..EnergyConfig::default() };
         let configs = [EnergyConfig::default(), EnergyConfig { scale_offsets: false, form: Form::Paper, ..EnergyConfig::default() }, gn(false), gn(true)];
         for cfg in configs {
             let mut a = Reconstructor::new(Arc::clone(&model), cfg).unwrap();
             let mut b = Reconstructor::new(Arc::clone(&model), cfg).unwrap();
             let (mut oa, mut ob) = (vec![0.0; 60 * t], vec![0.0; 60 * t]);
-            a.run(&pos, &states, &times, &mut oa).unwrap();
-            b.run_frame_by_frame(&pos, &states, &times, &mut ob).unwrap();
+            let (mut sa, mut sb) = (vec![9; t], vec![9; t]);
+            a.run_with_status(&pos, &states, &times, &mut oa, Some(&mut sa)).unwrap();
+            b.run_frame_by_frame(&pos, &states, &times, &mut ob, Some(&mut sb)).unwrap();
             assert!(oa.iter().zip(&ob).all(|(x, y)| x.to_bits() == y.to_bits()), "{cfg:?}");
+            assert_eq!(sa, sb);
+            assert!(sa[100..110].iter().all(|&v| v == FrameStatus::Held as u8));
+            assert_eq!(sa[RUN_BLOCK + 20], FrameStatus::Reset as u8);
+            assert!(sa.iter().all(|&v| v <= 2) && oa.iter().all(|v| v.is_finite()));
             assert_eq!(a.info(), b.info());
             assert_eq!(a.reliability(), b.reliability());
             // Continuing the state, with an error mid-block: frames before it are done.
@@ -833,7 +984,7 @@ mod run_tests {
             t2[RUN_BLOCK + 5] = t2[RUN_BLOCK + 4];
             let (mut oa, mut ob) = (vec![0.0; 60 * t], vec![0.0; 60 * t]);
             let ea = a.run(&pos, &states, &t2, &mut oa).unwrap_err();
-            let eb = b.run_frame_by_frame(&pos, &states, &t2, &mut ob).unwrap_err();
+            let eb = b.run_frame_by_frame(&pos, &states, &t2, &mut ob, None).unwrap_err();
             assert_eq!(format!("{ea}"), format!("{eb}"));
             assert!(oa.iter().zip(&ob).all(|(x, y)| x.to_bits() == y.to_bits()));
             let (mut ra, mut rb) = (vec![0.0; 60], vec![0.0; 60]);

@@ -13,6 +13,11 @@ Per frame (``step``):
 6. reliability per joint (behaviour, kinematics, tracking state);
 7. the energy is minimised (closed form or Gauss-Newton) for the offset ``Y``; the result
    ``M = X + Y`` is mapped back to camera space.
+
+Frame faults: a frame with no joint tracked or inferred holds the previous output (zeros before
+any) and leaves the state alone (``held``); a gap over ``max_gap`` drops the temporal history and
+a root jump faster than a person moves (``teleport_speed`` beyond ``teleport_min``: the tracker
+gave the id to someone else) forgets the user (``reset``).
 """
 
 from __future__ import annotations
@@ -42,11 +47,16 @@ BONE_WINDOW = 90       # frames of tracked bone lengths kept for the user's leng
 UP_FRAMES = 30         # tracked frames averaged for the vertical when up == "auto"
 
 
+STATUS_NAMES = ("ok", "held", "reset")   # by status code 0, 1, 2
+
+
 @dataclass
 class FrameInfo:
     """Diagnostics of the last frame (for tests, benchmarks and the live status)."""
 
     reset: bool = False
+    teleport: bool = False
+    held: bool = False
     passthrough: bool = False
     iterations: int = 0
     scale: float = 1.0
@@ -80,7 +90,41 @@ class Reconstructor:
         self._bone_n = np.zeros(J, dtype=np.int64)
         self._up_sum = np.zeros(3)
         self._up_n = 0
+        self._last_root: tuple[np.ndarray, float] | None = None
+        self._last_out: np.ndarray | None = None
         self.info = FrameInfo()
+
+    @property
+    def status_code(self) -> int:
+        """The last frame's status: 0 ok, 1 held, 2 reset."""
+        return 1 if self.info.held else 2 if self.info.reset else 0
+
+    @property
+    def last_status(self) -> str:
+        """What happened to the last frame: ``"ok"``, ``"held"`` or ``"reset"``."""
+        return STATUS_NAMES[self.status_code]
+
+    def _forget_user(self) -> None:
+        """Another person: drop everything but the history (the caller's) and the last output."""
+        J = self.skeleton.n_joints
+        self._frame = None
+        self._held = None
+        self._bone_buf = np.full((BONE_WINDOW, J), np.nan)
+        self._bone_n = np.zeros(J, dtype=np.int64)
+        self._up_sum = np.zeros(3)
+        self._up_n = 0
+        self._last_root = None
+
+    def _unanchored(self, positions: np.ndarray, held: bool) -> np.ndarray:
+        """Output without a body frame: the previous output if held, else the input; non-finite
+        joints as zeros."""
+        if held and self._last_out is not None:
+            out = self._last_out.copy()
+        else:
+            out = np.array(positions, dtype=np.float64)
+            out[~np.all(np.isfinite(out), axis=1) | held] = 0.0
+        self._last_out = out.copy()
+        return out
 
     def _forget_history(self) -> None:
         self._times.clear()
@@ -181,6 +225,20 @@ class Reconstructor:
                 self._forget_history()
                 info.reset = True
 
+        if np.all(st == NOT_TRACKED):
+            info.held = True
+            self.info = info
+            return self._unanchored(positions, True)
+        root = self.skeleton.root
+        if st[root] != NOT_TRACKED:
+            if self._last_root is not None:
+                p, t = self._last_root
+                if np.linalg.norm(X[root] - p) > cfg.teleport_min + cfg.teleport_speed * (time - t):
+                    self._forget_history()
+                    self._forget_user()
+                    info.reset = info.teleport = True
+            self._last_root = (X[root].copy(), time)
+
         self._update_bones(X, st)
         user_len = self.user_lengths()
         scale = nz.subject_scale(user_len, self.model.ref_lengths) if cfg.scale_offsets else 1.0
@@ -192,7 +250,7 @@ class Reconstructor:
         if frame is None:                  # nothing to anchor the body to yet: pass through
             info.passthrough = True
             self.info = info
-            return np.array(positions, dtype=np.float64)
+            return self._unanchored(positions, False)
         self._frame = frame
         R, o = frame
 
@@ -250,16 +308,23 @@ class Reconstructor:
         self._times = (self._times + [time])[-2:]
         self._raw = (self._raw + [Xc])[-2:]
         self._rec = (self._rec + [M])[-2:]
+        self._last_out = M.copy()
         return M
 
-    def run(self, positions: np.ndarray, states: np.ndarray, times: np.ndarray) -> np.ndarray:
-        """Reconstruct a whole sequence (T,J,3) frame by frame, continuing the current state."""
+    def run(self, positions: np.ndarray, states: np.ndarray, times: np.ndarray,
+            return_status: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """Reconstruct a whole sequence (T,J,3) frame by frame, continuing the current state.
+
+        With ``return_status`` also each frame's status code (T,) uint8: 0 ok, 1 held, 2 reset.
+        """
         positions, states, times = np.asarray(positions), np.asarray(states), np.asarray(times)
         T = positions.shape[0] if positions.ndim == 3 else -1
         if positions.ndim != 3 or states.shape[:1] != (T,) or times.shape != (T,):
             raise FormatError(f"run expects positions (T, J, 3), states (T, J), times (T,); got "
                               f"{positions.shape}, {states.shape}, {times.shape}")
         out = np.empty(positions.shape, dtype=np.float64)
+        status = np.zeros(T, dtype=np.uint8)
         for t in range(T):
             out[t] = self.step(positions[t], states[t], times[t])
-        return out
+            status[t] = self.status_code
+        return (out, status) if return_status else out
