@@ -212,6 +212,27 @@ def work_per_frame(model: Model) -> dict[str, float]:
     return {"gp_flops": flops, "w_bytes": w_bytes, "exps": exps}
 
 
+def gn_work_per_frame(model: Model, iterations: int) -> dict[str, float]:
+    """Arithmetic of one Gauss-Newton frame with coupled inputs, each first trial accepted: the
+    closed form's prediction, then the mean at the warm start and at each trial (kernel row and
+    mean), the mean's gradient at each accepted point, the coupled normal equations (Cholesky and
+    two triangular solves of n = 3J) and their assembly."""
+    closed = work_per_frame(model)
+    mean = grad = assemble = 0.0
+    for j, gp in enumerate(model.gps):
+        if gp is None:
+            continue
+        m, d = gp.n_inducing, gp.input_dim
+        mean += 3 * m * d + 3 * m + 6 * m                 # d2, exp argument, mean
+        grad += 3 * m + 2 * 3 * m * d                     # w = alpha k, sum_m w_m (x - z_m)
+        assemble += 2 * 27 * len(model.input_joints(j)) ** 2
+    n = 3 * model.skeleton.n_joints
+    solve = n ** 3 / 3 + 2 * n ** 2
+    flops = closed["gp_flops"] + (1 + iterations) * mean + iterations * (grad + solve + assemble)
+    return {"gn_flops": flops, "gn_exps": (2 + iterations) * closed["exps"],
+            "gn_solve_flops": iterations * solve}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", help="model file (default: train one on synthetic pairs)")
@@ -254,6 +275,7 @@ def main(argv: list[str] | None = None) -> int:
         for threads in (1, 2):
             results[f"batch_{name}_{threads}threads_fps"] = time_batch(model, seqs, options, threads)
     results["work"] = work_per_frame(model)
+    results["work"].update(gn_work_per_frame(model, GN5["gn_iterations"]))
 
     def row(label: str, key: str, base: str | None = None, note: str = "") -> None:
         r = results.get(key)
@@ -285,6 +307,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\nGP work per frame: {w['gp_flops'] / 1e6:.2f} Mflop, {w['exps']} exp, "
           f"{w['w_bytes'] / 1e6:.2f} MB of W -> {w['gp_flops'] / med / 1e9:.1f} GFLOP/s, "
           f"{w['w_bytes'] / med / 1e9:.1f} GB/s at the measured GP median")
+    gn_med = results["gn5_rust_core"]["median_us"] * 1e-6
+    print(f"Gauss-Newton x5 work per frame: {w['gn_flops'] / 1e6:.2f} Mflop "
+          f"({w['gn_solve_flops'] / 1e6:.2f} in the 5 Cholesky solves), {w['gn_exps']} exp -> "
+          f"{w['gn_flops'] / gn_med / 1e9:.1f} GFLOP/s at the measured median")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
         print(f"wrote {args.json}")
