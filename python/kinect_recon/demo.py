@@ -1,0 +1,98 @@
+"""``kinect-recon demo``: the main job on the bundled data, with no arguments.
+
+Reconstructs the bundled SIMULATED sample (``kinect_recon.default.sample_paths``, a clip whose
+style the default model never saw) with the bundled default model and with the filter
+baselines, prints the mean joint error of each against the sample's mocap ground truth, and
+writes into one folder: ``errors.txt`` (that table), ``errors.json`` (FORMATS.md's evaluate
+JSON), ``joint_error.png`` (one joint's error over the frames, per method) and
+``skeletons.gif`` (raw / reconstructed / ground truth side by side).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+from .default import default_model_path, load_default_model, sample_paths
+from .evaluate import ErrorStats, joint_errors
+from .io import read_sequence
+from .methods import make_method
+
+__all__ = ["DEMO_METHODS", "DemoResult", "run_demo"]
+
+DEMO_METHODS = ("raw", "gp", "holt", "one-euro", "kalman")
+DEFAULT_DIR = "kinect_recon_demo"
+DEFAULT_JOINT = "HandRight"   # the waving hand of the sample's motion (byebye)
+LABEL = "SIMULATED Kinect v1 sample (held-out style 'tired'), bundled default model"
+
+
+@dataclass
+class DemoResult:
+    """The figures and files of one demo run."""
+
+    stats: dict[str, ErrorStats]
+    files: dict[str, Path]
+    frames: int
+
+    def table(self) -> str:
+        lines = [f"{LABEL}: {self.frames} frames",
+                 f"{'method':<10}{'mean cm':>9}{'vs raw':>9}"]
+        raw = self.stats["raw"].mean_cm
+        for name, st in self.stats.items():
+            change = "" if name == "raw" else f"{100 * (st.mean_cm - raw) / raw:+.0f}%"
+            lines.append(f"{name:<10}{st.mean_cm:>9.2f}{change:>9}")
+        return "\n".join(lines)
+
+
+def run_demo(output: str | Path = DEFAULT_DIR, joint: str = DEFAULT_JOINT, gif: bool = True,
+             engine: str = "rust", stream: TextIO | None = sys.stdout) -> DemoResult:
+    """Run the demo into ``output`` (created); print the table on ``stream`` (None: silent)."""
+    out = Path(output)
+    kinect_path, mocap_path = sample_paths()
+    kinect, truth = read_sequence(kinect_path), read_sequence(mocap_path)
+    model = load_default_model(skeleton=kinect.skeleton.name)
+    j = kinect.skeleton.index(joint)
+    out.mkdir(parents=True, exist_ok=True)
+
+    results = {name: make_method(name, model, engine=engine)(kinect) for name in DEMO_METHODS}
+    stats: dict[str, ErrorStats] = {}
+    per_frame: dict[str, np.ndarray] = {}
+    for name, positions in results.items():
+        err = joint_errors(positions, truth)
+        stats[name] = ErrorStats(kinect.skeleton.joints)
+        stats[name].add(err)
+        per_frame[name] = 100.0 * err[:, j]
+    result = DemoResult(stats=stats, files={}, frames=kinect.n_frames)
+
+    files = result.files
+    files["table"] = out / "errors.txt"
+    files["table"].write_text(result.table() + "\n")
+    files["json"] = out / "errors.json"
+    files["json"].write_text(json.dumps({
+        "data": LABEL, "model": default_model_path().name, "sample": kinect_path.name,
+        "methods": {n: s.to_json() for n, s in stats.items()}}, indent=2))
+    from ._demo_plots import plot_joint_error, skeleton_gif
+    files["plot"] = plot_joint_error(kinect.time, per_frame, joint, out / "joint_error.png",
+                                     f"{joint} error per frame: {LABEL}")
+    if gif:
+        files["gif"] = skeleton_gif(kinect.skeleton,
+                                    {"raw (SIMULATED)": _drawable(kinect.positions, kinect.states),
+                                     "gp": results["gp"], "truth (mocap)": truth.positions},
+                                    kinect.time, out / "skeletons.gif", LABEL)
+    if stream is not None:
+        stream.write(result.table() + "\n")
+        stream.write("wrote " + ", ".join(str(p) for p in files.values()) + "\n")
+    return result
+
+
+def _drawable(positions: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """The raw skeleton with not-tracked joints blanked (NaN), as the sensor reports them."""
+    pos = positions.copy()
+    pos[states == 0] = np.nan
+    return pos
+

@@ -1,0 +1,75 @@
+"""`kinect-recon demo` and the bundled default model and SIMULATED sample."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import kinect_recon as kr
+from kinect_recon import default
+from kinect_recon.cli import main
+from kinect_recon.demo import DEMO_METHODS
+from kinect_recon.evaluate import evaluate_methods
+from kinect_recon.methods import make_method
+
+
+def test_demo_runs_with_no_arguments(tmp_path, monkeypatch, capsys):
+    from PIL import Image
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["demo"]) == 0
+    out = tmp_path / "kinect_recon_demo"
+    printed = capsys.readouterr().out
+    assert "SIMULATED" in printed and all(f"\n{m} " in printed for m in DEMO_METHODS)
+    for name in ("errors.txt", "errors.json", "joint_error.png", "skeletons.gif"):
+        assert (out / name).stat().st_size > 0, name
+    with Image.open(out / "skeletons.gif") as gif:
+        assert gif.n_frames == 100                    # 299 frames, every third
+    doc = json.loads((out / "errors.json").read_text())
+    assert set(doc["methods"]) == set(DEMO_METHODS) and "SIMULATED" in doc["data"]
+    # The same figures as `evaluate` on the bundled pair; the GP beats the raw sensor (held out).
+    pairs = kr.load_pairs(default.data_dir())
+    model = kr.load_default_model()
+    overall, _ = evaluate_methods(pairs, {m: make_method(m, model) for m in DEMO_METHODS})
+    for m in DEMO_METHODS:
+        assert doc["methods"][m]["mean_error_cm"] == pytest.approx(overall[m].mean_cm, rel=1e-12)
+    assert overall["gp"].mean_cm < 0.8 * overall["raw"].mean_cm
+
+
+def test_demo_options_and_errors(tmp_path, capsys):
+    assert main(["demo", "-o", str(tmp_path / "d"), "--no-gif", "--joint", "KneeLeft", "-q"]) == 0
+    assert capsys.readouterr().out == ""
+    assert not (tmp_path / "d" / "skeletons.gif").exists() and (tmp_path / "d" / "joint_error.png").exists()
+    assert main(["demo", "-o", str(tmp_path / "e"), "--joint", "Tail", "--no-gif"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "Tail" in err and err.count("\n") == 1
+
+
+def test_bundled_files_are_small_attributed_and_held_out():
+    model_path = kr.default_model_path()
+    assert model_path.stat().st_size < 3_000_000
+    model = kr.load_model(model_path)
+    assert model.skeleton.name == "kinect_v1" and model.summary["train"]["inducing"] == 64
+    meta = model.summary["default_model"]
+    trained_on = model.summary["pairs"]
+    assert meta["sample_clip"] not in trained_on
+    assert not [p for p in trained_on if meta["held_out_style"] in p]
+    text = (default.data_dir() / "ATTRIBUTION.md").read_text()
+    for needle in ("CC BY-NC 4.0", "Bandai Namco Research Inc.", "Kobayashi et al., 2023", "SIMULATED",
+                   meta["sample_clip"], "held out"):
+        assert needle in text, needle
+    kinect, mocap = (kr.read_sequence(p) for p in default.sample_paths())
+    assert kinect.n_frames == mocap.n_frames and 9.0 < kinect.time[-1] - kinect.time[0] < 11.0
+    np.testing.assert_array_equal(kinect.time, mocap.time)
+
+
+def test_missing_bundled_model_is_a_model_error(tmp_path, monkeypatch, capsys):
+    seq = tmp_path / "x.csv"
+    kr.write_sequence(kr.read_sequence(default.sample_paths()[0]), seq)
+    monkeypatch.setattr(default, "data_dir", lambda: tmp_path)
+    with pytest.raises(kr.ModelError, match="bundled default model is missing"):
+        default.default_model_path()
+    assert main(["reconstruct", str(seq), "-o", str(tmp_path / "y.csv")]) == 2
+    assert "bundled default model is missing" in capsys.readouterr().err
