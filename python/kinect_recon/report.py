@@ -1,0 +1,610 @@
+"""The evaluation report (``kinect-recon evaluate ... --report DIR``): every method on every clip.
+
+One pass over the clips (a progress bar) runs each method and collects, per clip and method, the
+joint errors against the ground truth (where there is one), the bone-length variation and jitter
+of the output (:mod:`kinect_recon.metrics`) and the wall time; with ground truth it also runs the
+energy-term ablation of the ``gp`` method (:data:`kinect_recon.options.ABLATION`).
+:func:`write_report` then writes ``DIR/report.md`` (the paper's Tables 2 and 3, per-joint errors,
+smoothness, latency, the figures linked), ``DIR/report.json`` and the figures drawn by
+:mod:`kinect_recon.report_plots`.
+
+Without ground truth (``--no-truth``, e.g. MSR Action3D) only bone-length variation, jitter and
+latency are reported, before (``raw``) and after each method, with the animation of raw against
+reconstructed.
+
+The data source comes from the files' comment lines: ``SIMULATED`` where any file says so (the
+simulator writes it), ``REAL`` where they say ``REAL`` (the importers of real recordings write
+it), otherwise ``UNLABELLED``; the title and every plot carry it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .errors import FormatError, KinectReconError
+from .evaluate import ErrorStats, joint_errors, motion_of
+from .io import SUFFIXES, Pair, find_pairs, read_pair, read_sequence
+from .metrics import SmoothnessStats, bone_names
+from .model import Model
+from .options import ABLATION
+from .sequence import NOT_TRACKED, Sequence
+from .skeletons import Skeleton
+
+MethodFn = Callable[[Sequence], np.ndarray]
+
+#: Joints tried in order for ``--joint``'s default (the paper's Figure 6 shows a hand).
+DEFAULT_JOINTS = ("HandRight", "WristRight", "RightHand", "HandLeft", "WristLeft", "LeftHand")
+#: Label of the ground truth in the smoothness tables.
+TRUTH = "ground truth"
+
+
+# ---------------------------------------------------------------- input
+
+@dataclass
+class Clip:
+    """One recording: the sensor's sequence, its ground truth if any, and the file it came from."""
+
+    name: str
+    kinect: Sequence
+    truth: Sequence | None
+    path: Path
+
+    @property
+    def motion(self) -> str:
+        return motion_of(self.name)
+
+    def pair(self) -> Pair:
+        if self.truth is None:
+            raise KinectReconError(f"{self.path}: no ground truth")
+        return Pair(self.name, self.kinect, self.truth)
+
+
+def _sequence_files(folder: Path) -> list[tuple[str, Path]]:
+    """``(name, path)`` of every sequence file in ``folder`` that is not a pair's mocap half."""
+    out = []
+    for p in sorted(folder.iterdir()):
+        if not p.is_file() or p.suffix.lower() not in SUFFIXES or p.name.startswith("."):
+            continue
+        stem = p.name[: -len(p.suffix)]
+        if stem.endswith(".mocap"):
+            continue
+        out.append((stem[: -len(".kinect")] if stem.endswith(".kinect") else stem, p))
+    return out
+
+
+def load_clips(folder: str | Path, truth: bool = True) -> list[Clip]:
+    """The clips of ``folder``: its pairs (``truth=True``), or every sequence file in it with no
+    ground truth (``truth=False``; a pair's mocap file is ignored then). Sorted by name."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FormatError(f"{folder}: not a directory")
+    if not truth:
+        files = _sequence_files(folder)
+        if not files:
+            raise FormatError(f"{folder}: no skeleton sequences (.csv or .npz) found")
+        clips = [Clip(name, read_sequence(path), None, path) for name, path in files]
+    else:
+        clips = _load_pairs(folder)
+    first = clips[0].kinect.skeleton.name
+    for c in clips:
+        if c.kinect.skeleton.name != first:
+            raise FormatError(f"{c.path}: joint set {c.kinect.skeleton.name!r}, but "
+                              f"{clips[0].path.name} has {first!r}; evaluate one joint set at a time")
+    return clips
+
+
+def _load_pairs(folder: Path) -> list[Clip]:
+    try:
+        found = find_pairs(folder)
+    except FormatError as exc:
+        msg = str(exc)
+        if "no paired recordings" in msg and _sequence_files(folder):
+            raise FormatError(f"{msg}; it holds skeleton sequences without ground truth: add "
+                              "--no-truth to report their smoothness only") from None
+        if "no matching" in msg and ".mocap." in msg:
+            raise FormatError(f"{msg} (add --no-truth to evaluate the sequences without ground truth)") from None
+        raise
+    clips = []
+    for name, kinect_path, mocap_path in found:
+        pair = read_pair(name, kinect_path, mocap_path)
+        clips.append(Clip(name, pair.kinect, pair.mocap, kinect_path))
+    return clips
+
+
+def _comment_lines(path: Path, limit: int = 50) -> list[str]:
+    """The leading ``#`` lines of a CSV file (an NPZ file carries none)."""
+    if path.suffix.lower() != ".csv":
+        return []
+    lines: list[str] = []
+    with open(path, encoding="utf-8-sig") as fh:
+        for line in fh:
+            if not line.startswith("#") or len(lines) >= limit:
+                break
+            lines.append(line[1:].strip())
+    return lines
+
+
+@dataclass(frozen=True)
+class DataSource:
+    """What the files say about where the data comes from."""
+
+    label: str          # SIMULATED, REAL or UNLABELLED
+    note: str           # the first comment line that says so (or why UNLABELLED)
+    files: int          # how many files carry the label
+
+    @property
+    def title(self) -> str:
+        return f"{self.label} data"
+
+
+def data_source(paths: list[Path]) -> DataSource:
+    """SIMULATED if any file's comments say SIMULATED; REAL if they say REAL; else UNLABELLED."""
+    found: dict[str, list[str]] = {"SIMULATED": [], "REAL": []}
+    for path in paths:
+        for label in found:
+            hit = next((c for c in _comment_lines(path) if label in c), None)
+            if hit is not None:
+                found[label].append(hit)
+                break
+    for label in ("SIMULATED", "REAL"):
+        if found[label]:
+            return DataSource(label, found[label][0], len(found[label]))
+    return DataSource("UNLABELLED", "the files carry no comment saying SIMULATED or REAL", 0)
+
+
+def resolve_methods(spec: str, model: Model, engine: str = "rust") -> tuple[dict[str, MethodFn], dict[str, str]]:
+    """``(name -> method, skipped name -> reason)`` for a ``--methods`` value.
+
+    A comma-separated list builds exactly those methods (an unknown or unusable one is an error);
+    ``all`` builds every method registered in :data:`kinect_recon.methods.METHODS` that this model
+    supports and lists the others, with the reason, as skipped.
+    """
+    from . import methods as registry
+
+    names = [m.strip() for m in spec.split(",") if m.strip()]
+    if not names:
+        raise KinectReconError("--methods names no method")
+    if names == ["all"]:
+        out: dict[str, MethodFn] = {}
+        skipped: dict[str, str] = {}
+        for name in registry.METHODS:
+            try:
+                out[name] = registry.make_method(name, model, engine=engine)
+            except KinectReconError as exc:
+                skipped[name] = str(exc)
+        return out, skipped
+    if len(set(names)) != len(names):
+        raise KinectReconError(f"--methods names a method twice: {spec}")
+    return {n: registry.make_method(n, model, engine=engine) for n in names}, {}
+
+
+def choose_joint(skeleton: Skeleton, joint: str | None, truth: Sequence | None = None) -> str:
+    """``joint`` if given (checked), else the first of :data:`DEFAULT_JOINTS` in the skeleton that
+    has ground truth in ``truth`` (if given)."""
+    if joint is not None:
+        skeleton.index(joint)       # raises SkeletonError naming the joint set
+        return joint
+    for name in DEFAULT_JOINTS:
+        if name in skeleton.joints:
+            j = skeleton.index(name)
+            if truth is None or np.any(truth.states[:, j] > NOT_TRACKED):
+                return name
+    return skeleton.joints[0]
+
+
+# ---------------------------------------------------------------- collection
+
+@dataclass
+class MethodRun:
+    """What one method produced over all clips."""
+
+    errors: ErrorStats | None
+    smooth: SmoothnessStats
+    seconds: float = 0.0          # the runs on whole clips
+    frames: int = 0
+    clips: int = 0
+    first_seconds: float = 0.0    # separate runs on each clip's first frame only: set-up + 1 frame
+
+    @property
+    def latency_us(self) -> float:
+        """Wall time per frame of the offline runs, microseconds, per-clip set-up included."""
+        return 1e6 * self.seconds / self.frames if self.frames else float("nan")
+
+    @property
+    def setup_ms(self) -> float:
+        """Wall time of a one-frame run (set-up and one frame) per clip, milliseconds."""
+        return 1e3 * self.first_seconds / self.clips if self.clips else float("nan")
+
+    @property
+    def frame_us(self) -> float:
+        """Wall time per frame once set up, microseconds: (whole-clip runs - one-frame runs) /
+        (frames - clips). A difference of two timings, so noisy for very cheap methods."""
+        n = self.frames - self.clips
+        return 1e6 * (self.seconds - self.first_seconds) / n if n > 0 else float("nan")
+
+
+@dataclass
+class Collection:
+    """Everything :func:`collect` measured."""
+
+    clips: list[Clip]
+    methods: list[str]
+    runs: dict[str, MethodRun]
+    truth_smooth: SmoothnessStats | None
+    grouped: dict[str, dict[str, ErrorStats]]            # motion -> method -> errors
+    per_clip: dict[str, dict[str, ErrorStats]]           # clip -> method -> errors
+    ablation: dict[str, ErrorStats]                      # label -> errors (raw included)
+    ablation_grouped: dict[str, dict[str, ErrorStats]]   # motion -> label -> errors
+    shown: Clip                                          # the clip of the figures
+    shown_outputs: dict[str, np.ndarray]                 # method -> (T, J, 3) on that clip
+    shown_errors: dict[str, np.ndarray] = field(default_factory=dict)   # method -> (T, J) m
+    skipped: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def has_truth(self) -> bool:
+        return self.truth_smooth is not None
+
+    @property
+    def overall(self) -> dict[str, ErrorStats]:
+        return {m: r.errors for m, r in self.runs.items() if r.errors is not None}
+
+    @property
+    def frames(self) -> int:
+        return sum(c.kinect.n_frames for c in self.clips)
+
+
+def ablation_methods(model: Model, engine: str = "rust") -> dict[str, MethodFn]:
+    """``raw`` and the gp method under each energy ablation of :data:`ABLATION`."""
+    from .methods import make_method
+
+    out = {"raw": make_method("raw", model)}
+    for label, options in ABLATION.items():
+        out[label] = make_method("gp", model, engine=engine, **options)
+    return out
+
+
+def _pick_clip(clips: list[Clip], name: str | None) -> Clip:
+    if name is None:
+        return clips[0]
+    for c in clips:
+        if c.name == name:
+            return c
+    names = ", ".join(c.name for c in clips[:5]) + (", ..." if len(clips) > 5 else "")
+    raise KinectReconError(f"--clip {name!r}: no such clip (clips: {names})")
+
+
+def collect(clips: list[Clip], methods: dict[str, MethodFn], ablation: dict[str, MethodFn] | None = None,
+            clip: str | None = None, progress: bool = False) -> Collection:
+    """Run every method (and every ablation variant, where there is ground truth) on every clip.
+
+    Smoothness is measured on the joints the sensor tracked or inferred in each frame (the same
+    frames for every method, so raw's not-tracked placeholders never count), the ground truth's on
+    those of them it has.
+    """
+    if not clips:
+        raise KinectReconError("no clips to evaluate")
+    if not methods:
+        raise KinectReconError("no methods to evaluate")
+    has_truth = clips[0].truth is not None
+    if any((c.truth is not None) != has_truth for c in clips):
+        raise KinectReconError("some clips have ground truth and some do not")
+    shown = _pick_clip(clips, clip)
+    skeleton = clips[0].kinect.skeleton
+    joints = skeleton.joints
+    runs = {m: MethodRun(ErrorStats(joints) if has_truth else None, SmoothnessStats(skeleton)) for m in methods}
+    truth_smooth = SmoothnessStats(skeleton) if has_truth else None
+    ablation = ablation if has_truth and ablation else {}
+    abl = {label: ErrorStats(joints) for label in ablation}
+    grouped: dict[str, dict[str, ErrorStats]] = {}
+    abl_grouped: dict[str, dict[str, ErrorStats]] = {}
+    per_clip: dict[str, dict[str, ErrorStats]] = {}
+    shown_outputs: dict[str, np.ndarray] = {}
+    shown_errors: dict[str, np.ndarray] = {}
+    items: Any = clips
+    if progress:
+        from tqdm import tqdm
+        items = tqdm(clips, desc="report", unit="clip")
+    for c in items:
+        seq = c.kinect
+        present = seq.states > NOT_TRACKED
+        if c.truth is not None and truth_smooth is not None:
+            truth_smooth.add(c.truth.positions, c.truth.time, present & (c.truth.states > NOT_TRACKED))
+        first = seq.slice(0, 1)
+        for name, fn in methods.items():
+            run = runs[name]
+            t0 = time.perf_counter()
+            fn(first)
+            t1 = time.perf_counter()
+            out = fn(seq)
+            run.seconds += time.perf_counter() - t1
+            run.first_seconds += t1 - t0
+            run.frames += seq.n_frames
+            run.clips += 1
+            run.smooth.add(out, seq.time, present)
+            if c is shown:
+                shown_outputs[name] = out
+            if c.truth is not None and run.errors is not None:
+                err = joint_errors(out, c.truth)
+                run.errors.add(err)
+                grouped.setdefault(c.motion, {}).setdefault(name, ErrorStats(joints)).add(err)
+                per_clip.setdefault(c.name, {}).setdefault(name, ErrorStats(joints)).add(err)
+                if c is shown:
+                    shown_errors[name] = err
+        for label, fn in ablation.items():
+            assert c.truth is not None
+            err = joint_errors(fn(seq), c.truth)
+            abl[label].add(err)
+            abl_grouped.setdefault(c.motion, {}).setdefault(label, ErrorStats(joints)).add(err)
+    return Collection(clips=clips, methods=list(methods), runs=runs, truth_smooth=truth_smooth,
+                      grouped=grouped, per_clip=per_clip, ablation=abl, ablation_grouped=abl_grouped,
+                      shown=shown, shown_outputs=shown_outputs, shown_errors=shown_errors)
+
+
+# ---------------------------------------------------------------- tables
+
+def margins(col: Collection, method: str = "gp") -> dict[str, dict[str, Any]]:
+    """Per motion (and ``all``): ``method``'s error against the best other method's.
+
+    ``margin_cm`` = best other - ``method`` (positive: ``method`` is better); empty when
+    ``method`` or any other method is missing.
+    """
+    others = [m for m in col.methods if m != method]
+    if method not in col.methods or not others or not col.has_truth:
+        return {}
+    rows = {g: col.grouped[g] for g in sorted(col.grouped)}
+    rows["all"] = col.overall
+    out = {}
+    for g, stats in rows.items():
+        best = min(others, key=lambda m: stats[m].mean_cm)
+        ours, theirs = stats[method].mean_cm, stats[best].mean_cm
+        out[g] = {"best_other": best, "best_other_cm": theirs, f"{method}_cm": ours,
+                  "margin_cm": theirs - ours, "margin_pct": 100 * (theirs - ours) / theirs if theirs else math.nan}
+    return out
+
+
+def _f(x: float, digits: int = 2) -> str:
+    return "n/a" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+def _md_table(header: list[str], rows: list[list[str]], right_from: int = 1) -> str:
+    align = ["---" if i < right_from else "---:" for i in range(len(header))]
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(align) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def motion_table(col: Collection) -> str:
+    """The paper's Table 2 layout: rows motion, columns methods, then gp's margin."""
+    mg = margins(col)
+    header = ["motion", "clips", *col.methods] + (["best other", "gp margin cm", "gp margin %"] if mg else [])
+    clips_per = {g: sum(1 for c in col.clips if c.motion == g) for g in col.grouped}
+    rows = []
+    for g in [*sorted(col.grouped), "all"]:
+        stats = col.overall if g == "all" else col.grouped[g]
+        row = [f"**{g}**" if g == "all" else g, str(len(col.clips) if g == "all" else clips_per[g])]
+        row += [_f(stats[m].mean_cm) for m in col.methods]
+        if mg:
+            row += [mg[g]["best_other"], f"{mg[g]['margin_cm']:+.2f}", f"{mg[g]['margin_pct']:+.1f}"]
+        rows.append(row)
+    return _md_table(header, rows, right_from=1)
+
+
+def ablation_table(col: Collection) -> str:
+    """The paper's Table 3 layout: rows motion, columns raw and the gp ablation variants."""
+    labels = list(col.ablation)
+    rows = []
+    for g in [*sorted(col.ablation_grouped), "all"]:
+        stats = col.ablation if g == "all" else col.ablation_grouped[g]
+        rows.append([f"**{g}**" if g == "all" else g] + [_f(stats[lab].mean_cm) for lab in labels])
+    return _md_table(["motion", *labels], rows)
+
+
+def per_joint_table(col: Collection) -> str:
+    per = {m: e.per_joint_cm() for m in col.methods if (e := col.runs[m].errors) is not None}
+    rows = [[j] + [_f(per[m].get(j, math.nan)) for m in per] for j in col.clips[0].kinect.joints
+            if any(j in per[m] for m in per)]
+    return _md_table(["joint", *per], rows)
+
+
+def _smooth_columns(col: Collection) -> dict[str, SmoothnessStats]:
+    cols = {m: col.runs[m].smooth for m in col.methods}
+    if col.truth_smooth is not None:
+        cols[TRUTH] = col.truth_smooth
+    return cols
+
+
+def summary_table(col: Collection) -> str:
+    """Per method: mean error (with truth), bone-length variation, jitter, latency."""
+    header = ["method"] + (["mean error cm"] if col.has_truth else []) + \
+        ["bone-length sd cm", "jitter m/s^2", "us/frame", "set-up ms/clip", "us/frame with set-up"]
+    rows = []
+    for m in col.methods:
+        run = col.runs[m]
+        row = [m] + ([_f(run.errors.mean_cm)] if run.errors is not None else [])
+        rows.append(row + [_f(run.smooth.bone_sd_cm), _f(run.smooth.jitter), _f(run.frame_us, 1),
+                           _f(run.setup_ms, 2), _f(run.latency_us, 1)])
+    if col.truth_smooth is not None:
+        rows.append([TRUTH, "", _f(col.truth_smooth.bone_sd_cm), _f(col.truth_smooth.jitter), "", "", ""])
+    return _md_table(header, rows)
+
+
+def per_bone_table(col: Collection) -> str:
+    cols = _smooth_columns(col)
+    per = {m: s.per_bone_sd_cm() for m, s in cols.items()}
+    names = [b for b in bone_names(col.clips[0].kinect.skeleton) if any(b in per[m] for m in per)]
+    return _md_table(["bone", *cols], [[b] + [_f(per[m].get(b, math.nan)) for m in cols] for b in names])
+
+
+def per_joint_jitter_table(col: Collection) -> str:
+    cols = _smooth_columns(col)
+    per = {m: s.per_joint_jitter() for m, s in cols.items()}
+    names = [j for j in col.clips[0].kinect.joints if any(j in per[m] for m in per)]
+    return _md_table(["joint", *cols], [[j] + [_f(per[m].get(j, math.nan)) for m in cols] for j in names])
+
+
+def per_clip_table(col: Collection) -> str:
+    rows = [[c.name, str(c.kinect.n_frames)] + [_f(col.per_clip[c.name][m].mean_cm) for m in col.methods]
+            for c in col.clips]
+    return _md_table(["clip", "frames", *col.methods], rows)
+
+
+# ---------------------------------------------------------------- output
+
+def _clean(x: Any) -> Any:
+    """JSON-safe: NaN and infinities become null, NumPy scalars plain numbers."""
+    if isinstance(x, dict):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def report_json(col: Collection, source: DataSource, meta: dict[str, Any]) -> dict[str, Any]:
+    """The report as a JSON document; ``methods`` extends the ``evaluate --json`` of FORMATS.md."""
+    doc: dict[str, Any] = {"data_source": source.label, "data_source_note": source.note, **meta,
+                           "ground_truth": col.has_truth, "clips": [c.name for c in col.clips],
+                           "frames": col.frames, "skipped_methods": col.skipped, "methods": {}}
+    for m in col.methods:
+        run = col.runs[m]
+        entry = run.errors.to_json() if run.errors is not None else \
+            {"mean_error_cm": None, "per_joint_cm": {}, "frames": run.frames}
+        entry.update({k: v for k, v in run.smooth.to_json().items() if k != "frames"})
+        entry.update({"seconds": run.seconds, "latency_us_per_frame": run.latency_us,
+                      "frame_us": run.frame_us, "setup_ms_per_clip": run.setup_ms})
+        doc["methods"][m] = entry
+    if col.has_truth:
+        assert col.truth_smooth is not None
+        doc["ground_truth_smoothness"] = col.truth_smooth.to_json()
+        doc["motions"] = {g: {m: s.to_json() for m, s in col.grouped[g].items()} for g in sorted(col.grouped)}
+        doc["margins"] = margins(col)
+        doc["per_clip"] = {c: {m: s.to_json() for m, s in v.items()} for c, v in col.per_clip.items()}
+        if col.ablation:
+            doc["ablation"] = {"options": {k: v for k, v in ABLATION.items() if k in col.ablation},
+                               "methods": {k: s.to_json() for k, s in col.ablation.items()},
+                               "motions": {g: {k: s.to_json() for k, s in v.items()}
+                                           for g, v in sorted(col.ablation_grouped.items())}}
+    return _clean(doc)
+
+
+def write_report(col: Collection, out_dir: str | Path, source: DataSource, joint: str | None = None,
+                 gif: bool = True, meta: dict[str, Any] | None = None) -> dict[str, Path]:
+    """Write ``report.md``, ``report.json`` and the figures into ``out_dir``; their paths by name."""
+    from . import report_plots as plots
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise FormatError(f"{out}: exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    meta = dict(meta or {})
+    joint = choose_joint(col.shown.kinect.skeleton, joint, col.shown.truth)
+    meta.update({"figure_clip": col.shown.name, "figure_joint": joint})
+    label = source.label
+    figures: dict[str, Path] = {}
+    if col.has_truth:
+        figures["joint_error"] = plots.joint_error_plot(col, joint, out / "joint_error.png", label)
+        figures["per_motion"] = plots.motion_bars(col, out / "per_motion.png", label)
+        figures["error_vs_jitter"] = plots.error_vs_jitter(col, out / "error_vs_jitter.png", label)
+    else:
+        figures["smoothness"] = plots.smoothness_bars(col, out / "smoothness.png", label)
+    if gif:
+        figures["animation"] = plots.skeleton_gif(col, out / "skeleton.gif", label)
+    meta["figures"] = {k: p.name for k, p in figures.items()}
+    doc = report_json(col, source, meta)
+    (out / "report.json").write_text(json.dumps(doc, indent=2) + "\n")
+    (out / "report.md").write_text(report_markdown(col, source, meta, figures))
+    return {"report.md": out / "report.md", "report.json": out / "report.json", **figures}
+
+
+def report_markdown(col: Collection, source: DataSource, meta: dict[str, Any], figures: dict[str, Path]) -> str:
+    """The Markdown report."""
+    kind = "evaluation against ground truth" if col.has_truth else "smoothness (no ground truth)"
+    md = [f"# {source.label} data: {kind}", ""]
+    md.append(f"**Data source: {source.label}.** " + (
+        f"The files say: \"{source.note}\" ({source.files} of {len(col.clips)} files)."
+        if source.files else f"{source.note[0].upper()}{source.note[1:]}."))
+    md.append("")
+    facts = [("folder", meta.get("folder")), ("model", meta.get("model")), ("engine", meta.get("engine")),
+             ("command", f"`{meta['command']}`" if meta.get("command") else None),
+             ("clips", f"{len(col.clips)} ({col.frames} frames, {len(col.grouped) or 'no'} motions)"),
+             ("methods", ", ".join(col.methods))]
+    md += [f"- {k}: {v}" for k, v in facts if v]
+    if col.skipped:
+        md.append("- skipped (not available with this model): " +
+                  "; ".join(f"`{m}`: {why}" for m, why in col.skipped.items()))
+    md.append("")
+    if col.has_truth:
+        md += ["## Mean joint error per motion (cm; the paper's Table 2 layout)", "",
+               "Mean over frames and joints with ground truth, frames weighing equally. "
+               + ("The margin is the best other method's error minus gp's (positive: gp is better)."
+                  if margins(col) else ""), "", motion_table(col), ""]
+        if col.ablation:
+            md += ["## Energy-term ablation of gp (cm; the paper's Table 3 layout)", "",
+                   "Each column overrides the model's energy settings: "
+                   + "; ".join(f"{k}: `{v or 'model settings'}`" for k, v in ABLATION.items() if k in col.ablation)
+                   + ".", "", ablation_table(col), ""]
+    md += ["## Summary per method", "",
+           "Bone-length sd: standard deviation over time of each bone's length, per clip, averaged over "
+           "bones and clips. Jitter: mean magnitude of the second difference over the real time steps "
+           "(m/s^2); the ground truth's is the motion's own acceleration. Both on the joints the sensor "
+           "tracked or inferred, the same frames for every method. Timing (wall clock, this machine, "
+           "offline runs on whole clips): us/frame once set up = (whole-clip runs - one-frame runs) / "
+           "(frames - clips); set-up = a one-frame run per clip (building the method, e.g. gp's "
+           "Reconstructor); with set-up = whole-clip runs / frames.", "",
+           summary_table(col), ""]
+    if col.has_truth:
+        md += ["## Mean error per joint (cm)", "", per_joint_table(col), ""]
+    md += ["## Bone-length sd per bone (cm)", "", per_bone_table(col), "",
+           "## Jitter per joint (m/s^2)", "", per_joint_jitter_table(col), ""]
+    if col.has_truth:
+        md += ["## Mean error per clip (cm)", "", per_clip_table(col), ""]
+    md += ["## Figures", ""]
+    captions = {
+        "joint_error": f"Error of {meta['figure_joint']} over the frames of {col.shown.name}, per method "
+                       "(the paper's Figure 6).",
+        "per_motion": "Mean joint error per motion and method.",
+        "error_vs_jitter": "Mean error against jitter: a filter that trades accuracy for smoothness sits "
+                           "left and high; the dashed line is the ground truth's own jitter.",
+        "smoothness": "Bone-length sd and jitter per method (no ground truth).",
+        "animation": f"{col.shown.name}: raw sensor, reconstruction"
+                     + (" and ground truth" if col.has_truth else "") + " (the paper's Figure 4); raw: "
+                     "inferred joints orange, not-tracked ones left out.",
+    }
+    for key, path in figures.items():
+        md += [f"![{captions[key]}]({path.name})", "", f"*{source.label}.* {captions[key]}", ""]
+    return "\n".join(md)
+
+
+
+def smoothness_text(col: Collection) -> str:
+    """The plain-text table ``evaluate --no-truth`` prints: smoothness and latency per method."""
+    width = max(10, *(len(m) + 2 for m in col.methods))
+    lines = [f"{'method':<{width}}{'bone sd cm':>12}{'jitter m/s^2':>14}{'us/frame':>10}{'set-up ms':>11}"
+             f"   ({len(col.clips)} clips, {col.frames} frames, no ground truth)"]
+    for m in col.methods:
+        s, run = col.runs[m].smooth, col.runs[m]
+        lines.append(f"{m:<{width}}{s.bone_sd_cm:>12.2f}{s.jitter:>14.2f}{run.frame_us:>10.1f}{run.setup_ms:>11.2f}")
+    return "\n".join(lines)
+
+
+def no_truth_json(col: Collection) -> dict[str, Any]:
+    """``evaluate --no-truth --json``: FORMATS.md's keys (``mean_error_cm`` null, ``per_joint_cm``
+    empty: there is no ground truth) plus the smoothness figures and latency."""
+    doc: dict[str, Any] = {"ground_truth": False, "methods": {}}
+    for m in col.methods:
+        run = col.runs[m]
+        doc["methods"][m] = {"mean_error_cm": None, "per_joint_cm": {}, "frames": run.frames,
+                             "bone_length_sd_cm": run.smooth.bone_sd_cm, "jitter_m_s2": run.smooth.jitter,
+                             "latency_us_per_frame": run.latency_us, "frame_us": run.frame_us,
+                             "setup_ms_per_clip": run.setup_ms}
+    return _clean(doc)
