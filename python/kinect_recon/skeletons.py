@@ -8,6 +8,7 @@ pairs) is expressed as indices into that order so numeric code never looks names
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 from .errors import SkeletonError
 
@@ -61,16 +62,16 @@ class Skeleton:
     def n_joints(self) -> int:
         return len(self.joints)
 
-    @property
+    @cached_property
     def bones(self) -> tuple[tuple[int, int], ...]:
         """(parent, child) index pairs, in child order."""
         return tuple((p, c) for c, p in enumerate(self.parents) if p != -1)
 
-    @property
+    @cached_property
     def children(self) -> tuple[tuple[int, ...], ...]:
         return tuple(tuple(c for c, p in enumerate(self.parents) if p == j) for j in range(self.n_joints))
 
-    @property
+    @cached_property
     def neighbours(self) -> tuple[tuple[int, ...], ...]:
         """For each joint, the joints that share a bone with it (parent first, then children)."""
         out = []
@@ -79,7 +80,7 @@ class Skeleton:
             out.append(tuple(nb))
         return tuple(out)
 
-    @property
+    @cached_property
     def topological_order(self) -> tuple[int, ...]:
         """Joint indices ordered so that every parent comes before its children (root first)."""
         order, stack = [], [self.root]
