@@ -1,0 +1,80 @@
+"""The Dask backend of :mod:`kinect_recon.batch` (optional: ``pip install kinect_recon[dask]``).
+
+What travels: the model once, scattered to every worker (``broadcast=True``; a worker that joins
+or restarts later fetches it from a peer); then per task a chunk of file paths and the settings;
+back comes one small result per file. Workers read the inputs and write the outputs themselves,
+so the paths must be the same on every machine (a shared filesystem); no file bytes travel.
+
+Failures: an error in one file is that file's result, not a task failure. A task that raises
+anyway is retried ``retries`` times; a task whose worker dies is re-run elsewhere by the
+scheduler (up to ``distributed.scheduler.allowed-failures`` deaths). A re-run rewrites its files
+identically, each through a temporary name and a rename, so no output is ever half written and
+the summary counts every file once (one result per task is kept).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from typing import Any, Sequence as Seq
+
+from .batch import BatchSettings, FileJob, FileResult, ResultsCallback, describe_error, run_chunk
+from .errors import KinectReconError
+from .model import Model
+
+RETRIES = 2
+
+
+def _import_distributed() -> Any:
+    try:
+        import distributed
+    except ImportError:
+        raise KinectReconError("--dask needs dask.distributed: pip install 'kinect_recon[dask]'") from None
+    return distributed
+
+
+def _task_error(fut: Any) -> BaseException:
+    """Why a future did not finish (a cancelled one raises from ``exception()``)."""
+    try:
+        return fut.exception() or RuntimeError(f"task {fut.status}")
+    except Exception as exc:  # noqa: BLE001
+        return exc
+
+
+def run_dask(chunks: Seq[list[FileJob]], model: Model, settings: BatchSettings, *,
+             address: str | None = None, client: Any = None, n_workers: int = 1,
+             retries: int = RETRIES, on_results: ResultsCallback) -> int:
+    """Run the chunks as Dask tasks and pass each chunk's results to ``on_results`` as they come.
+
+    ``client``: an existing ``distributed.Client``; otherwise ``address`` is a scheduler
+    address, or ``"local"`` for a LocalCluster of ``n_workers`` processes of one thread each.
+    Returns the number of workers the cluster had at the start.
+    """
+    distributed = _import_distributed()
+    with contextlib.ExitStack() as stack:
+        if client is None:
+            if address == "local":
+                cluster = stack.enter_context(distributed.LocalCluster(
+                    n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None))
+                client = stack.enter_context(distributed.Client(cluster))
+            else:
+                try:
+                    client = stack.enter_context(distributed.Client(address, timeout="20s"))
+                except (OSError, TimeoutError, ValueError) as exc:
+                    raise KinectReconError(f"{address}: cannot reach the Dask scheduler ({exc})") from None
+        workers = len(client.scheduler_info().get("workers", {}))
+        model_future = client.scatter(model, broadcast=True)
+        futures = [client.submit(run_chunk, model_future, settings, chunk, retries=retries,
+                                 key=f"kinect-recon-{settings.token}-{i}", pure=False)
+                   for i, chunk in enumerate(chunks)]
+        by_key = {f.key: chunk for f, chunk in zip(futures, chunks)}
+        for fut in distributed.as_completed(futures):
+            results: list[FileResult]
+            if fut.status == "finished":
+                results = fut.result()
+            else:   # lost after the retries and allowed worker deaths: every file of it failed
+                results = [FileResult(j.input, j.output, 0,
+                                      describe_error(_task_error(fut), j.input) + " (Dask task failed)")
+                           for j in by_key[fut.key]]
+            fut.release()
+            on_results(results)
+        return workers

@@ -1,0 +1,96 @@
+"""The real benchmark: KERAAL group 3 (REAL Kinect v2 + Vicon), every method side by side.
+
+    python scripts/benchmark_keraal.py [--json FILE] [--no-baselines]
+
+Pairs come through the importer (``kinect-recon import-keraal``: lag by cross-correlation, 9 ART
+targets as joints, Kabsch on the torso). Two protocols, each training on some recordings and
+testing on the others (the test recordings never enter training, tuning or the baselines' fits):
+
+- held-out repetition: train on repetitions C-0 and C-1 of the three exercises, test on C-2;
+- leave one exercise out: for each exercise (CTK, ELK, RTK) train on the two others, test on it.
+
+Per protocol, ``train --baselines`` is reproduced in Python (the GP, shen-rf, shum-knn, the
+filters tuned on the training recordings) and all methods run on the test recordings. The error
+is over the 9 joints with ground truth.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+
+from keraal_pairs import keraal_pairs  # noqa: E402
+
+from kinect_recon.evaluate import evaluate_methods  # noqa: E402
+from kinect_recon.io import Pair  # noqa: E402
+from kinect_recon.methods import make_method  # noqa: E402
+from kinect_recon.train import train_model  # noqa: E402
+
+FILTERS = ("holt", "one-euro", "kalman")
+LEARNED = ("shen-rf", "shum-knn")
+EXERCISES = ("CTK", "ELK", "RTK")
+
+
+def exercise_of(name: str) -> str:
+    return next((e for e in EXERCISES if e in name), name)
+
+
+def run(train: list[Pair], test: list[Pair], baselines: bool) -> dict[str, dict[str, float]]:
+    """Mean error (cm) per exercise and overall, per method."""
+    model = train_model(train, progress=False)
+    names = ["raw", "gp", *FILTERS]
+    if baselines:
+        from kinect_recon.baselines.learned import fit_baselines
+        fit_baselines(model, train, progress=False)
+        names += list(LEARNED)
+    methods = {n: make_method(n, model) for n in names}
+    overall, grouped = evaluate_methods(test, methods, group=exercise_of)
+    table = {g: {n: grouped[g][n].mean_cm for n in names} for g in sorted(grouped)}
+    table["all"] = {n: overall[n].mean_cm for n in names}
+    return table
+
+
+def show(title: str, table: dict[str, dict[str, float]]) -> None:
+    names = list(next(iter(table.values())))
+    print(f"\n{title}\n| exercise | " + " | ".join(names) + " | gp margin |")
+    print("|---" * (len(names) + 2) + "|")
+    for g, row in table.items():
+        best_other = min(v for n, v in row.items() if n != "gp")
+        print(f"| {g} | " + " | ".join(f"{row[n]:.2f}" for n in names)
+              + f" | {best_other - row['gp']:+.2f} |")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", type=Path, help="write the tables to FILE")
+    ap.add_argument("--no-baselines", action="store_true", help="skip shen-rf and shum-knn")
+    args = ap.parse_args()
+    shared = ROOT.parent / "shared" / "data"
+    if not (shared / "keraal").is_dir():
+        sys.exit(f"error: no KERAAL data under {shared / 'keraal'}")
+    pairs = keraal_pairs(shared)
+    baselines = not args.no_baselines
+    results = {}
+    train = [p for p in pairs if not p.name.endswith("C-2")]
+    test = [p for p in pairs if p.name.endswith("C-2")]
+    results["held-out repetition (train C-0, C-1; test C-2)"] = run(train, test, baselines)
+    lomo: dict[str, dict[str, float]] = {}
+    for ex in EXERCISES:
+        t = run([p for p in pairs if exercise_of(p.name) != ex],
+                [p for p in pairs if exercise_of(p.name) == ex], baselines)
+        lomo[ex] = t[ex]
+    results["leave one exercise out (each row: trained on the other two)"] = lomo
+    for title, table in results.items():
+        show(f"REAL KERAAL, {title}; mean joint error, cm", table)
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
