@@ -1,6 +1,6 @@
 """The simulated benchmark (SIMULATED Kinect from real Bandai-Namco mocap): the paper's Tables 2/3.
 
-    python scripts/benchmark_sim.py [--out out/bench] [--seed 0] [--tune] [--lomo]
+    python scripts/benchmark_sim.py [--out out/bench] [--seed 0] [--tune] [--lomo] [--baselines]
 
 1. Simulates every in-place Bandai clip (bow, bye, byebye, call, guide, kick, punch, respond,
    slash; all styles) with the project's Kinect simulator (cached in OUT/pairs).
@@ -26,6 +26,7 @@ from kinect_recon.evaluate import evaluate_methods, motion_of
 from kinect_recon.io import Pair, load_pairs
 from kinect_recon.methods import make_method
 from kinect_recon.model import save_model
+from kinect_recon.options import ABLATION
 from kinect_recon.train import TrainConfig, train_model
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -35,13 +36,6 @@ IN_PLACE = ("bow", "bye", "byebye", "call", "guide", "kick", "punch", "respond",
 STYLES = ("active", "angry", "childish", "chimpira", "feminine", "giant", "happy", "masculinity",
           "musical", "normal", "not-confident", "old", "proud", "sad", "tired")
 TEST_STYLES = STYLES[2::3]
-ABLATION = {
-    "E_S": {"w_temporal": 0.0, "w_reliability": 0.0},
-    "E_S+E_T": {"w_reliability": 0.0},
-    "E_S+E_R": {"w_temporal": 0.0},
-    "all": {},
-    "all (gauss-newton)": {"solver": "gauss-newton"},
-}
 
 
 def style_of(name: str) -> str:
@@ -69,10 +63,12 @@ def table(rows: dict[str, dict[str, float]], cols: list[str], first: str) -> str
     return "\n".join(lines)
 
 
-def evaluate(model, test: list[Pair], engine: str) -> tuple[dict, dict]:
+def evaluate(model, test: list[Pair], engine: str, extra: tuple[str, ...] = ()) -> tuple[dict, dict]:
     methods = {"raw": make_method("raw", model)}
     for label, opts in ABLATION.items():
         methods[label] = make_method("gp", model, engine=engine, **opts)
+    for name in extra:                  # --baselines: the tuned filters and the learned baselines
+        methods[name] = make_method(name, model)
     return evaluate_methods(test, methods, progress=True, group=motion_of)
 
 
@@ -103,6 +99,9 @@ def main() -> int:
     ap.add_argument("--engine", default="reference")
     ap.add_argument("--inducing", type=int, default=128)
     ap.add_argument("--fit-frames", type=int, default=2000)
+    ap.add_argument("--baselines", action="store_true",
+                    help="also fit shen-rf, shum-knn and the tuned filters on the training styles and "
+                         "evaluate them beside gp")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     pairs = load_pairs(simulate_all(args.out, args.seed))
@@ -116,9 +115,14 @@ def main() -> int:
         model = tune_and_train(train, config)
     else:
         model = train_model(train, config)
+    extra: tuple[str, ...] = ()
+    if args.baselines:
+        from kinect_recon.baselines.learned import fit_baselines, format_baselines
+        print(format_baselines(fit_baselines(model, train, seed=args.seed)))
+        extra = ("holt", "one-euro", "kalman", "shen-rf", "shum-knn")
     train_s = time.perf_counter() - t0
     save_model(model, args.out / "model.npz")
-    overall, grouped = evaluate(model, test, args.engine)
+    overall, grouped = evaluate(model, test, args.engine, extra)
     cols = list(overall)
     per_motion = {m: {c: grouped[m][c].mean_cm for c in cols} for m in sorted(grouped)}
     per_motion["all"] = {c: overall[c].mean_cm for c in cols}
@@ -126,10 +130,13 @@ def main() -> int:
               "seed": args.seed, "test_styles": TEST_STYLES, "train_clips": len(train),
               "test_clips": len(test), "train_seconds": round(train_s, 1),
               "energy": model.energy.to_dict(), "tuning": model.summary.get("tuning"),
+              "baselines": {k: model.extras_meta[k] for k in ("filters", "shen-rf", "shum-knn")
+                            if k in model.extras_meta} if args.baselines else None,
               "per_motion_cm": per_motion,
               "per_joint_cm": {c: overall[c].per_joint_cm() for c in cols}}
     md = ["# Simulated benchmark (SIMULATED Kinect, real Bandai mocap; held-out styles)", "",
-          f"Command: `python scripts/benchmark_sim.py{' --tune' if args.tune else ''}` (seed {args.seed}); "
+          f"Command: `python scripts/benchmark_sim.py{' --tune' if args.tune else ''}"
+          f"{' --baselines' if args.baselines else ''}` (seed {args.seed}, engine {args.engine}); "
           f"train {len(train)} clips, test {len(test)} clips of styles {', '.join(TEST_STYLES)}.", "",
           "Mean joint error (cm) per motion, raw sensor vs the energy ablation:", "",
           table(per_motion, cols, "motion")]

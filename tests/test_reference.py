@@ -204,3 +204,46 @@ def test_extended_inputs_reach_two_bones_away() -> None:
     assert m.gps[e].input_dim == 3 * len(ext)
     test = synthetic_pair("t", 3, frames=10)
     assert np.all(np.isfinite(Reconstructor(m).run(test.kinect.positions, test.kinect.states, test.kinect.time)))
+
+
+@pytest.mark.parametrize("engine", ["reference", "rust"])
+def test_a_posture_far_outside_training_stays_finite_and_close_to_the_input(model, engine) -> None:
+    """A persistent posture no training frame resembles (every joint but the root moved by
+    ~0.5 m at random): the GP falls back to its far-field mean, so the correction stays a few
+    centimetres (its offsets') instead of following the garbage or blowing up."""
+    from kinect_recon.engine import Reconstructor as Fast
+    rec = (Reconstructor if engine == "reference" else Fast)(model)
+    seq = synthetic_pair("ood", 3).kinect
+    rec.run(seq.positions[:10], seq.states[:10], seq.time[:10])
+    X = seq.positions[10].copy()
+    X[1:] += np.random.default_rng(0).normal(scale=0.5, size=(19, 3))
+    far = max(float(np.abs(gp.prior + gp.t2 * gp.alpha.sum(0)).max()) for gp in model.gps if gp)
+    for k in range(40):
+        out = rec.step(X, np.full(20, 2), seq.time[9] + (k + 1) / 30)
+        assert np.all(np.isfinite(out))
+        # The input jumped by ~0.5 m a joint (up to 1.5 m): the first frames' correction is the
+        # GP's uncertain guess and the temporal term's damping of the jump, as for a glitch;
+        # once the user's bone lengths have followed, the output settles beside the input.
+        assert np.abs(out - X).max() < (0.6 if k < 10 else 0.1), k
+    assert np.abs(out - X).max() < nz.SCALE_RANGE[1] * far + 0.05
+
+
+def test_collapsed_and_huge_joints_do_not_poison_the_user_state(model) -> None:
+    """Glitch frames with every joint at one point (zero bone lengths: once a user size of 0
+    and NaN ever after) and a coordinate of 1e150 m: the first are no bone samples, the second
+    is a joint not tracked. The rest equals a clean run (teleports off: the jump from the
+    collapsed frames would reset the user, which hides the first)."""
+    seq = synthetic_pair("glitch", 4).kinect
+    pos, st = seq.positions[:40].copy(), seq.states[:40].copy()
+    pos[:3] = 0.0
+    st[:3] = 2
+    pos[12, 7, 0] = 1e150
+    for engine in ("reference", "rust"):
+        from kinect_recon.engine import Reconstructor as Fast
+        make = Reconstructor if engine == "reference" else Fast
+        out = make(model, teleport_min=np.inf).run(pos, st, seq.time[:40])
+        clean_st = st[3:].copy()
+        clean_st[9, 7] = 0
+        want = make(model, teleport_min=np.inf).run(seq.positions[3:40], clean_st, seq.time[3:40])
+        assert np.all(np.isfinite(out))
+        np.testing.assert_array_equal(out[3:], want)

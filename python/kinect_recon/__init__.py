@@ -13,6 +13,7 @@ from .errors import (BVHError, FormatError, KinectReconError, ModelError, Numeri
 from .engine import Reconstructor
 from .io import Pair, load_pairs, read_sequence, write_sequence
 from .model import load_model
+from .default import default_model_path, load_default_model  # bundled model (issue 6)
 from .sequence import INFERRED, NOT_TRACKED, TRACKED, Sequence
 from .skeletons import KINECT_V1, KINECT_V2, NITE2, Skeleton, get_skeleton
 
@@ -21,6 +22,7 @@ __version__ = "0.1.0"
 __all__ = [
     "BVHError", "FormatError", "INFERRED", "KINECT_V1", "KINECT_V2", "KinectReconError",
     "ModelError", "NITE2", "NOT_TRACKED", "NumericalError", "Pair", "Reconstructor", "Sequence",
-    "Skeleton", "SkeletonError", "TRACKED", "__version__", "get_skeleton", "load_model",
+    "Skeleton", "SkeletonError", "TRACKED", "__version__", "default_model_path", "get_skeleton",
+    "load_default_model", "load_model",
     "load_pairs", "read_sequence", "write_sequence",
 ]

@@ -25,6 +25,19 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+def _count(minimum: int) -> Callable[[str], int]:
+    """An argparse ``type``: a whole number >= ``minimum`` (a usage error otherwise)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        return value
+    return parse
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .mocap import list_bvh
     from .simulator import CameraConfig, SimulatorConfig, simulate_paths
@@ -56,6 +69,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
         model = tune_and_train(pairs, config, progress=not args.quiet)
     else:
         model = train_model(pairs, config, progress=not args.quiet)
+    baselines = None
+    if args.baselines:
+        from .baselines.learned import fit_baselines
+        baselines = fit_baselines(model, pairs, seed=args.seed, progress=not args.quiet)
     save_model(model, args.output)
     if not args.quiet:
         print(f"trained on {len(pairs)} pairs, {model.summary['frames']} frames in "
@@ -68,15 +85,19 @@ def _cmd_train(args: argparse.Namespace) -> int:
                 print(f"{joint:<16}{row['frames']:>8}{row['noise_sd_cm']:>10.2f}{row['mean_offset_cm']:>11.2f}")
         if "tuning" in model.summary:
             print("tuned energy:", model.summary["tuning"]["chosen"])
+        if baselines is not None:
+            from .baselines.learned import format_baselines
+            print(format_baselines(baselines))
     return 0
 
 
 def _load_model(arg: str | None, skeleton: str):
-    """The model named on the command line (``--model``), checked against the data's joint set."""
+    """The model named on the command line (``--model``), checked against the data's joint set;
+    without ``--model`` the bundled default model (``kinect_recon.default``)."""
     from .model import load_model
     if arg is None:
-        from .errors import ModelError
-        raise ModelError("no --model given")
+        from .default import default_model_path
+        arg = str(default_model_path())
     return load_model(arg, skeleton=skeleton)
 
 
@@ -86,13 +107,44 @@ def _reconstruct_fn(model, method: str, engine: str):
 
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
+    from .batch import is_batch_input, output_comment
     from .io import read_sequence, write_sequence
 
-    seq = read_sequence(args.input)
+    if is_batch_input(args.inputs) or Path(args.output).is_dir():
+        return _reconstruct_batch(args)
+    seq = read_sequence(args.inputs[0])
     model = _load_model(args.model, seq.skeleton.name)
     out = _reconstruct_fn(model, args.method, args.engine)(seq)
-    write_sequence(seq.with_positions(out), args.output,
-                   comments=[f"reconstructed by kinect-recon {args.method} from {Path(args.input).name}"])
+    write_sequence(seq.with_positions(out), args.output, comments=[output_comment(args.method, args.inputs[0])])
+    return 0
+
+
+def _reconstruct_batch(args: argparse.Namespace) -> int:
+    """``reconstruct`` over folders and patterns: a mirrored tree, a summary, exit 2 on failures."""
+    from .batch import DEFAULT_BACKEND, BatchSettings, first_skeleton, plan_batch, run_batch
+
+    plan = plan_batch(args.inputs, args.output, overwrite=args.overwrite)
+    model = _load_model(args.model, first_skeleton(plan))
+    _reconstruct_fn(model, args.method, args.engine)   # an unknown method or engine fails here, once
+    jobs = args.jobs if args.jobs is not None else (0 if args.dask == "local" else 1)
+    summary = run_batch(plan, model, BatchSettings(method=args.method, engine=args.engine), jobs=jobs,
+                        backend=args.backend or DEFAULT_BACKEND, dask=args.dask, chunk_size=args.chunk_size,
+                        progress=not args.quiet, summary_path=args.summary)
+    where = args.summary or Path(args.output) / "_summary.json"
+    if not args.quiet:
+        rate = (f": {summary.written / summary.seconds:.1f} files/s, {summary.frames / summary.seconds:.0f} "
+                f"frames/s" if summary.written and summary.seconds > 0 else "")
+        print(f"reconstructed {summary.written} file(s) ({summary.frames} frames) in {summary.seconds:.1f} s"
+              f"{rate} [{summary.backend}, {summary.workers} worker(s)]; {summary.skipped} already complete, "
+              f"{summary.failed} failed" + (f", {summary.ignored} ground-truth files left out"
+                                             if summary.ignored else "") + f"; summary: {where}")
+        for failure in sorted(summary.failures, key=lambda f: f["input"]):
+            print(f"failed: {failure['error']}")
+    if summary.failed:
+        first = min(summary.failures, key=lambda f: f["input"])["error"]
+        sys.stderr.write(f"error: {summary.failed} of {summary.files} files failed (first: {first}); "
+                         f"all are listed in {where}\n")
+        return 2
     return 0
 
 
@@ -100,13 +152,33 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     import json
 
     from .evaluate import evaluate_methods, motion_of
-    from .io import load_pairs
+    from .report import load_clips, resolve_methods
 
-    pairs = load_pairs(args.pairs_dir)
-    model = _load_model(args.model, pairs[0].kinect.skeleton.name)
-    names = [m.strip() for m in args.methods.split(",") if m.strip()]
-    methods = {n: _reconstruct_fn(model, n, args.engine) for n in names}
-    overall, grouped = evaluate_methods(pairs, methods, progress=not args.quiet, group=motion_of)
+    clips = load_clips(args.pairs_dir, truth=not args.no_truth)
+    model = _load_model(args.model, clips[0].kinect.skeleton.name)
+    methods, skipped = resolve_methods(args.methods, model, args.engine)
+    names = list(methods)
+    if args.report or args.no_truth:
+        from .report import (ablation_methods, choose_joint, collect, data_source, no_truth_json,
+                             smoothness_text, write_report)
+        choose_joint(clips[0].kinect.skeleton, args.joint)         # a bad --joint fails before the run
+        col = collect(clips, methods, ablation_methods(model, args.engine) if args.report else None,
+                      clip=args.clip, progress=not args.quiet)
+        col.skipped = skipped
+        if args.report:
+            meta = {"folder": args.pairs_dir, "model": args.model or "the bundled default model",
+                    "engine": args.engine, "command": _evaluate_command(args)}
+            write_report(col, args.report, data_source([c.path for c in clips]), joint=args.joint,
+                         gif=not args.no_gif, meta=meta)
+        if args.no_truth:
+            print(smoothness_text(col))
+            if args.json:
+                Path(args.json).write_text(json.dumps(no_truth_json(col), indent=2))
+            return 0
+        overall, grouped = col.overall, col.grouped
+    else:
+        overall, grouped = evaluate_methods([c.pair() for c in clips], methods, progress=not args.quiet,
+                                            group=motion_of)
     width = max(10, *(len(n) + 2 for n in names))
     print(f"{'motion':<16}" + "".join(f"{n:>{width}}" for n in names) + "   (mean joint error, cm)")
     for motion in sorted(grouped):
@@ -119,11 +191,65 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _evaluate_command(args: argparse.Namespace) -> str:
+    """The evaluate command line that reproduces this run (quoted in the report)."""
+    import shlex
+    parts = ["kinect-recon", "evaluate", args.pairs_dir] + (["--model", args.model] if args.model else [])
+    parts += ["--methods", args.methods]
+    parts += ["--engine", args.engine] if args.engine != "rust" else []
+    parts += ["--no-truth"] if args.no_truth else []
+    parts += ["--report", args.report] if args.report else []
+    parts += [f"--{k}={getattr(args, k)}" for k in ("joint", "clip") if getattr(args, k)]
+    parts += ["--no-gif"] if args.no_gif else []
+    return shlex.join(parts)
+
+
 def _cmd_import_keraal(args: argparse.Namespace) -> int:
     from .keraal import format_reports, import_keraal
 
     reports = import_keraal(Path(args.source), Path(args.output), progress=not args.quiet)
     print(format_reports(reports))
+    return 0
+
+
+def _cmd_import_msr(args: argparse.Namespace) -> int:
+    from .msr import format_summary, import_msr
+
+    reports = import_msr(Path(args.source), Path(args.output), ext=args.format, progress=not args.quiet)
+    if not args.quiet:
+        print(format_summary(reports), end="")
+    return 0
+
+
+def _cmd_live(args: argparse.Namespace) -> int:
+    from .capture import open_source
+    from .live import LiveLoop
+
+    if args.frames is not None and args.frames < 1:
+        raise KinectReconError(f"--frames must be >= 1, got {args.frames}")
+    from .capture import CaptureError
+
+    model = _load_model(args.model, None)
+    try:
+        source = open_source(args.source, model.skeleton, fast=args.fast, seed=args.seed)
+    except CaptureError as exc:
+        hint = " (without a sensor: --source replay:FILE or --source sim:BVH)" if args.source == "openni" else ""
+        raise CaptureError(f"{exc}{hint}") from None
+    try:
+        loop = LiveLoop(model, source, record=args.record, record_raw=args.record_raw,
+                        status=None if args.quiet else sys.stderr, show=args.show)
+    except BaseException:
+        source.close()
+        raise
+    loop.run(duration=args.duration, max_frames=args.frames)
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from .demo import run_demo
+
+    run_demo(args.output, joint=args.joint, gif=not args.no_gif, engine=args.engine,
+             stream=None if args.quiet else sys.stdout)
     return 0
 
 
@@ -153,14 +279,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(func=_cmd_import_keraal)
 
+    p = sub.add_parser("import-msr", help="import MSR Action3D skeletons (REAL, no ground truth) as sequences",
+                       description="Convert MSR Action3D *_skeleton3D.txt files into kinect_v1 skeleton "
+                                   "sequences (joint order and state rule: docs/msr_action3d.md).")
+    p.add_argument("source", metavar="MSR_DIR", help="folder of aXX_sYY_eZZ_skeleton3D.txt files")
+    p.add_argument("-o", "--output", required=True, metavar="OUT_DIR")
+    p.add_argument("--format", choices=[".csv", ".npz"], default=".csv", help="output file type")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress or summary")
+    p.set_defaults(func=_cmd_import_msr)
+
     p = sub.add_parser("train", help="learn a model from paired data",
                        description="Learn a per-joint sparse-GP reconstruction model from paired folders.")
     p.add_argument("pairs_dirs", nargs="+", metavar="PAIRS_DIR")
     p.add_argument("-o", "--output", required=True, metavar="MODEL", help="model file to write")
-    p.add_argument("--inducing", type=int, default=128, metavar="M", help="inducing inputs per joint (128)")
+    p.add_argument("--inducing", type=_count(1), default=128, metavar="M", help="inducing inputs per joint (128)")
     p.add_argument("--gp", choices=["fitc", "vfe"], default="fitc", help="sparse approximation (fitc)")
-    p.add_argument("--fit-frames", type=int, default=2000, help="frames per joint for hyper-parameters")
-    p.add_argument("--max-iter", type=int, default=100, help="L-BFGS-B iterations per joint")
+    p.add_argument("--fit-frames", type=_count(1), default=2000, help="frames per joint for hyper-parameters")
+    p.add_argument("--max-iter", type=_count(0), default=100, help="L-BFGS-B iterations per joint")
     p.add_argument("--no-prior-mean", action="store_true", help="zero prior mean instead of the mean offset")
     p.add_argument("--up", choices=["camera", "auto"], default="camera",
                    help="vertical axis: camera y (level sensor) or estimated (tilted sensor)")
@@ -168,33 +303,103 @@ def build_parser() -> argparse.ArgumentParser:
                    help="GP input joints: the joint and its neighbours (paper), or two bones away")
     p.add_argument("--tune", action="store_true",
                    help="choose the energy weights by cross-validation on the training pairs")
+    p.add_argument("--baselines", action="store_true",
+                   help="also fit the learned baselines shen-rf and shum-knn and tune the filters "
+                        "holt, one-euro, kalman on the training pairs (needs scikit-learn)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(func=_cmd_train)
 
-    p = sub.add_parser("reconstruct", help="reconstruct a skeleton sequence",
+    p = sub.add_parser("reconstruct", help="reconstruct a skeleton sequence, or a whole dataset",
                        description="Reconstruct INPUT (.csv/.npz) into OUTPUT with the same joints, "
-                                   "times, rows and states.")
-    p.add_argument("input", metavar="INPUT")
-    p.add_argument("-o", "--output", required=True, metavar="OUTPUT")
-    p.add_argument("--model", required=True, metavar="MODEL")
+                                   "times, rows and states. INPUT may also be folders or glob patterns "
+                                   "('data/**/*.csv'): then OUTPUT is a folder mirroring their tree, "
+                                   "outputs already there are skipped, and a summary is written.")
+    p.add_argument("inputs", nargs="+", metavar="INPUT",
+                   help="a sequence file; or folders / glob patterns of them (a batch)")
+    p.add_argument("-o", "--output", required=True, metavar="OUTPUT",
+                   help="the output file; for a batch, the output folder")
+    p.add_argument("--model", default=None, metavar="MODEL",
+                   help="model file (default: the bundled default model, kinect_v1)")
     p.add_argument("--method", default="gp",
-                   help="gp (default), raw, or a filter baseline: holt, one-euro, kalman")
+                   help="gp (default), raw, a filter baseline: holt, one-euro, kalman, or a learned "
+                        "baseline (model trained with --baselines): shen-rf, shum-knn")
     p.add_argument("--engine", choices=["rust", "reference"], default="rust",
                    help="implementation of the gp method: rust (default) or the NumPy reference")
+    p.add_argument("--jobs", "-j", type=_count(0), metavar="N",
+                   help="batch: parallel workers (default 1; 0: one per core; with --dask local: "
+                        "the cluster's workers, default one per core)")
+    p.add_argument("--backend", choices=["processes", "rayon"],
+                   help="batch --jobs path: local processes (the default: faster on this project's "
+                        "measurements, docs/batch.md) or the Rust batch path (rayon threads)")
+    p.add_argument("--dask", metavar="ADDRESS",
+                   help="batch: run on a Dask cluster (scheduler address, or 'local' for a LocalCluster)")
+    p.add_argument("--chunk-size", type=_count(1), metavar="FILES", help="batch: files per task (automatic)")
+    p.add_argument("--overwrite", action="store_true", help="batch: redo outputs that already exist")
+    p.add_argument("--summary", metavar="FILE", help="batch: summary JSON (default OUTPUT/_summary.json)")
+    p.add_argument("-q", "--quiet", action="store_true", help="batch: no progress bar or summary line")
     p.set_defaults(func=_cmd_reconstruct)
 
     p = sub.add_parser("evaluate", help="compare methods against ground truth",
                        description="Run methods on every pair of PAIRS_DIR and report the mean joint "
-                                   "error (cm) per motion and overall.")
+                                   "error (cm) per motion and overall. --report DIR also writes a "
+                                   "Markdown report with figures (docs/evaluation.md); --no-truth "
+                                   "evaluates a folder of sequences without ground truth (bone-length "
+                                   "variation, jitter, latency). --methods all runs every registered method "
+                                   "the model supports.")
     p.add_argument("pairs_dir", metavar="PAIRS_DIR")
-    p.add_argument("--model", required=True, metavar="MODEL")
+    p.add_argument("--model", default=None, metavar="MODEL",
+                   help="model file (default: the bundled default model, kinect_v1)")
     p.add_argument("--methods", default="raw,gp",
-                   help="comma-separated method names (raw,gp); also holt, one-euro, kalman")
+                   help="comma-separated method names (raw,gp); also holt, one-euro, kalman, and "
+                        "shen-rf, shum-knn with a model trained with --baselines")
     p.add_argument("--json", metavar="FILE", help="write the figures as JSON (FORMATS.md)")
+    p.add_argument("--report", metavar="DIR",
+                   help="write DIR/report.md, report.json and figures (tables 2/3, per joint, "
+                        "bone-length variation, jitter, latency; plots and a GIF)")
+    p.add_argument("--joint", metavar="NAME", help="joint of the error-over-frames plot (default a hand)")
+    p.add_argument("--clip", metavar="NAME", help="clip of the per-frame plot and the GIF (default the first)")
+    p.add_argument("--no-gif", action="store_true", help="skip the skeleton animation")
+    p.add_argument("--no-truth", action="store_true",
+                   help="PAIRS_DIR holds sequences without ground truth (e.g. MSR Action3D): report "
+                        "bone-length variation, jitter and latency only, before and after each method")
     p.add_argument("--engine", choices=["rust", "reference"], default="rust")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("live", help="the real-time loop: capture -> reconstruct -> record / show",
+                       description="Reconstruct skeletons as they come, one Reconstructor per tracked "
+                                   "user, with a status line (fps, latency, users) on stderr "
+                                   "(docs/live.md).")
+    p.add_argument("--model", default=None, metavar="MODEL",
+                   help="model file (default: the bundled default model, kinect_v1)")
+    p.add_argument("--source", default="openni", metavar="SPEC",
+                   help="openni (default: the first OpenNI2 device, through NiTE2), openni:FILE.oni, "
+                        "replay:FILE[,FILE...] (CSV/NPZ, one user per file), sim:BVH (SIMULATED)")
+    p.add_argument("--record", metavar="OUT.csv",
+                   help="write the reconstructed frames as they come (OUT.user<ID>.csv per user "
+                        "when there are several)")
+    p.add_argument("--record-raw", metavar="OUT2.csv", help="write the source's frames the same way")
+    p.add_argument("--show", nargs="?", const="kinect_recon_live", metavar="DIR",
+                   help="write one PNG per frame (raw vs reconstructed) into DIR (kinect_recon_live)")
+    p.add_argument("--fast", action="store_true", help="replay/sim: as fast as possible, not at the recorded rate")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--frames", type=int, metavar="N", help="stop after N frames")
+    p.add_argument("--seed", type=int, default=0, help="sim: the simulator's seed (0)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no status line")
+    p.set_defaults(func=_cmd_live)
+
+    p = sub.add_parser("demo", help="reconstruct the bundled SIMULATED sample: error table, plot, GIF",
+                       description="Reconstruct the bundled SIMULATED sample with the bundled default "
+                                   "model and the filter baselines; print the error table against its "
+                                   "ground truth; write it, a plot and a GIF into a folder.")
+    p.add_argument("-o", "--output", default="kinect_recon_demo", metavar="DIR",
+                   help="output folder (default ./kinect_recon_demo)")
+    p.add_argument("--joint", default="HandRight", metavar="NAME", help="joint of the error plot (HandRight)")
+    p.add_argument("--no-gif", action="store_true", help="skip the skeleton animation")
+    p.add_argument("--engine", choices=["rust", "reference"], default="rust")
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(func=_cmd_demo)
     return parser
 
 

@@ -22,7 +22,7 @@ from .errors import FormatError
 from .model import Model
 from .options import EnergyConfig
 from .reference.reconstructor import STATUS_NAMES, FrameInfo
-from .sequence import Sequence
+from .sequence import Sequence, real_array, state_array
 from .skeletons import Skeleton
 
 __all__ = ["Reconstructor", "run_many"]
@@ -73,10 +73,9 @@ def build_core(model: Model, config: EnergyConfig) -> _gpcore.RustReconstructor:
 
 
 def _states(states: npt.ArrayLike) -> np.ndarray:
-    st = np.asarray(states)
-    if st.dtype != np.uint8 or not st.flags.c_contiguous:
-        st = np.ascontiguousarray(st.astype(np.uint8))  # as the reference: astype(uint8)
-    return st
+    """Tracking states as C-contiguous uint8; anything but 0, 1, 2 is a FormatError (uint8
+    values above 2 are the core's to refuse, with the joint named)."""
+    return state_array("states", states)
 
 
 class Reconstructor:
@@ -128,9 +127,7 @@ class Reconstructor:
         result is written there and no array is allocated.
         """
         J = self.skeleton.n_joints
-        X = np.asarray(positions, dtype=np.float64)
-        if not X.flags.c_contiguous:
-            X = np.ascontiguousarray(X)
+        X = real_array("positions", positions)
         st = _states(states)
         if X.shape != (J, 3) or st.shape != (J,):
             raise FormatError(f"step expects positions ({J}, 3) and states ({J},) for "
@@ -148,7 +145,8 @@ class Reconstructor:
         With ``return_status`` also each frame's status code (T,) uint8: 0 ok, 1 held, 2 reset
         (see :attr:`last_status`).
         """
-        positions, states, times = np.asarray(positions), np.asarray(states), np.asarray(times)
+        positions, states = real_array("positions", positions), _states(states)
+        times = real_array("times", times)
         T = positions.shape[0] if positions.ndim == 3 else -1
         if positions.ndim != 3 or states.shape[:1] != (T,) or times.shape != (T,):
             raise FormatError(f"run expects positions (T, J, 3), states (T, J), times (T,); got "

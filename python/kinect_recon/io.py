@@ -7,7 +7,10 @@ number and column, of the first thing that is wrong.
 from __future__ import annotations
 
 import os
+import struct
 import zipfile
+import zlib
+from array import array
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -121,10 +124,20 @@ def _skeleton_from_header(path: Path, cols: list[str], named: str | None, lineno
 
 
 def _read_csv(path: Path) -> Sequence:
+    try:
+        return _read_csv_text(path)
+    except UnicodeDecodeError as exc:
+        raise FormatError(f"{path}: not a UTF-8 text file (byte {exc.start}: {exc.reason})") from None
+
+
+def _read_csv_text(path: Path) -> Sequence:
     named: str | None = None
     header: list[str] | None = None
     skeleton: Skeleton | None = None
-    rows: list[list[float]] = []
+    # One flat float64 buffer (8 bytes a value, no per-row Python objects kept): memory stays
+    # about the size of the arrays however long the file is.
+    values = array("d")
+    row_lines: list[int] = []
     first_comment = True
     with open(path, encoding="utf-8-sig") as fh:
         for lineno, line in enumerate(fh, start=1):
@@ -145,13 +158,18 @@ def _read_csv(path: Path) -> Sequence:
                 continue
             if len(cells) != ncol:
                 raise FormatError(f"{path}:{lineno}: expected {ncol} columns, got {len(cells)}")
-            rows.append(_parse_row(path, lineno, cells, header))
+            row = _parse_row(path, lineno, cells, header)
+            if row_lines and not row[0] > values[-ncol]:
+                raise FormatError(f"{path}:{lineno}: time {row[0]!r} is not after {values[-ncol]!r} on "
+                                  f"line {row_lines[-1]} (times must be strictly increasing)")
+            values.extend(row)
+            row_lines.append(lineno)
     if skeleton is None:
         raise FormatError(f"{path}: empty file (no header line)")
-    if not rows:
+    if not row_lines:
         raise FormatError(f"{path}: no data rows after the header")
-    data = np.array(rows, dtype=np.float64)
     J = skeleton.n_joints
+    data = np.frombuffer(values, dtype=np.float64).reshape(-1, 1 + 4 * J)
     joint_data = data[:, 1:].reshape(-1, J, 4)
     states = joint_data[:, :, 3].astype(np.uint8)
     return Sequence(data[:, 0], joint_data[:, :, :3], states, skeleton)
@@ -187,15 +205,60 @@ def _parse_row(path: Path, lineno: int, cells: list[str], header: list[str]) -> 
 
 # ---------------------------------------------------------------- NPZ
 
+#: What reading a damaged zip archive can raise (zipfile, zlib and numpy's .npy header parser).
+NPZ_ERRORS = (OSError, ValueError, EOFError, KeyError, NotImplementedError, struct.error,
+              zipfile.BadZipFile, zlib.error)
+
+
+def npz_problem(path: Path, exc: BaseException, what: str = ".npz file") -> str:
+    """What ``np.load(path, allow_pickle=False)`` refused, in words.
+
+    numpy reports any file that is neither a zip archive nor a ``.npy`` array as "pickled data";
+    the first byte tells a real pickle (protocol 2 and later start with 0x80) from other junk.
+    """
+    if isinstance(exc, ValueError) and "pickled" in str(exc):
+        try:
+            with open(path, "rb") as fh:
+                pickled = fh.read(1) == b"\x80"
+        except OSError:
+            pickled = False
+        if pickled:
+            return "pickled data (refused: files are never unpickled)"
+        return f"not a readable {what} (neither a zip archive nor a .npy array)"
+    return f"not a readable {what} ({exc or type(exc).__name__})"
+
+
+def npz_member(path: Path, z: "np.lib.npyio.NpzFile", key: str) -> np.ndarray:
+    """Array ``key`` of an open NPZ; an object (pickled) array or a corrupt member is a
+    :class:`FormatError` naming it."""
+    try:
+        return z[key]
+    except ValueError as exc:
+        if "allow_pickle" in str(exc):
+            raise FormatError(f"{path}: holds a pickled object array ({key!r}; refused: files are "
+                              "never unpickled)") from None
+        raise FormatError(f"{path}: not a readable .npz file (array {key!r}: {exc})") from None
+    except NPZ_ERRORS as exc:
+        raise FormatError(f"{path}: not a readable .npz file (array {key!r}: {exc})") from None
+
+
 def _read_npz(path: Path) -> Sequence:
     try:
-        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
-            missing = [k for k in ("time", "positions", "states", "joints") if k not in z.files]
-            if missing:
-                raise FormatError(f"{path}: missing arrays {missing} (need time, positions, states, joints)")
-            time, positions, states, joints = z["time"], z["positions"], z["states"], z["joints"]
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise FormatError(f"{path}: not a readable .npz file ({exc})") from None
+        with open(path, "rb") as fh:
+            loaded = np.load(fh, allow_pickle=False)
+            if not isinstance(loaded, np.lib.npyio.NpzFile):
+                raise FormatError(f"{path}: a single .npy array, not an .npz archive of time, positions, "
+                                  "states and joints")
+            with loaded as z:
+                missing = [k for k in ("time", "positions", "states", "joints") if k not in z.files]
+                if missing:
+                    raise FormatError(f"{path}: missing arrays {missing} (need time, positions, states, joints)")
+                time, positions, states, joints = (npz_member(path, z, k)
+                                                   for k in ("time", "positions", "states", "joints"))
+    except FormatError:
+        raise
+    except NPZ_ERRORS as exc:
+        raise FormatError(f"{path}: {npz_problem(path, exc)}") from None
     if joints.dtype.kind not in "US" or joints.ndim != 1:
         raise FormatError(f"{path}: 'joints' must be a 1-D array of strings")
     names = [str(j) for j in joints.tolist()]

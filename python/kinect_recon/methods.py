@@ -10,8 +10,9 @@ from .errors import KinectReconError
 from .model import Model
 from .sequence import Sequence
 
-METHODS = ("gp", "raw", "holt", "one-euro", "kalman")
+METHODS = ("gp", "raw", "holt", "one-euro", "kalman", "shen-rf", "shum-knn")
 FILTER_METHODS = ("holt", "one-euro", "kalman")
+LEARNED_METHODS = ("shen-rf", "shum-knn")   # need a model trained with --baselines
 
 MethodFn = Callable[[Sequence], np.ndarray]
 
@@ -31,7 +32,9 @@ def filter_settings(name: str, model: Model, **options) -> dict:
 def make_method(name: str, model: Model, engine: str = "rust", **options) -> MethodFn:
     """A function sequence -> reconstructed positions (T, J, 3) for the method ``name``.
 
-    ``options`` go to the gp reconstructor, or for a filter baseline override its settings.
+    ``options`` go to the gp reconstructor, or for a filter baseline override its settings (for
+    ``shum-knn``: ``k``, ``obs_sd``, ``smoothing``). ``shen-rf`` and ``shum-knn`` need a model
+    trained with ``--baselines``.
     """
     if name in FILTER_METHODS:
         from .baselines.filters import make_filter
@@ -42,6 +45,14 @@ def make_method(name: str, model: Model, engine: str = "rust", **options) -> Met
         return run_filter
     if name == "raw":
         return lambda seq: seq.positions.copy()
+    if name == "shen-rf":
+        from .baselines.shen_rf import make_shen_rf
+        if options:
+            raise KinectReconError(f"shen-rf takes no options, got {', '.join(sorted(options))}")
+        return make_shen_rf(model)
+    if name == "shum-knn":
+        from .baselines.shum_knn import make_shum_knn
+        return make_shum_knn(model, **options)
     if name == "gp":
         if engine not in ENGINES:
             raise KinectReconError(f"unknown engine {engine!r} (available: {', '.join(ENGINES)})")

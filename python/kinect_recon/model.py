@@ -11,14 +11,14 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .errors import ModelError
+from .errors import KinectReconError, ModelError
+from .io import NPZ_ERRORS, npz_problem
 from .options import EnergyConfig
 from .reference.sparse_gp import SparseGPModel
 from .skeletons import Skeleton, get_skeleton
@@ -124,13 +124,19 @@ def load_model(path: str | os.PathLike[str], skeleton: str | None = None) -> Mod
     if not path.is_file():
         raise ModelError(f"{path}: no such model file")
     try:
-        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
-        raise ModelError(f"{path}: not a readable model file ({exc})") from None
+        with open(path, "rb") as fh:
+            loaded = np.load(fh, allow_pickle=False)
+            if not isinstance(loaded, np.lib.npyio.NpzFile):
+                raise ModelError(f"{path}: not a kinect_recon model (a single .npy array, not an .npz archive)")
+            with loaded as z:
+                data = {k: _member(path, z, k) for k in z.files}
+    except ModelError:
+        raise
+    except NPZ_ERRORS as exc:
+        raise ModelError(f"{path}: {npz_problem(path, exc, 'model file')}") from None
     try:
         meta = json.loads(str(data.pop("meta")))
-    except (KeyError, json.JSONDecodeError):
+    except (KeyError, ValueError, TypeError):   # no meta, or not JSON text
         raise ModelError(f"{path}: not a kinect_recon model (no metadata)") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
         raise ModelError(f"{path}: not a kinect_recon model file")
@@ -143,17 +149,61 @@ def load_model(path: str | os.PathLike[str], skeleton: str | None = None) -> Mod
         skel = get_skeleton(meta["skeleton"])
         if skeleton is not None and skeleton != skel.name:
             raise ModelError(f"{path}: model is for skeleton {skel.name!r}, the input is {skeleton!r}")
-        gps: list[SparseGPModel | None] = [
-            SparseGPModel.from_arrays({k.split("/", 2)[2]: v for k, v in data.items()
-                                       if k.startswith(f"gp/{j}/")}) if has else None
-            for j, has in enumerate(meta["has_gp"])]
+        if len(meta["has_gp"]) != skel.n_joints:
+            raise ModelError(f"has_gp lists {len(meta['has_gp'])} joints, skeleton {skel.name!r} has "
+                             f"{skel.n_joints}")
+        gps = [_joint_gp(skel, j, data) if has else None for j, has in enumerate(meta["has_gp"])]
         extras = {k[len("extra/"):]: v for k, v in data.items() if k.startswith("extra/")}
-        return Model(skeleton=skel, ref_lengths=data["ref_lengths"], ref_pose=data["ref_pose"], gps=gps,
-                     var_temporal=data["var_temporal"], var_offset=data["var_offset"],
-                     energy=EnergyConfig.from_dict(meta["energy"]), up=meta.get("up", "camera"),
-                     inputs=meta.get("inputs", "neighbours"),
-                     summary=meta.get("summary", {}), extras=extras, extras_meta=meta.get("extras", {}))
-    except ModelError:
-        raise
-    except (KeyError, TypeError, ValueError) as exc:
+        model = Model(skeleton=skel, ref_lengths=data["ref_lengths"], ref_pose=data["ref_pose"], gps=gps,
+                      var_temporal=data["var_temporal"], var_offset=data["var_offset"],
+                      energy=EnergyConfig.from_dict(meta["energy"]), up=meta.get("up", "camera"),
+                      inputs=meta.get("inputs", "neighbours"),
+                      summary=meta.get("summary", {}), extras=extras, extras_meta=meta.get("extras", {}))
+        _check_values(model)
+        return model
+    except KinectReconError as exc:
+        msg = str(exc)
+        raise ModelError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise ModelError(f"{path}: malformed model file ({exc})") from None
+
+
+def _member(path: Path, z: Any, key: str) -> np.ndarray:
+    """Array ``key`` of the open archive; a pickled (object) array is refused by name."""
+    try:
+        return z[key]
+    except ValueError as exc:
+        if "allow_pickle" in str(exc):
+            raise ModelError(f"{path}: holds a pickled object array ({key!r}; refused: files are "
+                             "never unpickled)") from None
+        raise
+
+
+def _joint_gp(skel: Skeleton, j: int, data: dict[str, np.ndarray]) -> SparseGPModel:
+    try:
+        return SparseGPModel.from_arrays({k.split("/", 2)[2]: v for k, v in data.items()
+                                          if k.startswith(f"gp/{j}/")})
+    except (ModelError, ValueError, TypeError) as exc:
+        raise ModelError(f"GP of joint {skel.joints[j]}: {exc}") from None
+
+
+def _check_values(model: Model) -> None:
+    """The value checks the Rust core makes when it builds the model, made here on load so a bad
+    file is a :class:`ModelError` naming it (not an error from inside a Reconstructor)."""
+    joints = model.skeleton.joints
+    for name, arr, minimum, strict in (("ref_lengths", model.ref_lengths, 0.0, False),
+                                       ("ref_pose", model.ref_pose, None, False),
+                                       ("var_temporal", model.var_temporal, 0.0, False),
+                                       ("var_offset", model.var_offset, 0.0, True)):
+        a = np.asarray(arr)
+        if a.dtype.kind not in "iuf":
+            raise ModelError(f"model {name} must be real numbers, got dtype {a.dtype}")
+        rows = a.reshape(len(joints), -1)
+        bad = np.flatnonzero(~np.all(np.isfinite(rows), axis=1))
+        if bad.size:
+            raise ModelError(f"model {name} holds NaN or infinite values (joint {joints[bad[0]]})")
+        if minimum is not None:
+            low = np.flatnonzero(rows[:, 0] <= minimum if strict else rows[:, 0] < minimum)
+            if low.size:
+                raise ModelError(f"model {name} must be {'>' if strict else '>='} {minimum:g} "
+                                 f"(joint {joints[low[0]]} has {float(rows[low[0], 0])!r})")

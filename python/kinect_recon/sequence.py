@@ -12,6 +12,34 @@ from .skeletons import Skeleton
 TRACKED, INFERRED, NOT_TRACKED = 2, 1, 0
 
 
+def real_array(name: str, value: object) -> np.ndarray:
+    """``value`` as a C-contiguous float64 array; a :class:`FormatError` for anything that is
+    not real numbers (strings, objects, complex)."""
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError) as exc:   # ragged nested lists
+        raise FormatError(f"{name} must be an array of numbers ({exc})") from None
+    if arr.dtype.kind not in "biuf":
+        raise FormatError(f"{name} must be real numbers, got dtype {arr.dtype}")
+    # astype, not ascontiguousarray: that would turn a scalar into shape (1,).
+    return arr.astype(np.float64, order="C", copy=False)
+
+
+def state_array(name: str, value: object) -> np.ndarray:
+    """``value`` as a C-contiguous uint8 array of tracking states; a :class:`FormatError` for
+    anything but the numbers 0, 1 and 2 (strings, NaN, 1.5, 3, -1, ...)."""
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError) as exc:   # ragged nested lists
+        raise FormatError(f"{name} must be an array of numbers ({exc})") from None
+    if arr.dtype.kind not in "biuf":
+        raise FormatError(f"{name} must be numbers 0, 1 or 2, got dtype {arr.dtype}")
+    if arr.dtype != np.uint8 and arr.size and not np.all(np.isin(arr, (0, 1, 2))):
+        bad = arr[~np.isin(arr, (0, 1, 2))].flat[0]
+        raise FormatError(f"{name} must be 0 (not tracked), 1 (inferred) or 2 (tracked), got {bad.item()!r}")
+    return np.ascontiguousarray(arr, dtype=np.uint8)
+
+
 @dataclass
 class Sequence:
     """One recording of one skeleton.
@@ -30,9 +58,14 @@ class Sequence:
     skeleton: Skeleton
 
     def __post_init__(self) -> None:
-        self.time = np.ascontiguousarray(self.time, dtype=np.float64)
-        self.positions = np.ascontiguousarray(self.positions, dtype=np.float64)
-        states = np.asarray(self.states)
+        self.time = real_array("time", self.time)
+        self.positions = real_array("positions", self.positions)
+        try:
+            states = np.asarray(self.states)
+        except (TypeError, ValueError) as exc:
+            raise FormatError(f"states must be an array of numbers ({exc})") from None
+        if states.dtype.kind not in "biuf":
+            raise FormatError(f"states must be numbers 0, 1 or 2, got dtype {states.dtype}")
         j = self.skeleton.n_joints
         t = self.time.shape[0] if self.time.ndim == 1 else -1
         if self.time.ndim != 1:
@@ -54,7 +87,7 @@ class Sequence:
             if bad.size:
                 k = int(bad[0])
                 raise FormatError(f"time must be strictly increasing: frame {k + 1} has time "
-                                  f"{self.time[k + 1]!r} after {self.time[k]!r}")
+                                  f"{float(self.time[k + 1])!r} after {float(self.time[k])!r}")
         present = self.states > NOT_TRACKED
         if not np.all(np.isfinite(self.positions[present])):
             k = int(np.argwhere(present & ~np.all(np.isfinite(self.positions), axis=2))[0][0])

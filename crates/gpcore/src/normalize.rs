@@ -14,6 +14,17 @@ pub const CAMERA_UP: Vec3 = [0.0, 1.0, 0.0];
 pub const NOT_TRACKED: u8 = 0;
 pub const INFERRED: u8 = 1;
 pub const TRACKED: u8 = 2;
+/// m: a coordinate beyond this is a glitch; the joint counts as not tracked.
+pub const MAX_COORD: f64 = 100.0;
+/// m: a shorter bone sample is a glitch (joints collapsed onto one point) and is not kept.
+pub const MIN_BONE: f64 = 0.005;
+/// The user's size against the reference skeleton is clamped to this range.
+pub const SCALE_RANGE: (f64, f64) = (0.25, 4.0);
+
+/// Whether a joint's coordinates are finite and within [`MAX_COORD`].
+pub fn usable(p: Vec3) -> bool {
+    p.iter().all(|v| v.is_finite() && v.abs() <= MAX_COORD)
+}
 
 /// Hips (or shoulders) closer than this horizontally give no direction.
 const MIN_ACROSS: f64 = 0.02;
@@ -156,7 +167,7 @@ pub fn subject_scale(user_lengths: &[f64], ref_lengths: &[f64], scratch: &mut [f
     if n == 0 {
         return 1.0;
     }
-    median_in_place(&mut scratch[..n])
+    median_in_place(&mut scratch[..n]).clamp(SCALE_RANGE.0, SCALE_RANGE.1)
 }
 
 #[cfg(test)]

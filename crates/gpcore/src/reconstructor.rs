@@ -8,7 +8,7 @@
 use std::sync::Arc;
 
 use crate::model::{EnergyConfig, Form, Model, SolverKind, UpMode};
-use crate::normalize::{body_frame, median_of_sorted, retarget, subject_scale, BodyFrame, CAMERA_UP, NOT_TRACKED, TRACKED};
+use crate::normalize::{body_frame, median_of_sorted, retarget, subject_scale, usable, BodyFrame, CAMERA_UP, MIN_BONE, NOT_TRACKED, TRACKED};
 use crate::reliability::reliability;
 use crate::solver::{solve_closed, BoneTerm, FrameProblem, GaussNewton, MeanModel};
 use crate::vec3::{add, load, norm, scale, store, sub, Mat3, Vec3, MAT3_ZERO, ZERO};
@@ -350,7 +350,7 @@ impl Reconstructor {
             let p = load(positions, j);
             let v = if info.held && self.has_last_out {
                 self.last_out[j]
-            } else if !info.held && p.iter().all(|v| v.is_finite()) {
+            } else if !info.held && usable(p) {
                 p
             } else {
                 ZERO
@@ -474,8 +474,7 @@ impl Reconstructor {
         // --- validated: from here on the frame changes the state.
         for (j, &state) in states.iter().enumerate() {
             let p = load(positions, j);
-            let finite = p.iter().all(|v| v.is_finite());
-            self.s.st[j] = if finite { state } else { NOT_TRACKED };
+            self.s.st[j] = if usable(p) { state } else { NOT_TRACKED };
             self.s.x[j] = if self.s.st[j] == NOT_TRACKED { [f64::NAN; 3] } else { p };
         }
         if self.s.st.iter().all(|&v| v == NOT_TRACKED) {
@@ -496,7 +495,10 @@ impl Reconstructor {
         }
         for &(p, c) in self.model.skeleton().bones() {
             if self.s.st[c] == TRACKED && self.s.st[p] == TRACKED {
-                self.bones.push(c, norm(sub(self.s.x[c], self.s.x[p])));
+                let length = norm(sub(self.s.x[c], self.s.x[p]));
+                if length >= MIN_BONE {
+                    self.bones.push(c, length);
+                }
             }
         }
         fill_user_lengths(&self.bones, &self.model, &mut self.s.user_len);

@@ -61,7 +61,8 @@ def causal_user_lengths(positions: np.ndarray, states: np.ndarray, model: Model)
     lengths = nz.bone_lengths(positions, skel)
     out = np.broadcast_to(model.ref_lengths, (T, J)).copy()
     for p, c in skel.bones:
-        ok = (states[:, c] == TRACKED) & (states[:, p] == TRACKED)
+        with np.errstate(invalid="ignore"):
+            ok = (states[:, c] == TRACKED) & (states[:, p] == TRACKED) & (lengths[:, c] >= nz.MIN_BONE)
         samples = lengths[ok, c]
         n = samples.size
         if n == 0:
@@ -104,7 +105,7 @@ def normalise_sequence(seq: Sequence, model: Model, with_reliability: bool = Fal
     T, J = seq.n_frames, skel.n_joints
     states = seq.states.copy()
     X = seq.positions.copy()
-    states[~np.all(np.isfinite(X), axis=2)] = NOT_TRACKED
+    states[~nz.usable(X)] = NOT_TRACKED
     X[states == NOT_TRACKED] = np.nan
     user_len = causal_user_lengths(X, states, model)
     scales = np.ones(T)

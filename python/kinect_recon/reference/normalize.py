@@ -21,6 +21,16 @@ from ..sequence import NOT_TRACKED, TRACKED
 from ..skeletons import Skeleton
 
 CAMERA_UP = np.array([0.0, 1.0, 0.0])
+MAX_COORD = 100.0            # m: a coordinate beyond this is a glitch, the joint counts as not tracked
+MIN_BONE = 0.005             # m: a shorter bone sample is a glitch (joints collapsed to one point)
+SCALE_RANGE = (0.25, 4.0)    # the user's size against the reference skeleton is clamped to this
+
+
+def usable(positions: np.ndarray) -> np.ndarray:
+    """(..., J) whether each joint of ``positions`` (..., J, 3) has finite coordinates within
+    ``MAX_COORD``; other joints count as not tracked."""
+    with np.errstate(invalid="ignore"):
+        return np.all(np.isfinite(positions) & (np.abs(positions) <= MAX_COORD), axis=-1)
 
 
 def _unit(v: np.ndarray) -> tuple[np.ndarray, float]:
@@ -104,12 +114,13 @@ def robust_bone_lengths(positions: np.ndarray, states: np.ndarray, skeleton: Ske
 def subject_scale(user_lengths: np.ndarray, ref_lengths: np.ndarray) -> float:
     """The user's size against the reference: median over bones of user/reference length.
 
-    A median of ratios, not a ratio of sums, so one badly tracked bone cannot move it.
+    A median of ratios, not a ratio of sums, so one badly tracked bone cannot move it; clamped
+    to ``SCALE_RANGE``.
     """
     ok = np.isfinite(user_lengths) & (ref_lengths > 1e-6)
     if not ok.any():
         return 1.0
-    return float(np.median(user_lengths[ok] / ref_lengths[ok]))
+    return float(np.clip(np.median(user_lengths[ok] / ref_lengths[ok]), *SCALE_RANGE))
 
 
 def retarget(local: np.ndarray, skeleton: Skeleton, ref_lengths: np.ndarray,

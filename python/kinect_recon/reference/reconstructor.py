@@ -1,7 +1,7 @@
 """The NumPy reference Reconstructor: the paper's online method, one frame at a time.
 
 Per frame (``step``):
-1. joints with NaN/inf positions become not tracked;
+1. joints with NaN/inf positions (or beyond ``MAX_COORD``) become not tracked;
 2. the user's bone lengths are updated from tracked bones (median of the last ``window``
    samples) and give the user's size ``s`` against the model's reference skeleton;
 3. the body frame (root translation, rotation about the vertical) is taken from the hips
@@ -29,7 +29,7 @@ import numpy as np
 
 from ..errors import FormatError
 from ..model import Model
-from ..sequence import NOT_TRACKED, TRACKED
+from ..sequence import NOT_TRACKED, TRACKED, real_array, state_array
 from . import normalize as nz
 from .reliability import reliability
 from .sparse_gp import SparseGPModel
@@ -122,7 +122,7 @@ class Reconstructor:
             out = self._last_out.copy()
         else:
             out = np.array(positions, dtype=np.float64)
-            out[~np.all(np.isfinite(out), axis=1) | held] = 0.0
+            out[~nz.usable(out) | held] = 0.0
         self._last_out = out.copy()
         return out
 
@@ -158,8 +158,10 @@ class Reconstructor:
     def _update_bones(self, X: np.ndarray, states: np.ndarray) -> None:
         for p, c in self.skeleton.bones:
             if states[c] == TRACKED and states[p] == TRACKED:
-                self._bone_buf[self._bone_n[c] % BONE_WINDOW, c] = np.linalg.norm(X[c] - X[p])
-                self._bone_n[c] += 1
+                length = np.linalg.norm(X[c] - X[p])
+                if length >= nz.MIN_BONE:
+                    self._bone_buf[self._bone_n[c] % BONE_WINDOW, c] = length
+                    self._bone_n[c] += 1
 
     def _features(self, F: np.ndarray, j: int) -> np.ndarray:
         return F[self._inputs[j]].ravel()
@@ -200,8 +202,8 @@ class Reconstructor:
     def step(self, positions: np.ndarray, states: np.ndarray, time: float) -> np.ndarray:
         """Reconstruct one frame: positions (J,3) metres camera space, states (J,), time (s)."""
         J = self.skeleton.n_joints
-        X = np.array(positions, dtype=np.float64)
-        st = np.array(states)
+        X = np.array(real_array("positions", positions))
+        st = np.array(state_array("states", states))
         if X.shape != (J, 3) or st.shape != (J,):
             raise FormatError(f"step expects positions ({J}, 3) and states ({J},) for "
                               f"{self.skeleton.name}, got {X.shape} and {st.shape}")
@@ -211,7 +213,7 @@ class Reconstructor:
         if st.size and not np.all(np.isin(st, (0, 1, 2))):
             raise FormatError("states must be 0 (not tracked), 1 (inferred) or 2 (tracked)")
         st = st.astype(np.uint8)
-        st[~np.all(np.isfinite(X), axis=1)] = NOT_TRACKED
+        st[~nz.usable(X)] = NOT_TRACKED
         X[st == NOT_TRACKED] = np.nan
         cfg = self.config
         info = FrameInfo()
