@@ -224,7 +224,7 @@ def _frame(rows: int = 20, value: str = "0.1 0.2 2.5 1.0") -> list[str]:
     (_frame(4) + ["0.1 abc 2.5 1.0"] + _frame(15), ":5: y = 'abc' is not a number"),
     (_frame(7) + ["0.1 0.2 nan 1.0"] + _frame(12), ":8: z = 'nan' is not finite"),
     (_frame(2) + ["0.1 0.2 2.5"] + _frame(17), ":3: expected 4 values (x y z c), got 3"),
-    (_frame(1) + ["0.1 0.2 2.5 1.7"] + _frame(18), ":2: confidence c = '1.7' is outside [0, 1]"),
+    (_frame(1) + ["0.1 0.2 2.5 1.7"] + _frame(18), ":2: confidence c = 1.7 is outside [0, 1]"),
     (_frame(1) + ["160 120 2.5 1.0"] + _frame(18), ":2: coordinates 160 120 2.5 are not metres"),
     ([], "empty file"),
 ])

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import FormatError, SkeletonError
+from .errors import FormatError, KinectReconError, SkeletonError
 from .sequence import NOT_TRACKED, Sequence
 from .skeletons import DEFAULT_SKELETON, Skeleton, find_skeleton_by_joints, get_skeleton
 
@@ -206,6 +206,44 @@ def _parse_row(path: Path, lineno: int, cells: list[str], header: list[str]) -> 
 # ---------------------------------------------------------------- NPZ
 
 #: What reading a damaged zip archive can raise (zipfile, zlib and numpy's .npy header parser).
+def read_number_rows(path: Path, ncols: int, expected: str,
+                     names: str | tuple[str, ...] | None = None) -> list[tuple[int, list[float]]]:
+    """The (line number, values) of a text file of whitespace-separated numbers, ``ncols`` per
+    line, blank lines skipped: the readers of the KERAAL and MSR text files. A
+    :class:`FormatError` names the file and line for a wrong count (``expected`` describes the
+    right one), a cell that is not a number or not finite (named by ``names[i]`` if given), an
+    unreadable or binary file."""
+    rows: list[tuple[int, list[float]]] = []
+    try:
+        fh = open(path, encoding="utf-8")
+    except OSError as exc:
+        raise FormatError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    with fh:
+        try:
+            for lineno, line in enumerate(fh, start=1):
+                cells = line.split()
+                if not cells:
+                    continue
+                if len(cells) != ncols:
+                    raise FormatError(f"{path}:{lineno}: expected {expected}, got {len(cells)}")
+                row = []
+                for i, cell in enumerate(cells):
+                    label = f"{names[i]} = " if names else ""
+                    try:
+                        v = float(cell)
+                    except ValueError:
+                        raise FormatError(f"{path}:{lineno}: {label}{cell!r} is not a number") from None
+                    if not np.isfinite(v):
+                        raise FormatError(f"{path}:{lineno}: {label}{cell!r} is not finite")
+                    row.append(v)
+                rows.append((lineno, row))
+        except UnicodeDecodeError:
+            raise FormatError(f"{path}: not a text file") from None
+    if not rows:
+        raise FormatError(f"{path}: empty file (no data rows)")
+    return rows
+
+
 NPZ_ERRORS = (OSError, ValueError, EOFError, KeyError, NotImplementedError, struct.error,
               zipfile.BadZipFile, zlib.error)
 
@@ -228,18 +266,19 @@ def npz_problem(path: Path, exc: BaseException, what: str = ".npz file") -> str:
     return f"not a readable {what} ({exc or type(exc).__name__})"
 
 
-def npz_member(path: Path, z: "np.lib.npyio.NpzFile", key: str) -> np.ndarray:
-    """Array ``key`` of an open NPZ; an object (pickled) array or a corrupt member is a
-    :class:`FormatError` naming it."""
+def npz_member(path: Path, z: "np.lib.npyio.NpzFile", key: str,
+               error: type[KinectReconError] = FormatError) -> np.ndarray:
+    """Array ``key`` of an open NPZ; an object (pickled) array or a corrupt member is an
+    ``error`` (the reader's exception class) naming it."""
     try:
         return z[key]
     except ValueError as exc:
         if "allow_pickle" in str(exc):
-            raise FormatError(f"{path}: holds a pickled object array ({key!r}; refused: files are "
-                              "never unpickled)") from None
-        raise FormatError(f"{path}: not a readable .npz file (array {key!r}: {exc})") from None
+            raise error(f"{path}: holds a pickled object array ({key!r}; refused: files are "
+                        "never unpickled)") from None
+        raise error(f"{path}: not a readable .npz file (array {key!r}: {exc})") from None
     except NPZ_ERRORS as exc:
-        raise FormatError(f"{path}: not a readable .npz file (array {key!r}: {exc})") from None
+        raise error(f"{path}: not a readable .npz file (array {key!r}: {exc})") from None
 
 
 def _read_npz(path: Path) -> Sequence:

@@ -69,7 +69,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import FormatError
-from .io import write_pair
+from .io import read_number_rows, write_pair
 from .sequence import NOT_TRACKED, TRACKED, Sequence
 from .skeletons import get_skeleton
 
@@ -120,43 +120,10 @@ def read_keraal_txt(path: Path, items: int) -> np.ndarray:
     """``(rows, items, 7)`` float64 from a KERAAL text file; :class:`FormatError` on bad input."""
     path = Path(path)
     ncol = items * VALUES
-    rows: list[list[float]] = []
-    try:
-        fh = open(path, encoding="utf-8")
-    except OSError as exc:
-        raise FormatError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    with fh:
-        try:
-            for lineno, line in enumerate(fh, start=1):
-                cells = line.split()
-                if not cells:
-                    continue
-                if len(cells) != ncol:
-                    raise FormatError(f"{path}:{lineno}: expected {ncol} values ({items} x 7), "
-                                      f"got {len(cells)}")
-                try:
-                    row = [float(c) for c in cells]
-                except ValueError:
-                    bad = next(c for c in cells if not _is_float(c))
-                    raise FormatError(f"{path}:{lineno}: {bad!r} is not a number") from None
-                if not all(np.isfinite(row)):
-                    raise FormatError(f"{path}:{lineno}: non-finite value")
-                rows.append(row)
-        except UnicodeDecodeError:
-            raise FormatError(f"{path}: not a text file") from None
-    if not rows:
-        raise FormatError(f"{path}: empty file (no data rows)")
+    rows = read_number_rows(path, ncol, f"{ncol} values ({items} x 7)")
     if len(rows) < 2:
         raise FormatError(f"{path}: only one data row; a recording needs at least 2")
-    return np.array(rows, dtype=np.float64).reshape(-1, items, VALUES)
-
-
-def _is_float(s: str) -> bool:
-    try:
-        float(s)
-        return True
-    except ValueError:
-        return False
+    return np.array([r for _, r in rows], dtype=np.float64).reshape(-1, items, VALUES)
 
 
 def find_keraal_pairs(src_dir: Path) -> list[tuple[str, Path, Path]]:

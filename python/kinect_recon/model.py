@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from .errors import KinectReconError, ModelError
-from .io import NPZ_ERRORS, npz_problem
+from .io import NPZ_ERRORS, npz_member, npz_problem
 from .options import EnergyConfig
 from .reference.sparse_gp import SparseGPModel
 from .skeletons import Skeleton, get_skeleton
@@ -129,7 +129,7 @@ def load_model(path: str | os.PathLike[str], skeleton: str | None = None) -> Mod
             if not isinstance(loaded, np.lib.npyio.NpzFile):
                 raise ModelError(f"{path}: not a kinect_recon model (a single .npy array, not an .npz archive)")
             with loaded as z:
-                data = {k: _member(path, z, k) for k in z.files}
+                data = {k: npz_member(path, z, k, ModelError) for k in z.files}
     except ModelError:
         raise
     except NPZ_ERRORS as exc:
@@ -166,17 +166,6 @@ def load_model(path: str | os.PathLike[str], skeleton: str | None = None) -> Mod
         raise ModelError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise ModelError(f"{path}: malformed model file ({exc})") from None
-
-
-def _member(path: Path, z: Any, key: str) -> np.ndarray:
-    """Array ``key`` of the open archive; a pickled (object) array is refused by name."""
-    try:
-        return z[key]
-    except ValueError as exc:
-        if "allow_pickle" in str(exc):
-            raise ModelError(f"{path}: holds a pickled object array ({key!r}; refused: files are "
-                             "never unpickled)") from None
-        raise
 
 
 def _joint_gp(skel: Skeleton, j: int, data: dict[str, np.ndarray]) -> SparseGPModel:

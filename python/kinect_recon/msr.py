@@ -65,7 +65,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import FormatError
-from .io import SUFFIXES, write_sequence
+from .io import SUFFIXES, read_number_rows, write_sequence
 from .sequence import INFERRED, NOT_TRACKED, TRACKED, Sequence
 from .skeletons import KINECT_V1
 
@@ -133,39 +133,15 @@ def read_msr_rows(path: str | os.PathLike[str]) -> np.ndarray:
     metres, or a row count that is not a positive multiple of 20. Blank lines are skipped.
     """
     path = Path(path)
-    rows: list[list[float]] = []
-    try:
-        fh = open(path, encoding="utf-8")
-    except OSError as exc:
-        raise FormatError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    with fh:
-        try:
-            for lineno, line in enumerate(fh, start=1):
-                cells = line.split()
-                if not cells:
-                    continue
-                if len(cells) != 4:
-                    raise FormatError(f"{path}:{lineno}: expected 4 values (x y z c), got {len(cells)}")
-                row = []
-                for name, cell in zip("xyzc", cells):
-                    try:
-                        v = float(cell)
-                    except ValueError:
-                        raise FormatError(f"{path}:{lineno}: {name} = {cell!r} is not a number") from None
-                    if not np.isfinite(v):
-                        raise FormatError(f"{path}:{lineno}: {name} = {cell!r} is not finite")
-                    row.append(v)
-                if not 0.0 <= row[3] <= 1.0:
-                    raise FormatError(f"{path}:{lineno}: confidence c = {cells[3]!r} is outside [0, 1]")
-                if max(abs(row[0]), abs(row[1]), abs(row[2])) > MAX_ABS_METRES:
-                    raise FormatError(f"{path}:{lineno}: coordinates {cells[0]} {cells[1]} {cells[2]} are "
-                                      f"not metres (|value| > {MAX_ABS_METRES:g}); the screen-space "
-                                      "(pixel) skeleton files are not supported")
-                rows.append(row)
-        except UnicodeDecodeError:
-            raise FormatError(f"{path}: not a text file") from None
-    if not rows:
-        raise FormatError(f"{path}: empty file (no data rows)")
+    numbered = read_number_rows(path, 4, "4 values (x y z c)", names="xyzc")
+    for lineno, row in numbered:
+        if not 0.0 <= row[3] <= 1.0:
+            raise FormatError(f"{path}:{lineno}: confidence c = {row[3]:g} is outside [0, 1]")
+        if max(abs(row[0]), abs(row[1]), abs(row[2])) > MAX_ABS_METRES:
+            raise FormatError(f"{path}:{lineno}: coordinates {row[0]:g} {row[1]:g} {row[2]:g} are "
+                              f"not metres (|value| > {MAX_ABS_METRES:g}); the screen-space "
+                              "(pixel) skeleton files are not supported")
+    rows = [r for _, r in numbered]
     if len(rows) % ROWS_PER_FRAME:
         raise FormatError(f"{path}: {len(rows)} data rows is not a multiple of {ROWS_PER_FRAME} "
                           f"(one row per joint); the last frame has {len(rows) % ROWS_PER_FRAME} rows")

@@ -12,15 +12,22 @@ from .skeletons import Skeleton
 TRACKED, INFERRED, NOT_TRACKED = 2, 1, 0
 
 
-def real_array(name: str, value: object) -> np.ndarray:
-    """``value`` as a C-contiguous float64 array; a :class:`FormatError` for anything that is
-    not real numbers (strings, objects, complex)."""
+def _numbers(name: str, value: object, what: str) -> np.ndarray:
+    """``np.asarray(value)``; a :class:`FormatError` unless it holds real numbers (not strings,
+    objects, complex or a ragged nested list)."""
     try:
         arr = np.asarray(value)
     except (TypeError, ValueError) as exc:   # ragged nested lists
         raise FormatError(f"{name} must be an array of numbers ({exc})") from None
     if arr.dtype.kind not in "biuf":
-        raise FormatError(f"{name} must be real numbers, got dtype {arr.dtype}")
+        raise FormatError(f"{name} must be {what}, got dtype {arr.dtype}")
+    return arr
+
+
+def real_array(name: str, value: object) -> np.ndarray:
+    """``value`` as a C-contiguous float64 array; a :class:`FormatError` for anything that is
+    not real numbers (strings, objects, complex)."""
+    arr = _numbers(name, value, "real numbers")
     # astype, not ascontiguousarray: that would turn a scalar into shape (1,).
     return arr.astype(np.float64, order="C", copy=False)
 
@@ -28,12 +35,7 @@ def real_array(name: str, value: object) -> np.ndarray:
 def state_array(name: str, value: object) -> np.ndarray:
     """``value`` as a C-contiguous uint8 array of tracking states; a :class:`FormatError` for
     anything but the numbers 0, 1 and 2 (strings, NaN, 1.5, 3, -1, ...)."""
-    try:
-        arr = np.asarray(value)
-    except (TypeError, ValueError) as exc:   # ragged nested lists
-        raise FormatError(f"{name} must be an array of numbers ({exc})") from None
-    if arr.dtype.kind not in "biuf":
-        raise FormatError(f"{name} must be numbers 0, 1 or 2, got dtype {arr.dtype}")
+    arr = _numbers(name, value, "numbers 0, 1 or 2")
     if arr.dtype != np.uint8 and arr.size and not np.all(np.isin(arr, (0, 1, 2))):
         bad = arr[~np.isin(arr, (0, 1, 2))].flat[0]
         raise FormatError(f"{name} must be 0 (not tracked), 1 (inferred) or 2 (tracked), got {bad.item()!r}")
@@ -60,12 +62,7 @@ class Sequence:
     def __post_init__(self) -> None:
         self.time = real_array("time", self.time)
         self.positions = real_array("positions", self.positions)
-        try:
-            states = np.asarray(self.states)
-        except (TypeError, ValueError) as exc:
-            raise FormatError(f"states must be an array of numbers ({exc})") from None
-        if states.dtype.kind not in "biuf":
-            raise FormatError(f"states must be numbers 0, 1 or 2, got dtype {states.dtype}")
+        states = _numbers("states", self.states, "numbers 0, 1 or 2")
         j = self.skeleton.n_joints
         t = self.time.shape[0] if self.time.ndim == 1 else -1
         if self.time.ndim != 1:

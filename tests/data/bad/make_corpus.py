@@ -466,7 +466,7 @@ def make_keraal() -> None:
     txt("keraal_one_row.txt", row + "\n", "only one data row; a recording needs at least 2")
     txt("keraal_wrong_count.txt", row + "\n" + row + " 0.5\n", ":2: expected 175 values (25 x 7), got 176")
     txt("keraal_non_numeric.txt", row + "\n" + row.replace("0.2", "zero", 1) + "\n", ":2: 'zero' is not a number")
-    txt("keraal_nan.txt", row + "\n" + row.replace("0.2", "nan", 1) + "\n", ":2: non-finite value")
+    txt("keraal_nan.txt", row + "\n" + row.replace("0.2", "nan", 1) + "\n", "is not finite")
     (HERE / "keraal_binary.txt").write_bytes(bytes(range(128, 256)) * 4)
     _entry("keraal_binary.txt", "read_keraal_txt", "FormatError", "not a text file", items=25)
 
