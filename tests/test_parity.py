@@ -150,12 +150,15 @@ def test_up_auto_on_a_tilted_sensor(well_conditioned, options) -> None:
     np.testing.assert_allclose(got[3:], want[3:], atol=ATOL, rtol=0)
 
 
+@pytest.mark.parametrize("inputs", ["extended", "posture"])
 @pytest.mark.parametrize("options", [OPTIONS[0], OPTIONS[4], OPTIONS[6]])
-def test_extended_gp_inputs(options) -> None:
-    """GP inputs two bones away (``TrainConfig(inputs="extended")``): wider Jacobian blocks."""
+def test_wider_gp_inputs(options, inputs) -> None:
+    """GP inputs two bones away or the whole posture (``TrainConfig(inputs=...)``): wider (for
+    the posture, full) Jacobian blocks in the coupled solve."""
     model = train_model(_pairs()[:3], TrainConfig(inducing=16, fit_frames=200, max_iter=0,
-                                                  inputs="extended"), progress=False)
+                                                  inputs=inputs), progress=False)
     assert len(model.input_joints(2)) > 1 + len(model.skeleton.neighbours[2])
+    assert inputs != "posture" or len(model.input_joints(2)) == model.skeleton.n_joints
     pos, st, tm = hard_sequence(frames=80)
     want = Reference(model, **options).run(pos, st, tm)
     got = Reconstructor(model, **options).run(pos, st, tm)

@@ -299,8 +299,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-prior-mean", action="store_true", help="zero prior mean instead of the mean offset")
     p.add_argument("--up", choices=["camera", "auto"], default="camera",
                    help="vertical axis: camera y (level sensor) or estimated (tilted sensor)")
-    p.add_argument("--inputs", choices=["neighbours", "extended"], default="neighbours",
-                   help="GP input joints: the joint and its neighbours (paper), or two bones away")
+    p.add_argument("--inputs", choices=["neighbours", "extended", "posture"], default="neighbours",
+                   help="GP input joints: the joint and its neighbours (paper), two bones away, or "
+                        "the whole posture")
     p.add_argument("--tune", action="store_true",
                    help="choose the energy weights by cross-validation on the training pairs")
     p.add_argument("--baselines", action="store_true",

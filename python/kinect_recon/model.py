@@ -27,14 +27,17 @@ FORMAT_NAME = "kinect_recon.model"
 FORMAT_VERSION = 1
 
 
-INPUT_MODES = ("neighbours", "extended")
+INPUT_MODES = ("neighbours", "extended", "posture")
 
 
 def gp_input_joints(skeleton: Skeleton, j: int, mode: str = "neighbours") -> tuple[int, ...]:
-    """Joint j's GP input joints: ``neighbours`` (the paper's: j, its parent, its children) or
-    ``extended`` (also the neighbours of those, two bones away), in a fixed order."""
+    """Joint j's GP input joints: ``neighbours`` (the paper's: j, its parent, its children),
+    ``extended`` (also the neighbours of those, two bones away) or ``posture`` (every joint, j
+    first: the whole normalised posture, as the exemplar methods use), in a fixed order."""
     if mode not in INPUT_MODES:
         raise ModelError(f"unknown GP input mode {mode!r} (known: {', '.join(INPUT_MODES)})")
+    if mode == "posture":
+        return (j, *(q for q in range(skeleton.n_joints) if q != j))
     out = [j, *skeleton.neighbours[j]]
     if mode == "extended":
         for k in skeleton.neighbours[j]:

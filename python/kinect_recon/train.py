@@ -43,7 +43,7 @@ class TrainConfig:
     max_iter: int = 100              # L-BFGS-B iterations
     prior_mean: bool = True          # learned mean offset per joint
     up: str = "camera"               # "camera" or "auto" (vertical from the mean spine direction)
-    inputs: str = "neighbours"       # GP input joints: "neighbours" (paper) or "extended"
+    inputs: str = "neighbours"       # GP input joints: "neighbours" (paper), "extended" or "posture"
     seed: int = 0
 
 
