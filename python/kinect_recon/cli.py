@@ -303,7 +303,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="GP input joints: the joint and its neighbours (paper), two bones away, or "
                         "the whole posture")
     p.add_argument("--tune", action="store_true",
-                   help="choose the energy weights by cross-validation on the training pairs")
+                   help="choose the energy weights by cross-validation on the training pairs: the "
+                        "least jitter within 1%% of the lowest error")
     p.add_argument("--baselines", action="store_true",
                    help="also fit the learned baselines shen-rf and shum-knn and tune the filters "
                         "holt, one-euro, kalman on the training pairs (needs scikit-learn)")

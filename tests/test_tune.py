@@ -1,0 +1,46 @@
+"""``train --tune``: cross-validated energy weights on the training pairs, smoothest within 1%."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from synthetic import synthetic_pair  # noqa: E402
+
+from kinect_recon.baselines.tuning import candidates  # noqa: E402
+from kinect_recon.errors import KinectReconError  # noqa: E402
+from kinect_recon.train import TrainConfig  # noqa: E402
+from kinect_recon.tune import SMOOTHNESS_TOLERANCE, choose, cross_validate, tune_and_train  # noqa: E402
+
+
+def test_choose_takes_the_smoothest_setting_within_the_tolerance() -> None:
+    table = [{"heldout_error_cm": 8.00, "heldout_jitter": 30.0},
+             {"heldout_error_cm": 8.05, "heldout_jitter": 20.0},    # within 1%: smoother, wins
+             {"heldout_error_cm": 8.50, "heldout_jitter": 5.0}]     # smoothest, but 6% worse
+    assert choose(table) == 1
+    assert choose(table, tolerance=0.0) == 0
+    assert choose(table, tolerance=0.1) == 2
+
+
+def test_cross_validation_scores_every_setting_and_the_model_keeps_the_choice() -> None:
+    pairs = [synthetic_pair(f"p{i}", i, frames=120) for i in range(4)]
+    config = TrainConfig(inducing=12, fit_frames=150, max_iter=0)
+    grid = {"w_temporal": (0.0, 1.0, 3.0), "w_reliability": (0.2,)}
+    chosen, table = cross_validate(pairs, config, grid=grid, folds=2, progress=False)
+    assert [{k: row[k] for k in grid} for row in table] == candidates(grid)
+    best = min(row["heldout_error_cm"] for row in table)
+    row = next(r for r in table if all(r[k] == chosen[k] for k in grid))
+    assert row["heldout_error_cm"] <= best * (1 + SMOOTHNESS_TOLERANCE)
+    assert row["heldout_jitter"] == min(r["heldout_jitter"] for r in table
+                                        if r["heldout_error_cm"] <= best * (1 + SMOOTHNESS_TOLERANCE))
+    # A stronger temporal term smooths: jitter falls monotonically along the grid here.
+    jit = [r["heldout_jitter"] for r in table]
+    assert jit[0] > jit[1] > jit[2]
+
+
+def test_tune_needs_two_pairs() -> None:
+    with pytest.raises(KinectReconError, match="at least 2"):
+        tune_and_train([synthetic_pair("only", 0, frames=60)], TrainConfig(inducing=8), progress=False)
