@@ -1,4 +1,5 @@
-//! Run many frames of one mode for a profiler: `cargo run --release --example profile_frame -- gn 128`.
+//! Run many frames of one mode for a profiler: `cargo run --release --example profile_frame -- gn 128`
+//! (modes: `closed`, `gn`, `run` = the closed form's blocked `Reconstructor::run`).
 use gpcore::synthetic::{kinect_v1_model, kinect_v1_sequence};
 use gpcore::{EnergyConfig, Reconstructor, SolverKind, UpMode};
 
@@ -15,6 +16,17 @@ fn main() {
     let model = kinect_v1_model(m, 7, UpMode::Camera);
     let (pos, states, times) = kinect_v1_sequence(frames, 3);
     let mut rec = Reconstructor::new(model, cfg).unwrap_or_else(|e| panic!("{e}"));
+    if args.get(1).is_some_and(|a| a == "run") {
+        let mut all = vec![0.0; 60 * frames];
+        let start = std::time::Instant::now();
+        for _ in 0..10 {
+            rec.reset();
+            rec.run(&pos, &states, &times, &mut all).unwrap_or_else(|e| panic!("{e}"));
+        }
+        let el = start.elapsed();
+        eprintln!("{} frames x 10 runs, {:.1} us/frame", frames, el.as_secs_f64() * 1e6 / (10 * frames) as f64);
+        return;
+    }
     let mut out = vec![0.0; 60];
     let start = std::time::Instant::now();
     let mut iters = 0;
