@@ -91,6 +91,18 @@ def test_bad_input_gives_one_error_line_and_no_traceback(tmp_path: Path, args, m
     assert message in res.stderr
 
 
+def test_the_default_model_refuses_another_joint_set_with_a_hint(tmp_path: Path) -> None:
+    from kinect_recon.io import write_sequence
+    from kinect_recon.sequence import Sequence
+    from kinect_recon.skeletons import KINECT_V2
+    seq = Sequence(time=np.arange(3) / 30, positions=np.zeros((3, 25, 3)),
+                   states=np.zeros((3, 25), np.uint8), skeleton=KINECT_V2)
+    write_sequence(seq, tmp_path / "v2.csv")
+    res = cli("reconstruct", str(tmp_path / "v2.csv"), "-o", str(tmp_path / "o.csv"))
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert "bundled default model is for kinect_v1" in res.stderr and "kinect-recon train" in res.stderr
+
+
 def test_bad_model_and_method(trained, tmp_path: Path) -> None:
     train_dir, _, model = trained
     src = str(train_dir / "dataset-1_wave_s0_001.kinect.csv")

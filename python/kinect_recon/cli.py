@@ -94,11 +94,16 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _load_model(arg: str | None, skeleton: str):
     """The model named on the command line (``--model``), checked against the data's joint set;
     without ``--model`` the bundled default model (``kinect_recon.default``)."""
+    from .errors import ModelError
     from .model import load_model
-    if arg is None:
-        from .default import default_model_path
-        arg = str(default_model_path())
-    return load_model(arg, skeleton=skeleton)
+    if arg is not None:
+        return load_model(arg, skeleton=skeleton)
+    from .default import default_model_path
+    try:
+        return load_model(default_model_path(), skeleton=skeleton)
+    except ModelError as exc:
+        raise ModelError(f"{exc} (no --model given: the bundled default model is for kinect_v1; "
+                         f"train one for {skeleton} with `kinect-recon train PAIRS_DIR -o MODEL`)") from None
 
 
 def _reconstruct_fn(model, method: str, engine: str):
