@@ -157,8 +157,8 @@ class Reconstructor:
                               f"{self.skeleton.name}, got {positions.shape} and {states.shape}")
         status = np.zeros(T, dtype=np.uint8) if return_status else None
         try:
-            out = self._core.run(np.ascontiguousarray(positions, dtype=np.float64), _states(states),
-                                 np.ascontiguousarray(times, dtype=np.float64), status)
+            # real_array / _states above already gave C-contiguous float64 and uint8.
+            out = self._core.run(positions, states, times, status)
         except _gpcore.CoreValueError as exc:
             raise FormatError(str(exc)) from None
         return (out, status) if status is not None else out
