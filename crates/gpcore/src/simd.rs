@@ -14,6 +14,10 @@ macro_rules! dispatch {
     ($fast:ident, $plain:ident($($arg:expr),*)) => {{
         #[cfg(target_arch = "x86_64")]
         {
+            if std::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports AVX-512F (checked just above).
+                return unsafe { avx512::$fast($($arg),*) };
+            }
             if std::is_x86_feature_detected!("avx2") {
                 // SAFETY: the CPU supports AVX2 (checked just above).
                 return unsafe { avx2::$fast($($arg),*) };
@@ -27,16 +31,8 @@ macro_rules! dispatch {
 /// `zt` (`zt[d * m + i]`); the squared distance is summed over dimensions in order, from 0,
 /// exactly as the reference's `squared_distances`.
 pub fn kernel_row(x: &[f64], zt: &[f64], c: f64, t0: f64, t2: f64, k: &mut [f64]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        // Elementwise work, mostly the exponential's polynomial: 8 lanes where the CPU has
-        // them, lane for lane the same operations (the same bits).
-        if std::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU supports AVX-512F (checked just above).
-            unsafe { avx512::kernel_row_impl(x, zt, c, t0, t2, k) };
-            return;
-        }
-    }
+    // Elementwise work, mostly the exponential's polynomial: 8 lanes where the CPU has them,
+    // lane for lane the same operations (the same bits).
     dispatch!(kernel_row_impl, kernel_row_impl_body(x, zt, c, t0, t2, k));
 }
 
@@ -45,8 +41,36 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     dispatch!(dot_impl, dot_body(a, b))
 }
 
-/// `k^T W k` for a symmetric `W` stored as its packed upper triangle, row by row
-/// (`W[i][i..]` at offset `i m - i (i - 1) / 2`): half the memory traffic of the full matrix.
+/// Length of [`pack_upper`]'s layout for an `m x m` matrix.
+pub fn packed_len(m: usize) -> usize {
+    (0..m).step_by(LANES).map(|b0| (m - b0).min(LANES) * (m - b0)).sum()
+}
+
+/// A symmetric `m x m` matrix (`w(i, j)`, read for `j >= i` only) in the layout of
+/// [`packed_quadratic_form`]: the rows in blocks of [`LANES`], row `i` of the block starting at
+/// `b0` stored from column `b0` to `m - 1`, as `0` left of the diagonal, `w(i, i)` on it and
+/// `2 w(i, j)` right of it. Every row of a block starts on the same column, so a block's rows
+/// are swept together (eight independent sums sharing each load of `k`); the zeros cost 5% of
+/// the memory at M = 128. Doubling is exact, so the form has the bits of `sum_ij k_i w_ij k_j`
+/// summed in this order.
+pub fn pack_upper(m: usize, w: impl Fn(usize, usize) -> f64) -> Vec<f64> {
+    let mut out = Vec::with_capacity(packed_len(m));
+    for b0 in (0..m).step_by(LANES) {
+        for i in b0..(b0 + LANES).min(m) {
+            out.extend((b0..m).map(|j| match j.cmp(&i) {
+                std::cmp::Ordering::Less => 0.0,
+                std::cmp::Ordering::Equal => w(i, i),
+                std::cmp::Ordering::Greater => 2.0 * w(i, j),
+            }));
+        }
+    }
+    out
+}
+
+/// `k^T W k` for a symmetric `W` in [`pack_upper`]'s layout. Per row `i`, eight lane sums
+/// `s_l = sum_t V[i, b0 + 8 t + l] k[b0 + 8 t + l]` (a partial last chunk padded with zeros);
+/// per lane `acc_l = sum_i k_i s_l` over the rows in order; the result is [`reduce`] of the
+/// lanes. Every path computes exactly these operations.
 pub fn packed_quadratic_form(w: &[f64], k: &[f64]) -> f64 {
     dispatch!(packed_quadratic_form_impl, packed_quadratic_form_body(w, k))
 }
@@ -75,6 +99,19 @@ const LANES: usize = 8;
 fn reduce(lo: [f64; 4], hi: [f64; 4]) -> f64 {
     let s = [lo[0] + hi[0], lo[1] + hi[1], lo[2] + hi[2], lo[3] + hi[3]];
     (s[0] + s[1]) + (s[2] + s[3])
+}
+
+#[inline(always)]
+fn reduce8(v: &[f64; LANES]) -> f64 {
+    reduce([v[0], v[1], v[2], v[3]], [v[4], v[5], v[6], v[7]])
+}
+
+/// Up to [`LANES`] values, zero-padded.
+#[inline(always)]
+fn pad(v: &[f64]) -> [f64; LANES] {
+    let mut out = [0.0; LANES];
+    out[..v.len()].copy_from_slice(v);
+    out
 }
 
 #[inline(always)]
@@ -178,18 +215,50 @@ mod generic {
         super::reduce(lo, hi) + tail
     }
 
+    /// The eight lane sums of one stored row (`w`, from the block's first column) against
+    /// `k` (from the same column), its partial last chunk padded with zeros.
+    #[inline(always)]
+    pub fn row_sums(w: &[f64], k: &[f64]) -> [f64; super::LANES] {
+        let mut s = [0.0; super::LANES];
+        let (cw, ck) = (w.chunks_exact(super::LANES), k.chunks_exact(super::LANES));
+        let (rw, rk) = (cw.remainder(), ck.remainder());
+        for (a, b) in cw.zip(ck) {
+            for l in 0..super::LANES {
+                s[l] += a[l] * b[l];
+            }
+        }
+        if !rw.is_empty() {
+            let (a, b) = (super::pad(rw), super::pad(rk));
+            for l in 0..super::LANES {
+                s[l] += a[l] * b[l];
+            }
+        }
+        s
+    }
+
+    /// `acc_l += k_i s_l` for each row of the block starting at `b0` (row base offset `base`).
+    #[inline(always)]
+    pub fn block_rows(w: &[f64], base: usize, k: &[f64], b0: usize, rows: std::ops::Range<usize>, acc: &mut [f64; super::LANES]) {
+        let n = k.len() - b0;
+        for r in rows {
+            let s = row_sums(&w[base + r * n..base + (r + 1) * n], &k[b0..]);
+            for l in 0..super::LANES {
+                acc[l] += k[b0 + r] * s[l];
+            }
+        }
+    }
+
     #[inline(always)]
     pub fn packed_quadratic_form_body(w: &[f64], k: &[f64]) -> f64 {
         let m = k.len();
-        let mut total = 0.0;
-        let mut off = 0;
-        for i in 0..m {
-            let row = &w[off..off + (m - i)];
-            let off_diag = dot_body(&row[1..], &k[i + 1..]);
-            total += k[i] * (row[0] * k[i] + 2.0 * off_diag);
-            off += m - i;
+        let mut acc = [0.0; super::LANES];
+        let mut base = 0;
+        for b0 in (0..m).step_by(super::LANES) {
+            let rows = (m - b0).min(super::LANES);
+            block_rows(w, base, k, b0, 0..rows, &mut acc);
+            base += rows * (m - b0);
         }
-        total
+        super::reduce8(&acc)
     }
 
     #[inline(always)]
@@ -218,20 +287,227 @@ mod generic {
     }
 }
 
-/// The kernel row compiled for AVX-512F; callers check the CPU first.
+/// The kernels compiled for AVX-512F; callers check the CPU first. One 8-lane register holds
+/// exactly the lanes of the AVX2 code's `lo` and `hi` pair, and the same additions and
+/// multiplications (no fused multiply-add) run in each lane, so every result has the bits of
+/// the AVX2 and generic paths: twice the lanes per instruction, the same sums.
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
+    use std::arch::x86_64::{__m512d, _mm512_add_pd, _mm512_loadu_pd, _mm512_mul_pd, _mm512_set1_pd, _mm512_setzero_pd, _mm512_storeu_pd, _mm512_sub_pd};
+
+    use super::LANES;
+
     kernel_row_body!();
 
     #[target_feature(enable = "avx512f")]
     pub unsafe fn kernel_row_impl(x: &[f64], zt: &[f64], c: f64, t0: f64, t2: f64, k: &mut [f64]) {
         kernel_row_impl_body(x, zt, c, t0, t2, k);
     }
+
+    /// The reduction of [`super::reduce`] over one register's lanes.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn hsum(v: __m512d) -> f64 {
+        super::reduce8(&store8(v))
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn dot8(a: &[f64], b: &[f64]) -> f64 {
+        let n = a.len().min(b.len());
+        let chunks = n / LANES;
+        let mut acc = _mm512_setzero_pd();
+        for i in 0..chunks {
+            // SAFETY: (i + 1) LANES <= n <= len of a and b.
+            unsafe {
+                let o = i * LANES;
+                acc = _mm512_add_pd(acc, _mm512_mul_pd(_mm512_loadu_pd(a.as_ptr().add(o)), _mm512_loadu_pd(b.as_ptr().add(o))));
+            }
+        }
+        let t = chunks * LANES;
+        let tail: f64 = a[t..n].iter().zip(&b[t..n]).map(|(x, y)| x * y).sum();
+        hsum(acc) + tail
+    }
+
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn dot_impl(a: &[f64], b: &[f64]) -> f64 {
+        dot8(a, b)
+    }
+
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn weighted_diff_sum_impl(w: &[f64], x: f64, z: &[f64]) -> f64 {
+        let n = z.len();
+        let w = &w[..n];
+        let chunks = n / LANES;
+        let xv = _mm512_set1_pd(x);
+        let mut acc = _mm512_setzero_pd();
+        for i in 0..chunks {
+            // SAFETY: (i + 1) LANES <= n = len of w and z.
+            unsafe {
+                let o = i * LANES;
+                let d = _mm512_sub_pd(xv, _mm512_loadu_pd(z.as_ptr().add(o)));
+                acc = _mm512_add_pd(acc, _mm512_mul_pd(_mm512_loadu_pd(w.as_ptr().add(o)), d));
+            }
+        }
+        let t = chunks * LANES;
+        let tail: f64 = w[t..n].iter().zip(&z[t..n]).map(|(a, b)| a * (x - b)).sum();
+        hsum(acc) + tail
+    }
+
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn weighted_diff_sum3_impl(w: &[f64], x: f64, z: &[f64]) -> [f64; 3] {
+        let n = z.len();
+        let w = &w[..3 * n];
+        let chunks = n / LANES;
+        let xv = _mm512_set1_pd(x);
+        let mut acc = [_mm512_setzero_pd(); 3];
+        for i in 0..chunks {
+            let o = i * LANES;
+            // SAFETY: o + 8 <= n; row p of w is w[p n..(p + 1) n] (length checked above).
+            unsafe {
+                let d = _mm512_sub_pd(xv, _mm512_loadu_pd(z.as_ptr().add(o)));
+                for (p, a) in acc.iter_mut().enumerate() {
+                    *a = _mm512_add_pd(*a, _mm512_mul_pd(_mm512_loadu_pd(w.as_ptr().add(p * n + o)), d));
+                }
+            }
+        }
+        let t = chunks * LANES;
+        let mut out = [0.0; 3];
+        for (p, o) in out.iter_mut().enumerate() {
+            let tail: f64 = w[p * n + t..(p + 1) * n].iter().zip(&z[t..n]).map(|(a, b)| a * (x - b)).sum();
+            *o = hsum(acc[p]) + tail;
+        }
+        out
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn load8(v: &[f64; LANES]) -> __m512d {
+        // SAFETY: eight f64.
+        unsafe { _mm512_loadu_pd(v.as_ptr()) }
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn store8(v: __m512d) -> [f64; LANES] {
+        let mut l = [0.0; LANES];
+        // SAFETY: eight f64.
+        unsafe { _mm512_storeu_pd(l.as_mut_ptr(), v) };
+        l
+    }
+
+    /// The partial last chunk `[start, end)` of `v`, zero-padded.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn tail(v: &[f64], start: usize, end: usize) -> __m512d {
+        load8(&super::pad(&v[start..end]))
+    }
+
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn packed_quadratic_form_impl(w: &[f64], k: &[f64]) -> f64 {
+        let m = k.len();
+        let w = &w[..super::packed_len(m)];
+        let mut acc = _mm512_setzero_pd();
+        let mut base = 0;
+        for b0 in (0..m).step_by(LANES) {
+            let n = m - b0;
+            if n < LANES {
+                let mut a = store8(acc);
+                super::generic::block_rows(w, base, k, b0, 0..n, &mut a);
+                acc = load8(&a);
+                break;
+            }
+            // The block's eight rows at once: eight independent sums share each chunk of `k`.
+            let full = n / LANES * LANES;
+            let mut s = [_mm512_setzero_pd(); LANES];
+            let wp = w[base..base + LANES * n].as_ptr();
+            let kp = k[b0..].as_ptr();
+            for o in (0..full).step_by(LANES) {
+                // SAFETY: o + 8 <= full <= n: within row r of the block and within k[b0..].
+                unsafe {
+                    let kv = _mm512_loadu_pd(kp.add(o));
+                    for (r, sr) in s.iter_mut().enumerate() {
+                        *sr = _mm512_add_pd(*sr, _mm512_mul_pd(_mm512_loadu_pd(wp.add(r * n + o)), kv));
+                    }
+                }
+            }
+            if full < n {
+                let kv = tail(k, b0 + full, m);
+                for (r, sr) in s.iter_mut().enumerate() {
+                    *sr = _mm512_add_pd(*sr, _mm512_mul_pd(tail(w, base + r * n + full, base + (r + 1) * n), kv));
+                }
+            }
+            for (r, sr) in s.iter().enumerate() {
+                acc = _mm512_add_pd(acc, _mm512_mul_pd(_mm512_set1_pd(k[b0 + r]), *sr));
+            }
+            base += LANES * n;
+        }
+        hsum(acc)
+    }
+
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn packed_quadratic_form4_impl(w: &[f64], ks: [&[f64]; 4]) -> [f64; 4] {
+        let m = ks[0].len();
+        let ks = ks.map(|k| &k[..m]);
+        let w = &w[..super::packed_len(m)];
+        let mut acc = [_mm512_setzero_pd(); 4];
+        let mut base = 0;
+        for b0 in (0..m).step_by(LANES) {
+            let n = m - b0;
+            if n < LANES {
+                for (a, k) in acc.iter_mut().zip(&ks) {
+                    let mut l = store8(*a);
+                    super::generic::block_rows(w, base, k, b0, 0..n, &mut l);
+                    *a = load8(&l);
+                }
+                break;
+            }
+            // Four rows by four frames per sweep (16 sums in registers), rows in order.
+            let full = n / LANES * LANES;
+            let kp = [ks[0][b0..].as_ptr(), ks[1][b0..].as_ptr(), ks[2][b0..].as_ptr(), ks[3][b0..].as_ptr()];
+            for g in (0..LANES).step_by(4) {
+                let mut s = [[_mm512_setzero_pd(); 4]; 4];
+                let wp = w[base + g * n..base + (g + 4) * n].as_ptr();
+                for o in (0..full).step_by(LANES) {
+                    // SAFETY: o + 8 <= full <= n: within rows g..g + 4 of the block and each k[b0..].
+                    unsafe {
+                        let kv = [_mm512_loadu_pd(kp[0].add(o)), _mm512_loadu_pd(kp[1].add(o)), _mm512_loadu_pd(kp[2].add(o)), _mm512_loadu_pd(kp[3].add(o))];
+                        for (r, sr) in s.iter_mut().enumerate() {
+                            let wv = _mm512_loadu_pd(wp.add(r * n + o));
+                            for (sf, kf) in sr.iter_mut().zip(&kv) {
+                                *sf = _mm512_add_pd(*sf, _mm512_mul_pd(wv, *kf));
+                            }
+                        }
+                    }
+                }
+                if full < n {
+                    let kv = ks.map(|k| tail(k, b0 + full, m));
+                    for (r, sr) in s.iter_mut().enumerate() {
+                        let row = base + (g + r) * n;
+                        let wv = tail(w, row + full, row + n);
+                        for (sf, kf) in sr.iter_mut().zip(&kv) {
+                            *sf = _mm512_add_pd(*sf, _mm512_mul_pd(wv, *kf));
+                        }
+                    }
+                }
+                for (r, sr) in s.iter().enumerate() {
+                    for ((a, k), sf) in acc.iter_mut().zip(&ks).zip(sr) {
+                        *a = _mm512_add_pd(*a, _mm512_mul_pd(_mm512_set1_pd(k[b0 + g + r]), *sf));
+                    }
+                }
+            }
+            base += LANES * n;
+        }
+        #[allow(clippy::redundant_closure)] // a target-feature fn is not an `FnMut`
+        acc.map(|a| hsum(a))
+    }
 }
 
 /// The same bodies compiled for AVX2; callers check the CPU first.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
+    use std::arch::x86_64::{__m256d, _mm256_add_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_set1_pd, _mm256_setzero_pd, _mm256_storeu_pd};
+
     kernel_row_body!();
 
     #[target_feature(enable = "avx2")]
@@ -342,64 +618,116 @@ mod avx2 {
         out
     }
 
+    /// Lanes `0..4` and `4..8` of chunk `[start, end)` of `v`, zero-padded when partial.
+    #[inline]
     #[target_feature(enable = "avx2")]
-    pub unsafe fn packed_quadratic_form4_impl(w: &[f64], ks: [&[f64]; 4]) -> [f64; 4] {
-        use std::arch::x86_64::{_mm256_add_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_setzero_pd, _mm256_storeu_pd};
-        let m = ks[0].len();
-        let ks = ks.map(|k| &k[..m]);
-        let w = &w[..m * (m + 1) / 2];
-        let mut total = [0.0; 4];
-        let mut off = 0;
-        for i in 0..m {
-            let n = m - i - 1;
-            let row = &w[off + 1..off + 1 + n];
-            let chunks = n / super::LANES;
-            let mut lo = [_mm256_setzero_pd(); 4];
-            let mut hi = [_mm256_setzero_pd(); 4];
-            for c in 0..chunks {
-                let o = c * super::LANES;
-                // SAFETY: o + 8 <= n = len of `row` and of every `ks[f][i + 1..]`.
-                unsafe {
-                    let w0 = _mm256_loadu_pd(row.as_ptr().add(o));
-                    let w1 = _mm256_loadu_pd(row.as_ptr().add(o + 4));
-                    for f in 0..4 {
-                        let kf = ks[f].as_ptr().add(i + 1 + o);
-                        lo[f] = _mm256_add_pd(lo[f], _mm256_mul_pd(w0, _mm256_loadu_pd(kf)));
-                        hi[f] = _mm256_add_pd(hi[f], _mm256_mul_pd(w1, _mm256_loadu_pd(kf.add(4))));
-                    }
-                }
-            }
-            let t = chunks * super::LANES;
-            for f in 0..4 {
-                let (mut l, mut h) = ([0.0; 4], [0.0; 4]);
-                // SAFETY: four f64 each.
-                unsafe {
-                    _mm256_storeu_pd(l.as_mut_ptr(), lo[f]);
-                    _mm256_storeu_pd(h.as_mut_ptr(), hi[f]);
-                }
-                let k = ks[f];
-                let tail: f64 = row[t..n].iter().zip(&k[i + 1 + t..m]).map(|(x, y)| x * y).sum();
-                let off_diag = super::reduce(l, h) + tail;
-                total[f] += k[i] * (w[off] * k[i] + 2.0 * off_diag);
-            }
-            off += m - i;
+    fn chunk(v: &[f64], start: usize, end: usize) -> (__m256d, __m256d) {
+        let p;
+        let ptr = if end - start >= super::LANES {
+            v[start..end].as_ptr()
+        } else {
+            p = super::pad(&v[start..end]);
+            p.as_ptr()
+        };
+        // SAFETY: eight f64 from `ptr` (a full chunk of `v` or the padded copy).
+        unsafe { (_mm256_loadu_pd(ptr), _mm256_loadu_pd(ptr.add(4))) }
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn split(v: &[f64; super::LANES]) -> (__m256d, __m256d) {
+        chunk(v, 0, super::LANES)
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn join(lo: __m256d, hi: __m256d) -> [f64; super::LANES] {
+        let mut l = [0.0; super::LANES];
+        // SAFETY: eight f64.
+        unsafe {
+            _mm256_storeu_pd(l.as_mut_ptr(), lo);
+            _mm256_storeu_pd(l.as_mut_ptr().add(4), hi);
         }
-        total
+        l
     }
 
     #[target_feature(enable = "avx2")]
     pub unsafe fn packed_quadratic_form_impl(w: &[f64], k: &[f64]) -> f64 {
         let m = k.len();
-        let mut total = 0.0;
-        let mut off = 0;
-        for i in 0..m {
-            let row = &w[off..off + (m - i)];
-            // SAFETY: this function runs only where AVX2 is available, as `dot_impl` needs.
-            let off_diag = unsafe { dot_impl(&row[1..], &k[i + 1..]) };
-            total += k[i] * (row[0] * k[i] + 2.0 * off_diag);
-            off += m - i;
+        let w = &w[..super::packed_len(m)];
+        let (mut alo, mut ahi) = (_mm256_setzero_pd(), _mm256_setzero_pd());
+        let mut base = 0;
+        for b0 in (0..m).step_by(super::LANES) {
+            let n = m - b0;
+            if n < super::LANES {
+                let mut a = join(alo, ahi);
+                super::generic::block_rows(w, base, k, b0, 0..n, &mut a);
+                (alo, ahi) = split(&a);
+                break;
+            }
+            // Four rows at once (eight registers of sums), the block's two halves in order.
+            for g in (0..super::LANES).step_by(4) {
+                let mut s = [(_mm256_setzero_pd(), _mm256_setzero_pd()); 4];
+                for o in (0..n).step_by(super::LANES) {
+                    let e = (o + super::LANES).min(n);
+                    let (klo, khi) = chunk(k, b0 + o, b0 + e);
+                    for (r, (slo, shi)) in s.iter_mut().enumerate() {
+                        let row = base + (g + r) * n;
+                        let (wlo, whi) = chunk(w, row + o, row + e);
+                        *slo = _mm256_add_pd(*slo, _mm256_mul_pd(wlo, klo));
+                        *shi = _mm256_add_pd(*shi, _mm256_mul_pd(whi, khi));
+                    }
+                }
+                for (r, (slo, shi)) in s.iter().enumerate() {
+                    let kr = _mm256_set1_pd(k[b0 + g + r]);
+                    alo = _mm256_add_pd(alo, _mm256_mul_pd(kr, *slo));
+                    ahi = _mm256_add_pd(ahi, _mm256_mul_pd(kr, *shi));
+                }
+            }
+            base += super::LANES * n;
         }
-        total
+        super::reduce8(&join(alo, ahi))
+    }
+
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn packed_quadratic_form4_impl(w: &[f64], ks: [&[f64]; 4]) -> [f64; 4] {
+        let m = ks[0].len();
+        let ks = ks.map(|k| &k[..m]);
+        let w = &w[..super::packed_len(m)];
+        let mut acc = [(_mm256_setzero_pd(), _mm256_setzero_pd()); 4];
+        let mut base = 0;
+        for b0 in (0..m).step_by(super::LANES) {
+            let n = m - b0;
+            if n < super::LANES {
+                for ((alo, ahi), k) in acc.iter_mut().zip(&ks) {
+                    let mut a = join(*alo, *ahi);
+                    super::generic::block_rows(w, base, k, b0, 0..n, &mut a);
+                    (*alo, *ahi) = split(&a);
+                }
+                break;
+            }
+            // One row by four frames per sweep (eight registers of sums), rows in order.
+            for r in 0..super::LANES {
+                let row = base + r * n;
+                let mut s = [(_mm256_setzero_pd(), _mm256_setzero_pd()); 4];
+                for o in (0..n).step_by(super::LANES) {
+                    let e = (o + super::LANES).min(n);
+                    let (wlo, whi) = chunk(w, row + o, row + e);
+                    for ((slo, shi), k) in s.iter_mut().zip(&ks) {
+                        let (klo, khi) = chunk(k, b0 + o, b0 + e);
+                        *slo = _mm256_add_pd(*slo, _mm256_mul_pd(wlo, klo));
+                        *shi = _mm256_add_pd(*shi, _mm256_mul_pd(whi, khi));
+                    }
+                }
+                for (((alo, ahi), (slo, shi)), k) in acc.iter_mut().zip(&s).zip(&ks) {
+                    let kr = _mm256_set1_pd(k[b0 + r]);
+                    *alo = _mm256_add_pd(*alo, _mm256_mul_pd(kr, *slo));
+                    *ahi = _mm256_add_pd(*ahi, _mm256_mul_pd(kr, *shi));
+                }
+            }
+            base += super::LANES * n;
+        }
+        acc.map(|(lo, hi)| super::reduce8(&join(lo, hi)))
     }
 }
 #[cfg(test)]
@@ -424,10 +752,11 @@ mod tests {
 
     #[test]
     fn generic_and_dispatched_paths_give_the_same_bits() {
-        for m in [1usize, 7, 8, 9, 64, 129] {
+        for m in [1usize, 7, 8, 9, 17, 64, 100, 129] {
             let a: Vec<f64> = (0..m).map(|i| (i as f64 * 0.731).sin()).collect();
             let b: Vec<f64> = (0..m).map(|i| (i as f64 * 1.37).cos()).collect();
-            let packed: Vec<f64> = (0..m * (m + 1) / 2).map(|i| (i as f64 * 0.113).sin()).collect();
+            let packed = pack_upper(m, |i, j| ((i * m + j) as f64 * 0.113).sin());
+            assert_eq!(packed.len(), packed_len(m));
             assert_eq!(dot(&a, &b).to_bits(), generic::dot_body(&a, &b).to_bits());
             assert_eq!(weighted_diff_sum(&a, 0.2, &b).to_bits(), generic::weighted_diff_sum_body(&a, 0.2, &b).to_bits());
             assert_eq!(packed_quadratic_form(&packed, &a).to_bits(), generic::packed_quadratic_form_body(&packed, &a).to_bits());
@@ -449,15 +778,43 @@ mod tests {
         }
     }
 
+    /// The AVX2 bodies, called directly: on an AVX-512 machine the dispatch never picks them.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx2_path_gives_the_same_bits_as_the_generic_one() {
+        if !std::is_x86_feature_detected!("avx2") {
+            return;
+        }
+        for m in [1usize, 5, 8, 9, 17, 64, 100, 129] {
+            let a: Vec<f64> = (0..m).map(|i| (i as f64 * 0.731).sin()).collect();
+            let b: Vec<f64> = (0..m).map(|i| (i as f64 * 1.37).cos()).collect();
+            let packed = pack_upper(m, |i, j| ((i * m + j) as f64 * 0.113).sin());
+            let ks: Vec<Vec<f64>> = (0..4).map(|f| (0..m).map(|i| ((i + 3 * f) as f64 * 0.41).cos()).collect()).collect();
+            let w3: Vec<f64> = (0..3 * m).map(|i| (i as f64 * 0.29).sin()).collect();
+            let zt: Vec<f64> = (0..3 * m).map(|i| (i as f64 * 0.17).sin()).collect();
+            let (mut k1, mut k2) = (vec![0.0; m], vec![0.0; m]);
+            // SAFETY: AVX2 is available (checked above).
+            unsafe {
+                assert_eq!(avx2::dot_impl(&a, &b).to_bits(), generic::dot_body(&a, &b).to_bits());
+                assert_eq!(avx2::weighted_diff_sum_impl(&a, 0.2, &b).to_bits(), generic::weighted_diff_sum_body(&a, 0.2, &b).to_bits());
+                assert_eq!(avx2::weighted_diff_sum3_impl(&w3, 0.2, &b), generic::weighted_diff_sum3_body(&w3, 0.2, &b));
+                assert_eq!(avx2::packed_quadratic_form_impl(&packed, &a).to_bits(), generic::packed_quadratic_form_body(&packed, &a).to_bits());
+                let q4 = avx2::packed_quadratic_form4_impl(&packed, [&ks[0], &ks[1], &ks[2], &ks[3]]);
+                let g4 = generic::packed_quadratic_form4_body(&packed, [&ks[0], &ks[1], &ks[2], &ks[3]]);
+                assert_eq!(q4.map(f64::to_bits), g4.map(f64::to_bits));
+                avx2::kernel_row_impl(&[0.1, 0.2, -0.3], &zt, -1.3, 0.7, 0.01, &mut k1);
+            }
+            generic::kernel_row_impl_body(&[0.1, 0.2, -0.3], &zt, -1.3, 0.7, 0.01, &mut k2);
+            assert!(k1.iter().zip(&k2).all(|(x, y)| x.to_bits() == y.to_bits()));
+        }
+    }
+
     #[test]
     fn kernels_match_plain_loops() {
         let m = 37;
         let k: Vec<f64> = (0..m).map(|i| ((i * 7 % 11) as f64 - 5.0) * 0.1).collect();
         let full: Vec<f64> = (0..m * m).map(|ij| ((ij / m + ij % m) as f64 * 0.37).sin()).collect();
-        let mut packed = Vec::new();
-        for i in 0..m {
-            packed.extend_from_slice(&full[i * m + i..(i + 1) * m]);
-        }
+        let packed = pack_upper(m, |i, j| full[i * m + j]);
         let want: f64 = (0..m).map(|i| (0..m).map(|j| k[i] * full[i * m + j] * k[j]).sum::<f64>()).sum();
         assert!((packed_quadratic_form(&packed, &k) - want).abs() < 1e-12);
         let want: f64 = k.iter().zip(&full).map(|(a, b)| a * b).sum();

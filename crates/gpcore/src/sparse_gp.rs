@@ -11,7 +11,7 @@
 //! Training stays in Python; this is the per-frame path, so nothing here allocates: the caller
 //! passes scratch slices of length `M`. The arrays are stored for the loops of [`crate::simd`]:
 //! `Z` and `alpha` dimension-major (each loop runs over the M inducing inputs), and `W`, which is
-//! symmetric, as its packed upper triangle. `W` is the largest array (M^2 per joint, 2.6 MB for
+//! symmetric, as its upper triangle in blocks of eight rows ([`simd::pack_upper`]). `W` is the largest array (M^2 per joint, 2.6 MB for
 //! 20 joints at M = 128), and for a whole frame reading it is what bounds the time: the packed
 //! half is read at the cache's bandwidth instead of memory's.
 
@@ -36,7 +36,7 @@ pub struct SparseGp {
     zt: Vec<f64>,
     /// `alpha_t[p * M + i] = alpha[i, p]`.
     alpha_t: Vec<f64>,
-    /// Upper triangle of `(W + W^T) / 2`, row by row.
+    /// Upper triangle of `(W + W^T) / 2` in the blocked layout of [`simd::pack_upper`].
     w_packed: Vec<f64>,
     prior: Vec3,
     m: usize,
@@ -80,7 +80,7 @@ impl SparseGp {
         let dim_major = |a: MatRef<'_, f64>| (0..a.ncols()).flat_map(|j| (0..a.nrows()).map(move |i| a[(i, j)])).collect::<Vec<_>>();
         // The reference stores W symmetrised; averaging again is exact for it and makes any
         // other W the symmetric matrix with the same quadratic form.
-        let w_packed = (0..m).flat_map(|i| (i..m).map(move |j| if i == j { w[(i, i)] } else { 0.5 * (w[(i, j)] + w[(j, i)]) })).collect();
+        let w_packed = simd::pack_upper(m, |i, j| if i == j { w[(i, i)] } else { 0.5 * (w[(i, j)] + w[(j, i)]) });
         Ok(Self { t0, t1, t2, beta, zt: dim_major(z), alpha_t: dim_major(alpha), w_packed, prior: [prior[0], prior[1], prior[2]], m, d })
     }
 
