@@ -18,6 +18,8 @@ pub enum CoreError {
     NonFiniteTime { time: f64 },
     /// A frame time not after the previous frame's (a new recording needs `reset`).
     TimeNotIncreasing { previous: f64, time: f64 },
+    /// A workspace could not be allocated.
+    OutOfMemory { what: &'static str },
 }
 
 impl fmt::Display for CoreError {
@@ -35,6 +37,7 @@ impl fmt::Display for CoreError {
                  1 (inferred) or 2 (tracked)"
             ),
             Self::NonFiniteTime { time } => write!(f, "time must be finite, got {time}"),
+            Self::OutOfMemory { what } => write!(f, "out of memory allocating {what}"),
             Self::TimeNotIncreasing { previous, time } => write!(
                 f,
                 "time must increase from frame to frame: got {time} after {previous} \

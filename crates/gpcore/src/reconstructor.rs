@@ -282,7 +282,7 @@ impl Reconstructor {
             k: vec![0.0; 4 * mm],
         };
         let coupled = CoupledScratch { f: [v3(), v3()], e: [vec![0.0; n * mm], vec![0.0; n * mm]], cur: 0, feat: vec![0.0; md], w: vec![0.0; 3 * mm], grad: vec![0.0; 3 * md] };
-        let gn = GaussNewton::new(model.coupling().clone());
+        let gn = GaussNewton::new(model.coupling().clone(), model.skeleton().bones())?;
         Ok(Self {
             hist: History::new(n),
             frame: None,

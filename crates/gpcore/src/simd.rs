@@ -1,6 +1,12 @@
 //! The GP's inner loops, written so the compiler vectorises them (independent lanes, no
-//! reassociation of a single sum), and compiled twice on x86-64: for the baseline and for
-//! AVX2, picked at run time (`is_x86_feature_detected!` caches its answer: no allocation).
+//! reassociation of a single sum), and compiled three times on x86-64: for the baseline, for
+//! AVX2 + FMA and for AVX-512F + FMA, picked at run time (`is_x86_feature_detected!` caches its
+//! answer: no allocation).
+//!
+//! Every path does the same operations lane for lane, with fused multiply-adds (`mul_add`,
+//! correctly rounded in hardware and in the baseline's software fallback alike), so all three
+//! give the same bits: the tests compare them. The parity with the NumPy reference is 1e-10
+//! relative, not bitwise.
 //!
 //! `#[inline(always)]` is deliberate throughout: a body must be inlined into its
 //! `#[target_feature]` caller to be compiled for that feature set.
@@ -14,12 +20,12 @@ macro_rules! dispatch {
     ($fast:ident, $plain:ident($($arg:expr),*)) => {{
         #[cfg(target_arch = "x86_64")]
         {
-            if std::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the CPU supports AVX-512F (checked just above).
+            if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma") {
+                // SAFETY: the CPU supports AVX-512F and FMA (checked just above).
                 return unsafe { avx512::$fast($($arg),*) };
             }
-            if std::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU supports AVX2 (checked just above).
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                // SAFETY: the CPU supports AVX2 and FMA (checked just above).
                 return unsafe { avx2::$fast($($arg),*) };
             }
         }
@@ -87,6 +93,13 @@ pub fn weighted_diff_sum3(w: &[f64], x: f64, z: &[f64]) -> [f64; 3] {
     dispatch!(weighted_diff_sum3_impl, weighted_diff_sum3_body(w, x, z))
 }
 
+/// [`weighted_diff_sum3`] for three consecutive dimensions at once (`x` three values, `z` the
+/// three dimensions' rows of `z.len() / 3` values): `out[q][p]` has exactly the bits of
+/// `weighted_diff_sum(w_p, x[q], z_q)`. Nine independent sums per sweep instead of three.
+pub fn weighted_diff_sum3x3(w: &[f64], x: [f64; 3], z: &[f64]) -> [[f64; 3]; 3] {
+    dispatch!(weighted_diff_sum3x3_impl, weighted_diff_sum3x3_body(w, x, z))
+}
+
 /// `sum_i w_i (x - z_i)`: one entry of the mean gradient.
 pub fn weighted_diff_sum(w: &[f64], x: f64, z: &[f64]) -> f64 {
     dispatch!(weighted_diff_sum_impl, weighted_diff_sum_body(w, x, z))
@@ -126,22 +139,22 @@ fn exp_lane(x: f64) -> f64 {
     let xc = x.clamp(MIN_ARG, MAX_ARG);
     let t = xc * LOG2E + SHIFTER;
     let kf = t - SHIFTER;
-    let r = (xc - kf * LN2_HI) - kf * LN2_LO;
+    let r = (-kf).mul_add(LN2_LO, (-kf).mul_add(LN2_HI, xc));
     // exp(r) for |r| <= ln2/2: Taylor to r^13 (truncation below 1e-17 relative).
-    let mut p = 1.0 / 6_227_020_800.0;
-    p = p * r + 1.0 / 479_001_600.0;
-    p = p * r + 1.0 / 39_916_800.0;
-    p = p * r + 1.0 / 3_628_800.0;
-    p = p * r + 1.0 / 362_880.0;
-    p = p * r + 1.0 / 40_320.0;
-    p = p * r + 1.0 / 5_040.0;
-    p = p * r + 1.0 / 720.0;
-    p = p * r + 1.0 / 120.0;
-    p = p * r + 1.0 / 24.0;
-    p = p * r + 1.0 / 6.0;
-    p = p * r + 0.5;
-    p = p * r + 1.0;
-    p = p * r + 1.0;
+    let mut p: f64 = 1.0 / 6_227_020_800.0;
+    p = p.mul_add(r, 1.0 / 479_001_600.0);
+    p = p.mul_add(r, 1.0 / 39_916_800.0);
+    p = p.mul_add(r, 1.0 / 3_628_800.0);
+    p = p.mul_add(r, 1.0 / 362_880.0);
+    p = p.mul_add(r, 1.0 / 40_320.0);
+    p = p.mul_add(r, 1.0 / 5_040.0);
+    p = p.mul_add(r, 1.0 / 720.0);
+    p = p.mul_add(r, 1.0 / 120.0);
+    p = p.mul_add(r, 1.0 / 24.0);
+    p = p.mul_add(r, 1.0 / 6.0);
+    p = p.mul_add(r, 0.5);
+    p = p.mul_add(r, 1.0);
+    p = p.mul_add(r, 1.0);
     // 2^k from the integer sitting in the low bits of `t`.
     #[allow(clippy::cast_possible_wrap)] // two's complement is the point: k may be negative
     let k = t.to_bits().wrapping_sub(SHIFTER.to_bits()) as i64;
@@ -176,7 +189,7 @@ macro_rules! kernel_row_body {
                     let zd = &zt[d * m + o..d * m + o + BLOCK];
                     for (a, z) in acc.iter_mut().zip(zd) {
                         let diff = xd - z;
-                        *a += diff * diff;
+                        *a = diff.mul_add(diff, *a);
                     }
                 }
                 k[o..o + BLOCK].copy_from_slice(&acc);
@@ -185,12 +198,12 @@ macro_rules! kernel_row_body {
                 let mut acc = 0.0;
                 for (d, &xd) in x.iter().enumerate() {
                     let diff = xd - zt[d * m + i];
-                    acc += diff * diff;
+                    acc = diff.mul_add(diff, acc);
                 }
                 *ki = acc;
             }
             for v in k.iter_mut() {
-                *v = t0 * super::exp_lane(c * *v) + t2;
+                *v = t0.mul_add(super::exp_lane(c * *v), t2);
             }
         }
 
@@ -208,8 +221,8 @@ mod generic {
         let tail: f64 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
         for (x, y) in ca.zip(cb) {
             for l in 0..4 {
-                lo[l] += x[l] * y[l];
-                hi[l] += x[l + 4] * y[l + 4];
+                lo[l] = x[l].mul_add(y[l], lo[l]);
+                hi[l] = x[l + 4].mul_add(y[l + 4], hi[l]);
             }
         }
         super::reduce(lo, hi) + tail
@@ -224,13 +237,13 @@ mod generic {
         let (rw, rk) = (cw.remainder(), ck.remainder());
         for (a, b) in cw.zip(ck) {
             for l in 0..super::LANES {
-                s[l] += a[l] * b[l];
+                s[l] = a[l].mul_add(b[l], s[l]);
             }
         }
         if !rw.is_empty() {
             let (a, b) = (super::pad(rw), super::pad(rk));
             for l in 0..super::LANES {
-                s[l] += a[l] * b[l];
+                s[l] = a[l].mul_add(b[l], s[l]);
             }
         }
         s
@@ -243,7 +256,7 @@ mod generic {
         for r in rows {
             let s = row_sums(&w[base + r * n..base + (r + 1) * n], &k[b0..]);
             for l in 0..super::LANES {
-                acc[l] += k[b0 + r] * s[l];
+                acc[l] = k[b0 + r].mul_add(s[l], acc[l]);
             }
         }
     }
@@ -273,46 +286,52 @@ mod generic {
     }
 
     #[inline(always)]
+    pub fn weighted_diff_sum3x3_body(w: &[f64], x: [f64; 3], z: &[f64]) -> [[f64; 3]; 3] {
+        let m = z.len() / 3;
+        [0, 1, 2].map(|q| weighted_diff_sum3_body(w, x[q], &z[q * m..(q + 1) * m]))
+    }
+
+    #[inline(always)]
     pub fn weighted_diff_sum_body(w: &[f64], x: f64, z: &[f64]) -> f64 {
         let (mut lo, mut hi) = ([0.0; 4], [0.0; 4]);
         let (cw, cz) = (w.chunks_exact(super::LANES), z.chunks_exact(super::LANES));
         let tail: f64 = cw.remainder().iter().zip(cz.remainder()).map(|(a, b)| a * (x - b)).sum();
         for (a, b) in cw.zip(cz) {
             for l in 0..4 {
-                lo[l] += a[l] * (x - b[l]);
-                hi[l] += a[l + 4] * (x - b[l + 4]);
+                lo[l] = a[l].mul_add(x - b[l], lo[l]);
+                hi[l] = a[l + 4].mul_add(x - b[l + 4], hi[l]);
             }
         }
         super::reduce(lo, hi) + tail
     }
 }
 
-/// The kernels compiled for AVX-512F; callers check the CPU first. One 8-lane register holds
-/// exactly the lanes of the AVX2 code's `lo` and `hi` pair, and the same additions and
-/// multiplications (no fused multiply-add) run in each lane, so every result has the bits of
-/// the AVX2 and generic paths: twice the lanes per instruction, the same sums.
+/// The kernels compiled for AVX-512F + FMA; callers check the CPU first. One 8-lane register
+/// holds exactly the lanes of the AVX2 code's `lo` and `hi` pair, and the same fused
+/// multiply-adds run in each lane, so every result has the bits of the AVX2 and generic paths:
+/// twice the lanes per instruction, the same sums.
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use std::arch::x86_64::{__m512d, _mm512_add_pd, _mm512_loadu_pd, _mm512_mul_pd, _mm512_set1_pd, _mm512_setzero_pd, _mm512_storeu_pd, _mm512_sub_pd};
+    use std::arch::x86_64::{__m512d, _mm512_fmadd_pd, _mm512_loadu_pd, _mm512_set1_pd, _mm512_setzero_pd, _mm512_storeu_pd, _mm512_sub_pd};
 
     use super::LANES;
 
     kernel_row_body!();
 
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,fma")]
     pub unsafe fn kernel_row_impl(x: &[f64], zt: &[f64], c: f64, t0: f64, t2: f64, k: &mut [f64]) {
         kernel_row_impl_body(x, zt, c, t0, t2, k);
     }
 
     /// The reduction of [`super::reduce`] over one register's lanes.
     #[inline]
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,fma")]
     fn hsum(v: __m512d) -> f64 {
         super::reduce8(&store8(v))
     }
 
     #[inline]
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,fma")]
     fn dot8(a: &[f64], b: &[f64]) -> f64 {
         let n = a.len().min(b.len());
         let chunks = n / LANES;
@@ -321,7 +340,7 @@ mod avx512 {
             // SAFETY: (i + 1) LANES <= n <= len of a and b.
             unsafe {
                 let o = i * LANES;
-                acc = _mm512_add_pd(acc, _mm512_mul_pd(_mm512_loadu_pd(a.as_ptr().add(o)), _mm512_loadu_pd(b.as_ptr().add(o))));
+                acc = _mm512_fmadd_pd(_mm512_loadu_pd(a.as_ptr().add(o)), _mm512_loadu_pd(b.as_ptr().add(o)), acc);
             }
         }
         let t = chunks * LANES;
@@ -329,12 +348,12 @@ mod avx512 {
         hsum(acc) + tail
     }
 
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,fma")]
     pub unsafe fn dot_impl(a: &[f64], b: &[f64]) -> f64 {
         dot8(a, b)
     }
 
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,fma")]
     pub unsafe fn weighted_diff_sum_impl(w: &[f64], x: f64, z: &[f64]) -> f64 {
         let n = z.len();
         let w = &w[..n];
@@ -346,7 +365,7 @@ mod avx512 {
             unsafe {
                 let o = i * LANES;
                 let d = _mm512_sub_pd(xv, _mm512_loadu_pd(z.as_ptr().add(o)));
-                acc = _mm512_add_pd(acc, _mm512_mul_pd(_mm512_loadu_pd(w.as_ptr().add(o)), d));
+                acc = _mm512_fmadd_pd(_mm512_loadu_pd(w.as_ptr().add(o)), d, acc);
             }
         }
         let t = chunks * LANES;
@@ -354,7 +373,38 @@ mod avx512 {
         hsum(acc) + tail
     }
 
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,fma")]
+    pub unsafe fn weighted_diff_sum3x3_impl(w: &[f64], x: [f64; 3], z: &[f64]) -> [[f64; 3]; 3] {
+        let n = z.len() / 3;
+        let (w, z) = (&w[..3 * n], &z[..3 * n]);
+        let chunks = n / LANES;
+        let xv = x.map(|v| _mm512_set1_pd(v));
+        let mut acc = [[_mm512_setzero_pd(); 3]; 3];
+        for i in 0..chunks {
+            let o = i * LANES;
+            // SAFETY: o + 8 <= n; row q of z and row p of w are [q n..(q + 1) n] (lengths checked above).
+            unsafe {
+                let wv = [_mm512_loadu_pd(w.as_ptr().add(o)), _mm512_loadu_pd(w.as_ptr().add(n + o)), _mm512_loadu_pd(w.as_ptr().add(2 * n + o))];
+                for (q, aq) in acc.iter_mut().enumerate() {
+                    let d = _mm512_sub_pd(xv[q], _mm512_loadu_pd(z.as_ptr().add(q * n + o)));
+                    for (a, wp) in aq.iter_mut().zip(&wv) {
+                        *a = _mm512_fmadd_pd(*wp, d, *a);
+                    }
+                }
+            }
+        }
+        let t = chunks * LANES;
+        let mut out = [[0.0; 3]; 3];
+        for (q, oq) in out.iter_mut().enumerate() {
+            for (p, o) in oq.iter_mut().enumerate() {
+                let tail: f64 = w[p * n + t..(p + 1) * n].iter().zip(&z[q * n + t..(q + 1) * n]).map(|(a, b)| a * (x[q] - b)).sum();
+                *o = hsum(acc[q][p]) + tail;
+            }
+        }
+        out
+    }
+
+    #[target_feature(enable = "avx512f,fma")]
     pub unsafe fn weighted_diff_sum3_impl(w: &[f64], x: f64, z: &[f64]) -> [f64; 3] {
         let n = z.len();
         let w = &w[..3 * n];
@@ -367,7 +417,7 @@ mod avx512 {
             unsafe {
                 let d = _mm512_sub_pd(xv, _mm512_loadu_pd(z.as_ptr().add(o)));
                 for (p, a) in acc.iter_mut().enumerate() {
-                    *a = _mm512_add_pd(*a, _mm512_mul_pd(_mm512_loadu_pd(w.as_ptr().add(p * n + o)), d));
+                    *a = _mm512_fmadd_pd(_mm512_loadu_pd(w.as_ptr().add(p * n + o)), d, *a);
                 }
             }
         }
@@ -381,14 +431,14 @@ mod avx512 {
     }
 
     #[inline]
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,fma")]
     fn load8(v: &[f64; LANES]) -> __m512d {
         // SAFETY: eight f64.
         unsafe { _mm512_loadu_pd(v.as_ptr()) }
     }
 
     #[inline]
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,fma")]
     fn store8(v: __m512d) -> [f64; LANES] {
         let mut l = [0.0; LANES];
         // SAFETY: eight f64.
@@ -398,12 +448,12 @@ mod avx512 {
 
     /// The partial last chunk `[start, end)` of `v`, zero-padded.
     #[inline]
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,fma")]
     fn tail(v: &[f64], start: usize, end: usize) -> __m512d {
         load8(&super::pad(&v[start..end]))
     }
 
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,fma")]
     pub unsafe fn packed_quadratic_form_impl(w: &[f64], k: &[f64]) -> f64 {
         let m = k.len();
         let w = &w[..super::packed_len(m)];
@@ -427,25 +477,25 @@ mod avx512 {
                 unsafe {
                     let kv = _mm512_loadu_pd(kp.add(o));
                     for (r, sr) in s.iter_mut().enumerate() {
-                        *sr = _mm512_add_pd(*sr, _mm512_mul_pd(_mm512_loadu_pd(wp.add(r * n + o)), kv));
+                        *sr = _mm512_fmadd_pd(_mm512_loadu_pd(wp.add(r * n + o)), kv, *sr);
                     }
                 }
             }
             if full < n {
                 let kv = tail(k, b0 + full, m);
                 for (r, sr) in s.iter_mut().enumerate() {
-                    *sr = _mm512_add_pd(*sr, _mm512_mul_pd(tail(w, base + r * n + full, base + (r + 1) * n), kv));
+                    *sr = _mm512_fmadd_pd(tail(w, base + r * n + full, base + (r + 1) * n), kv, *sr);
                 }
             }
             for (r, sr) in s.iter().enumerate() {
-                acc = _mm512_add_pd(acc, _mm512_mul_pd(_mm512_set1_pd(k[b0 + r]), *sr));
+                acc = _mm512_fmadd_pd(_mm512_set1_pd(k[b0 + r]), *sr, acc);
             }
             base += LANES * n;
         }
         hsum(acc)
     }
 
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,fma")]
     pub unsafe fn packed_quadratic_form4_impl(w: &[f64], ks: [&[f64]; 4]) -> [f64; 4] {
         let m = ks[0].len();
         let ks = ks.map(|k| &k[..m]);
@@ -475,7 +525,7 @@ mod avx512 {
                         for (r, sr) in s.iter_mut().enumerate() {
                             let wv = _mm512_loadu_pd(wp.add(r * n + o));
                             for (sf, kf) in sr.iter_mut().zip(&kv) {
-                                *sf = _mm512_add_pd(*sf, _mm512_mul_pd(wv, *kf));
+                                *sf = _mm512_fmadd_pd(wv, *kf, *sf);
                             }
                         }
                     }
@@ -486,13 +536,13 @@ mod avx512 {
                         let row = base + (g + r) * n;
                         let wv = tail(w, row + full, row + n);
                         for (sf, kf) in sr.iter_mut().zip(&kv) {
-                            *sf = _mm512_add_pd(*sf, _mm512_mul_pd(wv, *kf));
+                            *sf = _mm512_fmadd_pd(wv, *kf, *sf);
                         }
                     }
                 }
                 for (r, sr) in s.iter().enumerate() {
                     for ((a, k), sf) in acc.iter_mut().zip(&ks).zip(sr) {
-                        *a = _mm512_add_pd(*a, _mm512_mul_pd(_mm512_set1_pd(k[b0 + g + r]), *sf));
+                        *a = _mm512_fmadd_pd(_mm512_set1_pd(k[b0 + g + r]), *sf, *a);
                     }
                 }
             }
@@ -503,14 +553,14 @@ mod avx512 {
     }
 }
 
-/// The same bodies compiled for AVX2; callers check the CPU first.
+/// The same bodies compiled for AVX2 + FMA; callers check the CPU first.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use std::arch::x86_64::{__m256d, _mm256_add_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_set1_pd, _mm256_setzero_pd, _mm256_storeu_pd};
+    use std::arch::x86_64::{__m256d, _mm256_fmadd_pd, _mm256_loadu_pd, _mm256_set1_pd, _mm256_setzero_pd, _mm256_storeu_pd};
 
     kernel_row_body!();
 
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     pub unsafe fn kernel_row_impl(x: &[f64], zt: &[f64], c: f64, t0: f64, t2: f64, k: &mut [f64]) {
         kernel_row_impl_body(x, zt, c, t0, t2, k);
     }
@@ -518,9 +568,9 @@ mod avx2 {
     // The two reductions with explicit AVX intrinsics (the compiler pairs the lanes into
     // 128-bit halves otherwise), lane for lane the generic bodies' arithmetic: both paths give
     // the same bits.
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     pub unsafe fn dot_impl(a: &[f64], b: &[f64]) -> f64 {
-        use std::arch::x86_64::{_mm256_add_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_setzero_pd, _mm256_storeu_pd};
+        use std::arch::x86_64::{_mm256_fmadd_pd, _mm256_loadu_pd, _mm256_setzero_pd, _mm256_storeu_pd};
         let n = a.len().min(b.len());
         let chunks = n / super::LANES;
         let (mut lo, mut hi) = (_mm256_setzero_pd(), _mm256_setzero_pd());
@@ -535,8 +585,8 @@ mod avx2 {
                     _mm256_loadu_pd(b.as_ptr().add(o + 4)),
                 )
             };
-            lo = _mm256_add_pd(lo, _mm256_mul_pd(x0, y0));
-            hi = _mm256_add_pd(hi, _mm256_mul_pd(x1, y1));
+            lo = _mm256_fmadd_pd(x0, y0, lo);
+            hi = _mm256_fmadd_pd(x1, y1, hi);
         }
         let (mut l, mut h) = ([0.0; 4], [0.0; 4]);
         // SAFETY: four f64 each.
@@ -549,9 +599,9 @@ mod avx2 {
         super::reduce(l, h) + tail
     }
 
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     pub unsafe fn weighted_diff_sum_impl(w: &[f64], x: f64, z: &[f64]) -> f64 {
-        use std::arch::x86_64::{_mm256_add_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_set1_pd, _mm256_setzero_pd, _mm256_storeu_pd, _mm256_sub_pd};
+        use std::arch::x86_64::{_mm256_fmadd_pd, _mm256_loadu_pd, _mm256_set1_pd, _mm256_setzero_pd, _mm256_storeu_pd, _mm256_sub_pd};
         let n = w.len().min(z.len());
         let chunks = n / super::LANES;
         let xv = _mm256_set1_pd(x);
@@ -567,8 +617,8 @@ mod avx2 {
                     _mm256_loadu_pd(z.as_ptr().add(o + 4)),
                 )
             };
-            lo = _mm256_add_pd(lo, _mm256_mul_pd(a0, _mm256_sub_pd(xv, b0)));
-            hi = _mm256_add_pd(hi, _mm256_mul_pd(a1, _mm256_sub_pd(xv, b1)));
+            lo = _mm256_fmadd_pd(a0, _mm256_sub_pd(xv, b0), lo);
+            hi = _mm256_fmadd_pd(a1, _mm256_sub_pd(xv, b1), hi);
         }
         let (mut l, mut h) = ([0.0; 4], [0.0; 4]);
         // SAFETY: four f64 each.
@@ -581,9 +631,16 @@ mod avx2 {
         super::reduce(l, h) + tail
     }
 
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn weighted_diff_sum3x3_impl(w: &[f64], x: [f64; 3], z: &[f64]) -> [[f64; 3]; 3] {
+        let m = z.len() / 3;
+        // SAFETY: this function runs only where AVX2 is available, as the callee needs.
+        [0, 1, 2].map(|q| unsafe { weighted_diff_sum3_impl(w, x[q], &z[q * m..(q + 1) * m]) })
+    }
+
+    #[target_feature(enable = "avx2,fma")]
     pub unsafe fn weighted_diff_sum3_impl(w: &[f64], x: f64, z: &[f64]) -> [f64; 3] {
-        use std::arch::x86_64::{_mm256_add_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_set1_pd, _mm256_setzero_pd, _mm256_storeu_pd, _mm256_sub_pd};
+        use std::arch::x86_64::{_mm256_fmadd_pd, _mm256_loadu_pd, _mm256_set1_pd, _mm256_setzero_pd, _mm256_storeu_pd, _mm256_sub_pd};
         let n = z.len();
         let w = &w[..3 * n];
         let chunks = n / super::LANES;
@@ -598,8 +655,8 @@ mod avx2 {
                 let d1 = _mm256_sub_pd(xv, _mm256_loadu_pd(z.as_ptr().add(o + 4)));
                 for p in 0..3 {
                     let wp = w.as_ptr().add(p * n + o);
-                    lo[p] = _mm256_add_pd(lo[p], _mm256_mul_pd(_mm256_loadu_pd(wp), d0));
-                    hi[p] = _mm256_add_pd(hi[p], _mm256_mul_pd(_mm256_loadu_pd(wp.add(4)), d1));
+                    lo[p] = _mm256_fmadd_pd(_mm256_loadu_pd(wp), d0, lo[p]);
+                    hi[p] = _mm256_fmadd_pd(_mm256_loadu_pd(wp.add(4)), d1, hi[p]);
                 }
             }
         }
@@ -620,7 +677,7 @@ mod avx2 {
 
     /// Lanes `0..4` and `4..8` of chunk `[start, end)` of `v`, zero-padded when partial.
     #[inline]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     fn chunk(v: &[f64], start: usize, end: usize) -> (__m256d, __m256d) {
         let p;
         let ptr = if end - start >= super::LANES {
@@ -634,13 +691,13 @@ mod avx2 {
     }
 
     #[inline]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     fn split(v: &[f64; super::LANES]) -> (__m256d, __m256d) {
         chunk(v, 0, super::LANES)
     }
 
     #[inline]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     fn join(lo: __m256d, hi: __m256d) -> [f64; super::LANES] {
         let mut l = [0.0; super::LANES];
         // SAFETY: eight f64.
@@ -651,7 +708,7 @@ mod avx2 {
         l
     }
 
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     pub unsafe fn packed_quadratic_form_impl(w: &[f64], k: &[f64]) -> f64 {
         let m = k.len();
         let w = &w[..super::packed_len(m)];
@@ -674,14 +731,14 @@ mod avx2 {
                     for (r, (slo, shi)) in s.iter_mut().enumerate() {
                         let row = base + (g + r) * n;
                         let (wlo, whi) = chunk(w, row + o, row + e);
-                        *slo = _mm256_add_pd(*slo, _mm256_mul_pd(wlo, klo));
-                        *shi = _mm256_add_pd(*shi, _mm256_mul_pd(whi, khi));
+                        *slo = _mm256_fmadd_pd(wlo, klo, *slo);
+                        *shi = _mm256_fmadd_pd(whi, khi, *shi);
                     }
                 }
                 for (r, (slo, shi)) in s.iter().enumerate() {
                     let kr = _mm256_set1_pd(k[b0 + g + r]);
-                    alo = _mm256_add_pd(alo, _mm256_mul_pd(kr, *slo));
-                    ahi = _mm256_add_pd(ahi, _mm256_mul_pd(kr, *shi));
+                    alo = _mm256_fmadd_pd(kr, *slo, alo);
+                    ahi = _mm256_fmadd_pd(kr, *shi, ahi);
                 }
             }
             base += super::LANES * n;
@@ -689,7 +746,7 @@ mod avx2 {
         super::reduce8(&join(alo, ahi))
     }
 
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     pub unsafe fn packed_quadratic_form4_impl(w: &[f64], ks: [&[f64]; 4]) -> [f64; 4] {
         let m = ks[0].len();
         let ks = ks.map(|k| &k[..m]);
@@ -715,14 +772,14 @@ mod avx2 {
                     let (wlo, whi) = chunk(w, row + o, row + e);
                     for ((slo, shi), k) in s.iter_mut().zip(&ks) {
                         let (klo, khi) = chunk(k, b0 + o, b0 + e);
-                        *slo = _mm256_add_pd(*slo, _mm256_mul_pd(wlo, klo));
-                        *shi = _mm256_add_pd(*shi, _mm256_mul_pd(whi, khi));
+                        *slo = _mm256_fmadd_pd(wlo, klo, *slo);
+                        *shi = _mm256_fmadd_pd(whi, khi, *shi);
                     }
                 }
                 for (((alo, ahi), (slo, shi)), k) in acc.iter_mut().zip(&s).zip(&ks) {
                     let kr = _mm256_set1_pd(k[b0 + r]);
-                    *alo = _mm256_add_pd(*alo, _mm256_mul_pd(kr, *slo));
-                    *ahi = _mm256_add_pd(*ahi, _mm256_mul_pd(kr, *shi));
+                    *alo = _mm256_fmadd_pd(kr, *slo, *alo);
+                    *ahi = _mm256_fmadd_pd(kr, *shi, *ahi);
                 }
             }
             base += super::LANES * n;
@@ -766,6 +823,12 @@ mod tests {
                 assert_eq!(q4[f].to_bits(), packed_quadratic_form(&packed, &ks[f]).to_bits());
             }
             let w3: Vec<f64> = (0..3 * m).map(|i| (i as f64 * 0.29).sin()).collect();
+            let z3: Vec<f64> = (0..3 * m).map(|i| (i as f64 * 0.53).cos()).collect();
+            let s33 = weighted_diff_sum3x3(&w3, [0.2, -0.4, 0.7], &z3);
+            for (q, &xq) in [0.2, -0.4, 0.7].iter().enumerate() {
+                let one = weighted_diff_sum3(&w3, xq, &z3[q * m..(q + 1) * m]);
+                assert_eq!(s33[q].map(f64::to_bits), one.map(f64::to_bits));
+            }
             let s3 = weighted_diff_sum3(&w3, 0.2, &b);
             for p in 0..3 {
                 assert_eq!(s3[p].to_bits(), weighted_diff_sum(&w3[p * m..(p + 1) * m], 0.2, &b).to_bits());
@@ -782,7 +845,7 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn avx2_path_gives_the_same_bits_as_the_generic_one() {
-        if !std::is_x86_feature_detected!("avx2") {
+        if !(std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")) {
             return;
         }
         for m in [1usize, 5, 8, 9, 17, 64, 100, 129] {
@@ -797,7 +860,7 @@ mod tests {
             unsafe {
                 assert_eq!(avx2::dot_impl(&a, &b).to_bits(), generic::dot_body(&a, &b).to_bits());
                 assert_eq!(avx2::weighted_diff_sum_impl(&a, 0.2, &b).to_bits(), generic::weighted_diff_sum_body(&a, 0.2, &b).to_bits());
-                assert_eq!(avx2::weighted_diff_sum3_impl(&w3, 0.2, &b), generic::weighted_diff_sum3_body(&w3, 0.2, &b));
+                assert_eq!(avx2::weighted_diff_sum3_impl(&w3, 0.2, &b).map(f64::to_bits), generic::weighted_diff_sum3_body(&w3, 0.2, &b).map(f64::to_bits));
                 assert_eq!(avx2::packed_quadratic_form_impl(&packed, &a).to_bits(), generic::packed_quadratic_form_body(&packed, &a).to_bits());
                 let q4 = avx2::packed_quadratic_form4_impl(&packed, [&ks[0], &ks[1], &ks[2], &ks[3]]);
                 let g4 = generic::packed_quadratic_form4_body(&packed, [&ks[0], &ks[1], &ks[2], &ks[3]]);

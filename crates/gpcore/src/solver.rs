@@ -14,12 +14,18 @@
 //!
 //! The normal equations `(H + lambda diag(diag H + 1e-12)) delta = -g` are assembled from the
 //! Jacobian's block structure (each joint's GP depends on a handful of joints) rather than as a
-//! dense `Jᵀ J`, and solved by a faer Cholesky in preallocated scratch.
+//! dense `Jᵀ J`, and solved by faer's sparse Cholesky: `H` couples only joints that share a GP
+//! or a bone (96 of the 400 joint pairs of `kinect_v1`), so the fill-reducing ordering and the
+//! symbolic factorisation are computed once per model, and each iteration factorises the 462
+//! stored entries of the lower triangle (a dense factor has 1830) in preallocated scratch.
 
-use faer::dyn_stack::{MemBuffer, MemStack};
-use faer::linalg::cholesky::llt::factor::{cholesky_in_place, cholesky_in_place_scratch, LltRegularization};
-use faer::linalg::cholesky::llt::solve::{solve_in_place, solve_in_place_scratch};
-use faer::{Mat, Par, Spec};
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::linalg::cholesky::llt::factor::LltRegularization;
+use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, CholeskySymbolicParams, SymbolicCholesky, SymmetricOrdering};
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMat};
+use faer::{Conj, Mat, Par, Side, Spec};
+
+use crate::error::CoreError;
 
 use crate::skeleton::Skeleton;
 use crate::vec3::{add, norm, sub, Mat3, Vec3, MAT3_ZERO};
@@ -145,11 +151,71 @@ pub struct GnResult {
     pub energy: f64,
 }
 
+/// The sparsity of the normal equations and their symbolic Cholesky factorisation.
+struct SparseNormal {
+    /// Lower triangle (with the diagonal) of the pattern, column by column.
+    pattern: SymbolicSparseColMat<usize>,
+    symbolic: SymbolicCholesky<usize>,
+    /// `(row, col)` of each stored entry, to gather it from the assembled `H`.
+    entries: Vec<(usize, usize)>,
+    /// Index in the stored entries of each diagonal element.
+    diagonal: Vec<usize>,
+    values: Vec<f64>,
+    factor: Vec<f64>,
+}
+
+impl SparseNormal {
+    /// The pattern of `H` for `coupling` and the skeleton's `bones`: joints `q1`, `q2` are
+    /// coupled when both are columns of one joint's residual block or they share a bone.
+    fn new(coupling: &Coupling, bones: &[(usize, usize)]) -> Result<Self, CoreError> {
+        let nj = coupling.n_joints();
+        let mut linked = vec![false; nj * nj];
+        for j in 0..nj {
+            linked[j * nj + j] = true;
+            for s1 in coupling.slots(j) {
+                for s2 in coupling.slots(j) {
+                    linked[coupling.col(s1) * nj + coupling.col(s2)] = true;
+                }
+            }
+        }
+        for &(p, c) in bones {
+            if p < nj && c < nj {
+                linked[p * nj + c] = true;
+                linked[c * nj + p] = true;
+            }
+        }
+        let n = 3 * nj;
+        let (mut col_ptr, mut row_idx, mut entries, mut diagonal) = (vec![0], Vec::new(), Vec::new(), vec![0; n]);
+        for col in 0..n {
+            for row in col..n {
+                if linked[(row / 3) * nj + col / 3] {
+                    if row == col {
+                        diagonal[col] = row_idx.len();
+                    }
+                    row_idx.push(row);
+                    entries.push((row, col));
+                }
+            }
+            col_ptr.push(row_idx.len());
+        }
+        let nnz = row_idx.len();
+        let pattern = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
+        let symbolic = factorize_symbolic_cholesky(pattern.as_ref(), Side::Lower, SymmetricOrdering::Amd, CholeskySymbolicParams::default())
+            .map_err(|_| CoreError::OutOfMemory { what: "the symbolic Cholesky factorisation of the normal equations" })?;
+        let factor = vec![0.0; symbolic.len_val()];
+        Ok(Self { pattern, symbolic, entries, diagonal, values: vec![0.0; nnz], factor })
+    }
+
+    fn scratch(&self) -> StackReq {
+        StackReq::any_of(&[self.symbolic.factorize_numeric_llt_scratch::<f64>(Par::Seq, Spec::default()), self.symbolic.solve_in_place_scratch::<f64>(1, Par::Seq)])
+    }
+}
+
 /// Workspace of the damped Gauss-Newton solve, sized once for a skeleton and a coupling.
 pub struct GaussNewton {
     coupling: Coupling,
     h: Mat<f64>,
-    a: Mat<f64>,
+    normal: SparseNormal,
     g: Vec<f64>,
     delta: Mat<f64>,
     m: Vec<Vec3>,
@@ -162,14 +228,16 @@ pub struct GaussNewton {
 }
 
 impl GaussNewton {
-    pub fn new(coupling: Coupling) -> Self {
+    /// The workspace for `coupling` and the skeleton's `bones` (the bone term's pattern);
+    /// fails only when the symbolic factorisation cannot allocate.
+    pub fn new(coupling: Coupling, bones: &[(usize, usize)]) -> Result<Self, CoreError> {
         let n_joints = coupling.n_joints();
         let n = 3 * n_joints;
-        let req = cholesky_in_place_scratch::<f64>(n, Par::Seq, Spec::default())
-            .or(solve_in_place_scratch::<f64>(n, 1, Par::Seq));
-        Self {
+        let normal = SparseNormal::new(&coupling, bones)?;
+        Ok(Self {
             h: Mat::zeros(n, n),
-            a: Mat::zeros(n, n),
+            stack: MemBuffer::new(normal.scratch()),
+            normal,
             g: vec![0.0; n],
             delta: Mat::zeros(n, 1),
             m: vec![[0.0; 3]; n_joints],
@@ -178,9 +246,8 @@ impl GaussNewton {
             mu_new: vec![[0.0; 3]; n_joints],
             dmu: vec![MAT3_ZERO; coupling.n_slots()],
             blocks: vec![MAT3_ZERO; coupling.max_slots()],
-            stack: MemBuffer::new(req),
             coupling,
-        }
+        })
     }
 
     pub fn coupling(&self) -> &Coupling {
@@ -340,20 +407,21 @@ impl GaussNewton {
     /// `delta = -(H + lam diag(diag H + 1e-12))^-1 g`; false when the Cholesky fails (the
     /// reference's `LinAlgError`, on which it raises lambda).
     fn damped_step(&mut self, lam: f64) -> bool {
-        let n = self.g.len();
-        self.a.copy_from(&self.h);
-        for i in 0..n {
-            let hii = self.h[(i, i)];
-            self.a[(i, i)] = hii + lam * (hii + 1e-12);
+        let Self { h, normal, g, delta, stack, .. } = self;
+        for (v, &(r, c)) in normal.values.iter_mut().zip(&normal.entries) {
+            *v = h[(r, c)];
         }
-        let stack = MemStack::new(&mut self.stack);
-        if cholesky_in_place(self.a.as_mut(), LltRegularization::default(), Par::Seq, stack, Spec::default()).is_err() {
-            return false;
+        for (i, &t) in normal.diagonal.iter().enumerate() {
+            let hii = h[(i, i)];
+            normal.values[t] = hii + lam * (hii + 1e-12);
         }
-        for (i, gi) in self.g.iter().enumerate() {
-            self.delta[(i, 0)] = -gi;
+        let a = SparseColMatRef::new(normal.pattern.as_ref(), &normal.values);
+        let factor = normal.symbolic.factorize_numeric_llt(&mut normal.factor, a, Side::Lower, LltRegularization::default(), Par::Seq, MemStack::new(stack), Spec::default());
+        let Ok(llt) = factor else { return false };
+        for (i, gi) in g.iter().enumerate() {
+            delta[(i, 0)] = -gi;
         }
-        solve_in_place(self.a.as_ref(), self.delta.as_mut(), Par::Seq, MemStack::new(&mut self.stack));
+        llt.solve_in_place_with_conj(Conj::No, delta.as_mut(), Par::Seq, MemStack::new(stack));
         true
     }
 }
@@ -437,7 +505,7 @@ mod tests {
     fn closed_form_equals_gauss_newton_on_the_quadratic_case() {
         let sk = Skeleton::kinect_v1();
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let mut gn = GaussNewton::new(Coupling::diagonal(20));
+        let mut gn = GaussNewton::new(Coupling::diagonal(20), sk.bones()).unwrap();
         for _ in 0..10 {
             let pr = random_problem(&mut rng, 20);
             for with_p in [true, false] {
@@ -475,7 +543,7 @@ mod tests {
         let lengths: Vec<f64> = (0..20).map(|j| sk.parent(j).map_or(0.0, |p| norm(sub(pr.x[j], pr.x[p])) * 0.9)).collect();
         let pb = FrameProblem { x: &pr.x, mu: &pr.mu, var: &pr.var, p: Some(&pr.p), a: 0.3, b: &pr.b, c: &pr.c, r: &pr.r };
         let bone = BoneTerm { weight: 5000.0, lengths: &lengths };
-        let mut gn = GaussNewton::new(Coupling::diagonal(20));
+        let mut gn = GaussNewton::new(Coupling::diagonal(20), sk.bones()).unwrap();
         let e0 = energy(&pb, &pr.x, &pr.mu, &sk, Some(bone));
         let res = gn.solve(&pb, &pr.x, &sk, None, Some(bone), 20, 1e-10);
         assert!(res.energy < e0);

@@ -154,9 +154,19 @@ impl SparseGp {
                 *wi = (c * ai) * (ki - self.t2);
             }
         }
-        for (dd, &xd) in x[..d].iter().enumerate() {
-            let zd = &self.zt[dd * m..(dd + 1) * m];
-            let sums = simd::weighted_diff_sum3(&w[..OUTPUTS * m], xd, zd);
+        // Three dimensions (one input joint) per sweep over the inducing inputs.
+        let w = &w[..OUTPUTS * m];
+        let whole = d / 3 * 3;
+        for d0 in (0..whole).step_by(3) {
+            let sums = simd::weighted_diff_sum3x3(w, [x[d0], x[d0 + 1], x[d0 + 2]], &self.zt[d0 * m..(d0 + 3) * m]);
+            for (q, sq) in sums.into_iter().enumerate() {
+                for (p, v) in sq.into_iter().enumerate() {
+                    grad[p * d + d0 + q] = v;
+                }
+            }
+        }
+        for (dd, &xd) in x[..d].iter().enumerate().skip(whole) {
+            let sums = simd::weighted_diff_sum3(w, xd, &self.zt[dd * m..(dd + 1) * m]);
             for (p, v) in sums.into_iter().enumerate() {
                 grad[p * d + dd] = v;
             }
