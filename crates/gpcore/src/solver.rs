@@ -156,10 +156,15 @@ struct SparseNormal {
     /// Lower triangle (with the diagonal) of the pattern, column by column.
     pattern: SymbolicSparseColMat<usize>,
     symbolic: SymbolicCholesky<usize>,
-    /// `(row, col)` of each stored entry, to gather it from the assembled `H`.
-    entries: Vec<(usize, usize)>,
+    /// For joints `qr >= qc` that are coupled and each column `c` of `qc`'s three: the index
+    /// of the stored entry `(3 qr, 3 qc + c)` (`(3 qc + c, 3 qc + c)` on the diagonal blocks),
+    /// `usize::MAX` where not coupled. A block's rows are consecutive in its columns.
+    block_base: Vec<[usize; 3]>,
+    n_joints: usize,
     /// Index in the stored entries of each diagonal element.
     diagonal: Vec<usize>,
+    /// The lower triangle of `H` as assembled, and its damped copy that is factorised.
+    assembled: Vec<f64>,
     values: Vec<f64>,
     factor: Vec<f64>,
 }
@@ -185,15 +190,21 @@ impl SparseNormal {
             }
         }
         let n = 3 * nj;
-        let (mut col_ptr, mut row_idx, mut entries, mut diagonal) = (vec![0], Vec::new(), Vec::new(), vec![0; n]);
+        let (mut col_ptr, mut row_idx, mut diagonal) = (vec![0], Vec::new(), vec![0; n]);
+        let mut block_base = vec![[usize::MAX; 3]; nj * nj];
         for col in 0..n {
             for row in col..n {
                 if linked[(row / 3) * nj + col / 3] {
                     if row == col {
                         diagonal[col] = row_idx.len();
                     }
+                    if row % 3 == 0 || row == col {
+                        let b = &mut block_base[(row / 3) * nj + col / 3][col % 3];
+                        if *b == usize::MAX {
+                            *b = row_idx.len();
+                        }
+                    }
                     row_idx.push(row);
-                    entries.push((row, col));
                 }
             }
             col_ptr.push(row_idx.len());
@@ -203,7 +214,35 @@ impl SparseNormal {
         let symbolic = factorize_symbolic_cholesky(pattern.as_ref(), Side::Lower, SymmetricOrdering::Amd, CholeskySymbolicParams::default())
             .map_err(|_| CoreError::OutOfMemory { what: "the symbolic Cholesky factorisation of the normal equations" })?;
         let factor = vec![0.0; symbolic.len_val()];
-        Ok(Self { pattern, symbolic, entries, diagonal, values: vec![0.0; nnz], factor })
+        Ok(Self { pattern, symbolic, block_base, n_joints: nj, diagonal, assembled: vec![0.0; nnz], values: vec![0.0; nnz], factor })
+    }
+
+    /// `H[3 qr + r, 3 qc + c] += v[r][c]` for coupled joints `qr > qc`.
+    #[inline]
+    fn add_block(&mut self, qr: usize, qc: usize, v: &Mat3) {
+        let base = &self.block_base[qr * self.n_joints + qc];
+        for (c, &b) in base.iter().enumerate() {
+            for (r, row) in v.iter().enumerate() {
+                self.assembled[b + r] += row[c];
+            }
+        }
+    }
+
+    /// The lower triangle of `H[3 q + r, 3 q + c] += v[r][c]` (a diagonal block).
+    #[inline]
+    fn add_diagonal_block(&mut self, q: usize, v: &Mat3) {
+        let base = &self.block_base[q * self.n_joints + q];
+        for (c, &b) in base.iter().enumerate() {
+            for r in c..3 {
+                self.assembled[b + r - c] += v[r][c];
+            }
+        }
+    }
+
+    /// `H[i, i] += v`.
+    #[inline]
+    fn add_diagonal(&mut self, i: usize, v: f64) {
+        self.assembled[self.diagonal[i]] += v;
     }
 
     fn scratch(&self) -> StackReq {
@@ -214,7 +253,6 @@ impl SparseNormal {
 /// Workspace of the damped Gauss-Newton solve, sized once for a skeleton and a coupling.
 pub struct GaussNewton {
     coupling: Coupling,
-    h: Mat<f64>,
     normal: SparseNormal,
     g: Vec<f64>,
     delta: Mat<f64>,
@@ -235,7 +273,6 @@ impl GaussNewton {
         let n = 3 * n_joints;
         let normal = SparseNormal::new(&coupling, bones)?;
         Ok(Self {
-            h: Mat::zeros(n, n),
             stack: MemBuffer::new(normal.scratch()),
             normal,
             g: vec![0.0; n],
@@ -332,10 +369,11 @@ impl GaussNewton {
         GnResult { iterations: done, energy: e }
     }
 
-    /// `H = Jᵀ J` and `g = Jᵀ res` at the current point, from the residuals' block structure.
+    /// The lower triangle of `H = Jᵀ J` and `g = Jᵀ res` at the current point, from the
+    /// residuals' block structure, into the sparse pattern.
     fn assemble(&mut self, pb: &FrameProblem<'_>, skeleton: &Skeleton, bone: Option<BoneTerm<'_>>) {
-        let Self { coupling, h, g, m, mu, dmu, blocks, .. } = self;
-        h.fill(0.0);
+        let Self { coupling, normal, g, m, mu, dmu, blocks, .. } = self;
+        normal.assembled.fill(0.0);
         g.fill(0.0);
         for j in 0..coupling.n_joints() {
             let ws = (pb.a / pb.var[j]).sqrt();
@@ -358,13 +396,23 @@ impl GaussNewton {
                 for c in 0..3 {
                     g[3 * q1 + c] += b1[0][c] * res[0] + b1[1][c] * res[1] + b1[2][c] * res[2];
                 }
+                // Only the lower triangle: block (q1, q2) with q1 >= q2 (a joint's columns differ).
                 for (i2, s2) in slots.clone().enumerate() {
                     let q2 = coupling.col(s2);
+                    if q1 < q2 {
+                        continue;
+                    }
                     let b2 = &blocks[i2];
-                    for c1 in 0..3 {
-                        for c2 in 0..3 {
-                            h[(3 * q1 + c1, 3 * q2 + c2)] += b1[0][c1] * b2[0][c2] + b1[1][c1] * b2[1][c2] + b1[2][c1] * b2[2][c2];
+                    let mut v = MAT3_ZERO;
+                    for (c1, row) in v.iter_mut().enumerate() {
+                        for (c2, x) in row.iter_mut().enumerate() {
+                            *x = b1[0][c1] * b2[0][c2] + b1[1][c1] * b2[1][c2] + b1[2][c1] * b2[2][c2];
                         }
+                    }
+                    if q1 == q2 {
+                        normal.add_diagonal_block(q1, &v);
+                    } else {
+                        normal.add_block(q1, q2, &v);
                     }
                 }
             }
@@ -375,10 +423,10 @@ impl GaussNewton {
             for k in 0..3 {
                 let i = 3 * j + k;
                 g[i] += sr * (sr * dx[k]);
-                h[(i, i)] += sr * sr;
+                normal.add_diagonal(i, sr * sr);
                 if pb.p.is_some() {
                     g[i] += sb * (sb * dp[k]);
-                    h[(i, i)] += sb * sb;
+                    normal.add_diagonal(i, sb * sb);
                 }
             }
         }
@@ -389,17 +437,18 @@ impl GaussNewton {
                 let n = norm(d);
                 let u = if n > 1e-12 { [sw * (d[0] / n), sw * (d[1] / n), sw * (d[2] / n)] } else { [0.0; 3] };
                 let res = sw * (n - bone.lengths[c]);
+                let mut v = MAT3_ZERO;
                 for k1 in 0..3 {
                     g[3 * c + k1] += u[k1] * res;
                     g[3 * p + k1] -= u[k1] * res;
                     for k2 in 0..3 {
-                        let v = u[k1] * u[k2];
-                        h[(3 * c + k1, 3 * c + k2)] += v;
-                        h[(3 * p + k1, 3 * p + k2)] += v;
-                        h[(3 * c + k1, 3 * p + k2)] -= v;
-                        h[(3 * p + k1, 3 * c + k2)] -= v;
+                        v[k1][k2] = u[k1] * u[k2];
                     }
                 }
+                normal.add_diagonal_block(c, &v);
+                normal.add_diagonal_block(p, &v);
+                let neg = v.map(|row| row.map(|x| -x));
+                normal.add_block(c.max(p), c.min(p), &neg);
             }
         }
     }
@@ -407,12 +456,10 @@ impl GaussNewton {
     /// `delta = -(H + lam diag(diag H + 1e-12))^-1 g`; false when the Cholesky fails (the
     /// reference's `LinAlgError`, on which it raises lambda).
     fn damped_step(&mut self, lam: f64) -> bool {
-        let Self { h, normal, g, delta, stack, .. } = self;
-        for (v, &(r, c)) in normal.values.iter_mut().zip(&normal.entries) {
-            *v = h[(r, c)];
-        }
-        for (i, &t) in normal.diagonal.iter().enumerate() {
-            let hii = h[(i, i)];
+        let Self { normal, g, delta, stack, .. } = self;
+        normal.values.copy_from_slice(&normal.assembled);
+        for &t in &normal.diagonal {
+            let hii = normal.assembled[t];
             normal.values[t] = hii + lam * (hii + 1e-12);
         }
         let a = SparseColMatRef::new(normal.pattern.as_ref(), &normal.values);
