@@ -108,10 +108,12 @@ pub fn weighted_diff_sum(w: &[f64], x: f64, z: &[f64]) -> f64 {
 
 const LANES: usize = 8;
 
+/// The sum of eight lanes `[lo, hi]` as a register does it with two halvings:
+/// `s = lo + hi`, then `(s0 + s2) + (s1 + s3)`.
 #[inline(always)]
 fn reduce(lo: [f64; 4], hi: [f64; 4]) -> f64 {
     let s = [lo[0] + hi[0], lo[1] + hi[1], lo[2] + hi[2], lo[3] + hi[3]];
-    (s[0] + s[1]) + (s[2] + s[3])
+    (s[0] + s[2]) + (s[1] + s[3])
 }
 
 #[inline(always)]
@@ -312,7 +314,7 @@ mod generic {
 /// twice the lanes per instruction, the same sums.
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use std::arch::x86_64::{__m512d, _mm512_fmadd_pd, _mm512_loadu_pd, _mm512_set1_pd, _mm512_setzero_pd, _mm512_storeu_pd, _mm512_sub_pd};
+    use std::arch::x86_64::{__m512d, _mm512_castpd512_pd256, _mm512_extractf64x4_pd, _mm512_fmadd_pd, _mm512_loadu_pd, _mm512_set1_pd, _mm512_setzero_pd, _mm512_storeu_pd, _mm512_sub_pd};
 
     use super::LANES;
 
@@ -323,11 +325,11 @@ mod avx512 {
         kernel_row_impl_body(x, zt, c, t0, t2, k);
     }
 
-    /// The reduction of [`super::reduce`] over one register's lanes.
+    /// [`super::reduce`] of one register's lanes, in registers (no round trip through memory).
     #[inline]
     #[target_feature(enable = "avx512f,fma")]
     fn hsum(v: __m512d) -> f64 {
-        super::reduce8(&store8(v))
+        super::avx2::hsum2(_mm512_castpd512_pd256(v), _mm512_extractf64x4_pd::<1>(v))
     }
 
     #[inline]
@@ -556,7 +558,19 @@ mod avx512 {
 /// The same bodies compiled for AVX2 + FMA; callers check the CPU first.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use std::arch::x86_64::{__m256d, _mm256_fmadd_pd, _mm256_loadu_pd, _mm256_set1_pd, _mm256_setzero_pd, _mm256_storeu_pd};
+    use std::arch::x86_64::{
+        __m256d, _mm256_add_pd, _mm256_castpd256_pd128, _mm256_extractf128_pd, _mm256_fmadd_pd, _mm256_loadu_pd, _mm256_set1_pd,
+        _mm256_setzero_pd, _mm256_storeu_pd, _mm256_sub_pd, _mm_add_pd, _mm_add_sd, _mm_cvtsd_f64, _mm_unpackhi_pd,
+    };
+
+    /// [`super::reduce`] of the lanes `[lo, hi]`, in registers.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    pub fn hsum2(lo: __m256d, hi: __m256d) -> f64 {
+        let s = _mm256_add_pd(lo, hi);
+        let e = _mm_add_pd(_mm256_castpd256_pd128(s), _mm256_extractf128_pd::<1>(s));
+        _mm_cvtsd_f64(_mm_add_sd(e, _mm_unpackhi_pd(e, e)))
+    }
 
     kernel_row_body!();
 
@@ -570,7 +584,6 @@ mod avx2 {
     // the same bits.
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn dot_impl(a: &[f64], b: &[f64]) -> f64 {
-        use std::arch::x86_64::{_mm256_fmadd_pd, _mm256_loadu_pd, _mm256_setzero_pd, _mm256_storeu_pd};
         let n = a.len().min(b.len());
         let chunks = n / super::LANES;
         let (mut lo, mut hi) = (_mm256_setzero_pd(), _mm256_setzero_pd());
@@ -588,20 +601,13 @@ mod avx2 {
             lo = _mm256_fmadd_pd(x0, y0, lo);
             hi = _mm256_fmadd_pd(x1, y1, hi);
         }
-        let (mut l, mut h) = ([0.0; 4], [0.0; 4]);
-        // SAFETY: four f64 each.
-        unsafe {
-            _mm256_storeu_pd(l.as_mut_ptr(), lo);
-            _mm256_storeu_pd(h.as_mut_ptr(), hi);
-        }
         let t = chunks * super::LANES;
         let tail: f64 = a[t..n].iter().zip(&b[t..n]).map(|(x, y)| x * y).sum();
-        super::reduce(l, h) + tail
+        hsum2(lo, hi) + tail
     }
 
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn weighted_diff_sum_impl(w: &[f64], x: f64, z: &[f64]) -> f64 {
-        use std::arch::x86_64::{_mm256_fmadd_pd, _mm256_loadu_pd, _mm256_set1_pd, _mm256_setzero_pd, _mm256_storeu_pd, _mm256_sub_pd};
         let n = w.len().min(z.len());
         let chunks = n / super::LANES;
         let xv = _mm256_set1_pd(x);
@@ -620,15 +626,9 @@ mod avx2 {
             lo = _mm256_fmadd_pd(a0, _mm256_sub_pd(xv, b0), lo);
             hi = _mm256_fmadd_pd(a1, _mm256_sub_pd(xv, b1), hi);
         }
-        let (mut l, mut h) = ([0.0; 4], [0.0; 4]);
-        // SAFETY: four f64 each.
-        unsafe {
-            _mm256_storeu_pd(l.as_mut_ptr(), lo);
-            _mm256_storeu_pd(h.as_mut_ptr(), hi);
-        }
         let t = chunks * super::LANES;
         let tail: f64 = w[t..n].iter().zip(&z[t..n]).map(|(a, b)| a * (x - b)).sum();
-        super::reduce(l, h) + tail
+        hsum2(lo, hi) + tail
     }
 
     #[target_feature(enable = "avx2,fma")]
@@ -640,7 +640,6 @@ mod avx2 {
 
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn weighted_diff_sum3_impl(w: &[f64], x: f64, z: &[f64]) -> [f64; 3] {
-        use std::arch::x86_64::{_mm256_fmadd_pd, _mm256_loadu_pd, _mm256_set1_pd, _mm256_setzero_pd, _mm256_storeu_pd, _mm256_sub_pd};
         let n = z.len();
         let w = &w[..3 * n];
         let chunks = n / super::LANES;
@@ -663,14 +662,8 @@ mod avx2 {
         let t = chunks * super::LANES;
         let mut out = [0.0; 3];
         for p in 0..3 {
-            let (mut l, mut h) = ([0.0; 4], [0.0; 4]);
-            // SAFETY: four f64 each.
-            unsafe {
-                _mm256_storeu_pd(l.as_mut_ptr(), lo[p]);
-                _mm256_storeu_pd(h.as_mut_ptr(), hi[p]);
-            }
             let tail: f64 = w[p * n + t..(p + 1) * n].iter().zip(&z[t..n]).map(|(a, b)| a * (x - b)).sum();
-            out[p] = super::reduce(l, h) + tail;
+            out[p] = hsum2(lo[p], hi[p]) + tail;
         }
         out
     }
@@ -743,7 +736,7 @@ mod avx2 {
             }
             base += super::LANES * n;
         }
-        super::reduce8(&join(alo, ahi))
+        hsum2(alo, ahi)
     }
 
     #[target_feature(enable = "avx2,fma")]
@@ -784,7 +777,7 @@ mod avx2 {
             }
             base += super::LANES * n;
         }
-        acc.map(|(lo, hi)| super::reduce8(&join(lo, hi)))
+        acc.map(|(lo, hi)| hsum2(lo, hi))
     }
 }
 #[cfg(test)]
