@@ -101,6 +101,9 @@ def jacobian(pb: FrameProblem, M: np.ndarray, dmu: np.ndarray | None, skeleton: 
     return np.vstack(blocks)
 
 
+MAX_TRIES = 3   # damped steps tried per iteration before the solve stops (see the Rust core)
+
+
 @dataclass
 class GNResult:
     M: np.ndarray
@@ -135,7 +138,7 @@ def solve_gauss_newton(pb: FrameProblem, M0: np.ndarray, skeleton: Skeleton,
         H = Jm.T @ Jm
         g = Jm.T @ res
         step_taken = False
-        for _ in range(8):
+        for _ in range(MAX_TRIES):
             A = H + lam * np.diag(np.diag(H) + 1e-12)
             try:
                 delta = -np.linalg.solve(A, g)
