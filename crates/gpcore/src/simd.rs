@@ -42,6 +42,18 @@ pub fn kernel_row(x: &[f64], zt: &[f64], c: f64, t0: f64, t2: f64, k: &mut [f64]
     dispatch!(kernel_row_impl, kernel_row_impl_body(x, zt, c, t0, t2, k));
 }
 
+/// `w[p m + i] = (c rows[p m + i]) (k[i] - t2)` for the three rows (`m = k.len()`): the mean
+/// gradient's weights, elementwise.
+pub fn scaled_offsets(rows: &[f64], k: &[f64], c: f64, t2: f64, w: &mut [f64]) {
+    dispatch!(scaled_offsets_impl, scaled_offsets_impl_body(rows, k, c, t2, w));
+}
+
+/// [`dot`] of `k` with each of the three rows of `rows` (3 x `k.len()`) in one sweep over `k`:
+/// each result has exactly the bits of its own [`dot`].
+pub fn dot3(k: &[f64], rows: &[f64]) -> [f64; 3] {
+    dispatch!(dot3_impl, dot3_body(k, rows))
+}
+
 /// `sum_i a_i b_i` with independent lanes.
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     dispatch!(dot_impl, dot_body(a, b))
@@ -178,6 +190,16 @@ fn exp_lane(x: f64) -> f64 {
 macro_rules! kernel_row_body {
     () => {
         #[inline(always)]
+        pub fn scaled_offsets_impl_body(rows: &[f64], k: &[f64], c: f64, t2: f64, w: &mut [f64]) {
+            let m = k.len();
+            for (wp, rp) in w[..3 * m].chunks_exact_mut(m).zip(rows[..3 * m].chunks_exact(m)) {
+                for ((wi, ri), ki) in wp.iter_mut().zip(rp).zip(k) {
+                    *wi = (c * ri) * (ki - t2);
+                }
+            }
+        }
+
+        #[inline(always)]
         pub fn kernel_row_impl_body(x: &[f64], zt: &[f64], c: f64, t0: f64, t2: f64, k: &mut [f64]) {
             // Blocks of inducing inputs with their squared distances held in registers across
             // the dimensions: each lane still sums `0 + diff_0^2 + diff_1^2 + ...` in order.
@@ -228,6 +250,12 @@ mod generic {
             }
         }
         super::reduce(lo, hi) + tail
+    }
+
+    #[inline(always)]
+    pub fn dot3_body(k: &[f64], rows: &[f64]) -> [f64; 3] {
+        let m = k.len();
+        [0, 1, 2].map(|p| dot_body(k, &rows[p * m..(p + 1) * m]))
     }
 
     /// The eight lane sums of one stored row (`w`, from the block's first column) against
@@ -353,6 +381,36 @@ mod avx512 {
     #[target_feature(enable = "avx512f,fma")]
     pub unsafe fn dot_impl(a: &[f64], b: &[f64]) -> f64 {
         dot8(a, b)
+    }
+
+    #[target_feature(enable = "avx512f,fma")]
+    pub unsafe fn scaled_offsets_impl(rows: &[f64], k: &[f64], c: f64, t2: f64, w: &mut [f64]) {
+        scaled_offsets_impl_body(rows, k, c, t2, w);
+    }
+
+    #[target_feature(enable = "avx512f,fma")]
+    pub unsafe fn dot3_impl(k: &[f64], rows: &[f64]) -> [f64; 3] {
+        let n = k.len();
+        let rows = &rows[..3 * n];
+        let chunks = n / LANES;
+        let mut acc = [_mm512_setzero_pd(); 3];
+        for i in 0..chunks {
+            let o = i * LANES;
+            // SAFETY: o + 8 <= n; row p of `rows` is [p n..(p + 1) n] (length checked above).
+            unsafe {
+                let kv = _mm512_loadu_pd(k.as_ptr().add(o));
+                for (p, a) in acc.iter_mut().enumerate() {
+                    *a = _mm512_fmadd_pd(kv, _mm512_loadu_pd(rows.as_ptr().add(p * n + o)), *a);
+                }
+            }
+        }
+        let t = chunks * LANES;
+        let mut out = [0.0; 3];
+        for (p, o) in out.iter_mut().enumerate() {
+            let tail: f64 = k[t..n].iter().zip(&rows[p * n + t..(p + 1) * n]).map(|(x, y)| x * y).sum();
+            *o = hsum(acc[p]) + tail;
+        }
+        out
     }
 
     #[target_feature(enable = "avx512f,fma")]
@@ -583,6 +641,18 @@ mod avx2 {
     // 128-bit halves otherwise), lane for lane the generic bodies' arithmetic: both paths give
     // the same bits.
     #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn scaled_offsets_impl(rows: &[f64], k: &[f64], c: f64, t2: f64, w: &mut [f64]) {
+        scaled_offsets_impl_body(rows, k, c, t2, w);
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn dot3_impl(k: &[f64], rows: &[f64]) -> [f64; 3] {
+        let m = k.len();
+        // SAFETY: this function runs only where AVX2 and FMA are available, as the callee needs.
+        [0, 1, 2].map(|p| unsafe { dot_impl(k, &rows[p * m..(p + 1) * m]) })
+    }
+
+    #[target_feature(enable = "avx2,fma")]
     pub unsafe fn dot_impl(a: &[f64], b: &[f64]) -> f64 {
         let n = a.len().min(b.len());
         let chunks = n / super::LANES;
@@ -808,6 +878,15 @@ mod tests {
             let packed = pack_upper(m, |i, j| ((i * m + j) as f64 * 0.113).sin());
             assert_eq!(packed.len(), packed_len(m));
             assert_eq!(dot(&a, &b).to_bits(), generic::dot_body(&a, &b).to_bits());
+            let rows: Vec<f64> = (0..3 * m).map(|i| (i as f64 * 0.61).cos()).collect();
+            let d3 = dot3(&a, &rows);
+            for p in 0..3 {
+                assert_eq!(d3[p].to_bits(), dot(&a, &rows[p * m..(p + 1) * m]).to_bits());
+            }
+            let (mut w1, mut w2) = (vec![0.0; 3 * m], vec![0.0; 3 * m]);
+            scaled_offsets(&rows, &a, -1.7, 0.05, &mut w1);
+            generic::scaled_offsets_impl_body(&rows, &a, -1.7, 0.05, &mut w2);
+            assert!(w1.iter().zip(&w2).enumerate().all(|(i, (x, y))| x.to_bits() == y.to_bits() && x.to_bits() == ((-1.7 * rows[i]) * (a[i % m] - 0.05)).to_bits()));
             assert_eq!(weighted_diff_sum(&a, 0.2, &b).to_bits(), generic::weighted_diff_sum_body(&a, 0.2, &b).to_bits());
             assert_eq!(packed_quadratic_form(&packed, &a).to_bits(), generic::packed_quadratic_form_body(&packed, &a).to_bits());
             let ks: Vec<Vec<f64>> = (0..4).map(|f| (0..m).map(|i| ((i + 3 * f) as f64 * 0.41).cos()).collect()).collect();

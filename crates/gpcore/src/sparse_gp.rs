@@ -107,11 +107,8 @@ impl SparseGp {
         let m = self.m;
         let k = &mut k[..m];
         simd::kernel_row(&x[..self.d], &self.zt, -0.5 * self.t1, self.t0, self.t2, k);
-        let mut mean = [0.0; 3];
-        for (p, mp) in mean.iter_mut().enumerate() {
-            *mp = self.prior[p] + simd::dot(k, &self.alpha_t[p * m..(p + 1) * m]);
-        }
-        mean
+        let dots = simd::dot3(k, &self.alpha_t);
+        [self.prior[0] + dots[0], self.prior[1] + dots[1], self.prior[2] + dots[2]]
     }
 
     /// Mean and variance at one input `x` (D); `k` is scratch of length M.
@@ -148,12 +145,7 @@ impl SparseGp {
         let (m, d) = (self.m, self.d);
         let c = -self.t1;
         // w_p[i] = -t1 alpha[i, p] t0 exp(...): the kernel row without its bias t2.
-        for p in 0..OUTPUTS {
-            let (wp, ap) = (&mut w[p * m..(p + 1) * m], &self.alpha_t[p * m..(p + 1) * m]);
-            for ((wi, ai), ki) in wp.iter_mut().zip(ap).zip(&k[..m]) {
-                *wi = (c * ai) * (ki - self.t2);
-            }
-        }
+        simd::scaled_offsets(&self.alpha_t, &k[..m], c, self.t2, w);
         // Three dimensions (one input joint) per sweep over the inducing inputs.
         let w = &w[..OUTPUTS * m];
         let whole = d / 3 * 3;
