@@ -15,9 +15,11 @@
 //! The normal equations `(H + lambda diag(diag H + 1e-12)) delta = -g` are assembled from the
 //! Jacobian's block structure (each joint's GP depends on a handful of joints) rather than as a
 //! dense `Jᵀ J`, and solved by faer's sparse Cholesky: `H` couples only joints that share a GP
-//! or a bone (96 of the 400 joint pairs of `kinect_v1`), so the fill-reducing ordering and the
-//! symbolic factorisation are computed once per model, and each iteration factorises the 462
-//! stored entries of the lower triangle (a dense factor has 1830) in preallocated scratch.
+//! or a bone (96 of the 400 joint pairs of `kinect_v1`). A fill-reducing order of the joints
+//! (faer's AMD on the joint graph) and the symbolic factorisation are computed once per model;
+//! `H` is assembled straight into that order's upper triangle (462 stored entries for
+//! `kinect_v1`, no fill; a dense factor has 1830), so each iteration factorises it in place in
+//! preallocated scratch, with no permutation.
 
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
@@ -160,20 +162,26 @@ pub struct GnResult {
 
 /// The sparsity of the normal equations and their symbolic Cholesky factorisation.
 struct SparseNormal {
-    /// Lower triangle (with the diagonal) of the pattern, column by column.
+    /// Upper triangle (with the diagonal) of the pattern, column by column, in the joint
+    /// order of `position`.
     pattern: SymbolicSparseColMat<usize>,
     symbolic: SymbolicCholesky<usize>,
-    /// For joints `qr >= qc` that are coupled and each column `c` of `qc`'s three: the index
-    /// of the stored entry `(3 qr, 3 qc + c)` (`(3 qc + c, 3 qc + c)` on the diagonal blocks),
-    /// `usize::MAX` where not coupled. A block's rows are consecutive in its columns.
+    /// For coupled joints `qr`, `qc` with `qr` not after `qc` in the order, and each column
+    /// `c` of `qc`'s three: the index of the stored entry of `qr`'s first component in that
+    /// column (its rows follow; on a diagonal block only those up to `c`). `usize::MAX` where
+    /// not coupled.
     block_base: Vec<[usize; 3]>,
+    /// Each joint's place in the factorisation order.
+    position: Vec<usize>,
     n_joints: usize,
-    /// Index in the stored entries of each diagonal element.
+    /// Index in the stored entries of each diagonal element (by unknown `3 j + c`).
     diagonal: Vec<usize>,
-    /// The lower triangle of `H` as assembled, and its damped copy that is factorised.
+    /// The upper triangle of `H` as assembled, and its damped copy that is factorised.
     assembled: Vec<f64>,
     values: Vec<f64>,
     factor: Vec<f64>,
+    /// The right-hand side and solution in the factorisation's order.
+    rhs: Mat<f64>,
 }
 
 impl SparseNormal {
@@ -196,52 +204,88 @@ impl SparseNormal {
                 linked[c * nj + p] = true;
             }
         }
+        let oom = |_| CoreError::OutOfMemory { what: "the symbolic Cholesky factorisation of the normal equations" };
+        // A fill-reducing order of the joints (faer's AMD on the joint graph), so that each
+        // joint's three unknowns stay together; the pattern is then stored in that order and
+        // factorised as it is (no permutation per factorisation).
+        let joint_pattern = |order: &[usize]| {
+            let (mut col_ptr, mut row_idx) = (vec![0], Vec::new());
+            for (pc, &qc) in order.iter().enumerate() {
+                for (pr, &qr) in order.iter().enumerate().take(pc + 1) {
+                    if linked[qr * nj + qc] {
+                        row_idx.push(pr);
+                    }
+                }
+                col_ptr.push(row_idx.len());
+            }
+            SymbolicSparseColMat::new_checked(nj, nj, col_ptr, None, row_idx)
+        };
+        let natural: Vec<usize> = (0..nj).collect();
+        let amd = factorize_symbolic_cholesky(joint_pattern(&natural).as_ref(), Side::Upper, SymmetricOrdering::Amd, CholeskySymbolicParams::default()).map_err(oom)?;
+        let order: Vec<usize> = amd.perm().map_or(natural.clone(), |p| p.arrays().0.to_vec());
+        let mut position = vec![0; nj];
+        for (k, &q) in order.iter().enumerate() {
+            position[q] = k;
+        }
         let n = 3 * nj;
         let (mut col_ptr, mut row_idx, mut diagonal) = (vec![0], Vec::new(), vec![0; n]);
         let mut block_base = vec![[usize::MAX; 3]; nj * nj];
-        for col in 0..n {
-            for row in col..n {
-                if linked[(row / 3) * nj + col / 3] {
-                    if row == col {
-                        diagonal[col] = row_idx.len();
+        // Upper triangle in the new order: column (k, c) holds the rows (k', c') <= (k, c) of
+        // coupled joints; the block of a pair (qr, qc) with position[qr] < position[qc] (or the
+        // diagonal block) has its three rows consecutive in each column.
+        for (k, &qc) in order.iter().enumerate() {
+            for c in 0..3 {
+                for (k2, &qr) in order.iter().enumerate().take(k + 1) {
+                    if !linked[qr * nj + qc] {
+                        continue;
                     }
-                    if row % 3 == 0 || row == col {
-                        let b = &mut block_base[(row / 3) * nj + col / 3][col % 3];
-                        if *b == usize::MAX {
-                            *b = row_idx.len();
+                    let rows = if k2 == k { 0..=c } else { 0..=2 };
+                    block_base[qr * nj + qc][c] = row_idx.len();
+                    for r in rows {
+                        if k2 == k && r == c {
+                            diagonal[3 * qc + c] = row_idx.len();
                         }
+                        row_idx.push(3 * k2 + r);
                     }
-                    row_idx.push(row);
                 }
+                col_ptr.push(row_idx.len());
             }
-            col_ptr.push(row_idx.len());
         }
         let nnz = row_idx.len();
         let pattern = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
-        let symbolic = factorize_symbolic_cholesky(pattern.as_ref(), Side::Lower, SymmetricOrdering::Amd, CholeskySymbolicParams::default())
-            .map_err(|_| CoreError::OutOfMemory { what: "the symbolic Cholesky factorisation of the normal equations" })?;
+        let symbolic = factorize_symbolic_cholesky(pattern.as_ref(), Side::Upper, SymmetricOrdering::Identity, CholeskySymbolicParams::default()).map_err(oom)?;
         let factor = vec![0.0; symbolic.len_val()];
-        Ok(Self { pattern, symbolic, block_base, n_joints: nj, diagonal, assembled: vec![0.0; nnz], values: vec![0.0; nnz], factor })
+        Ok(Self { pattern, symbolic, block_base, position, n_joints: nj, diagonal, assembled: vec![0.0; nnz], values: vec![0.0; nnz], factor, rhs: Mat::zeros(n, 1) })
     }
 
-    /// `H[3 qr + r, 3 qc + c] += v[r][c]` for coupled joints `qr > qc`.
+    /// `H[3 qa + r, 3 qb + c] += v[r][c]` (and its mirror) for coupled joints `qa != qb`.
     #[inline]
-    fn add_block(&mut self, qr: usize, qc: usize, v: &Mat3) {
-        let base = &self.block_base[qr * self.n_joints + qc];
-        for (c, &b) in base.iter().enumerate() {
-            for (r, row) in v.iter().enumerate() {
-                self.assembled[b + r] += row[c];
+    fn add_pair(&mut self, qa: usize, qb: usize, v: &Mat3) {
+        if self.position[qa] < self.position[qb] {
+            let base = self.block_base[qa * self.n_joints + qb];
+            for (c, &b) in base.iter().enumerate() {
+                for (r, row) in v.iter().enumerate() {
+                    self.assembled[b + r] += row[c];
+                }
+            }
+        } else {
+            let base = self.block_base[qb * self.n_joints + qa];
+            for (c, &b) in base.iter().enumerate() {
+                for (r, x) in v[c].iter().enumerate() {
+                    self.assembled[b + r] += x;
+                }
             }
         }
     }
 
-    /// The lower triangle of `H[3 q + r, 3 q + c] += v[r][c]` (a diagonal block).
+    /// `H[3 q + r, 3 q + c] += v[r][c]` for a symmetric `v` (a diagonal block: the entries
+    /// `r <= c` are stored).
     #[inline]
     fn add_diagonal_block(&mut self, q: usize, v: &Mat3) {
-        let base = &self.block_base[q * self.n_joints + q];
+        let base = self.block_base[q * self.n_joints + q];
         for (c, &b) in base.iter().enumerate() {
-            for r in c..3 {
-                self.assembled[b + r - c] += v[r][c];
+            for (r, row) in v.iter().enumerate().take(c + 1) {
+                self.assembled[b + r] += row[c];
             }
         }
     }
@@ -403,7 +447,7 @@ impl GaussNewton {
                 for c in 0..3 {
                     g[3 * q1 + c] += b1[0][c] * res[0] + b1[1][c] * res[1] + b1[2][c] * res[2];
                 }
-                // Only the lower triangle: block (q1, q2) with q1 >= q2 (a joint's columns differ).
+                // Each pair of joints once (q1 >= q2; a joint's columns differ): `H` is symmetric.
                 for (i2, s2) in slots.clone().enumerate() {
                     let q2 = coupling.col(s2);
                     if q1 < q2 {
@@ -419,7 +463,7 @@ impl GaussNewton {
                     if q1 == q2 {
                         normal.add_diagonal_block(q1, &v);
                     } else {
-                        normal.add_block(q1, q2, &v);
+                        normal.add_pair(q1, q2, &v);
                     }
                 }
             }
@@ -455,7 +499,7 @@ impl GaussNewton {
                 normal.add_diagonal_block(c, &v);
                 normal.add_diagonal_block(p, &v);
                 let neg = v.map(|row| row.map(|x| -x));
-                normal.add_block(c.max(p), c.min(p), &neg);
+                normal.add_pair(c, p, &neg);
             }
         }
     }
@@ -470,12 +514,20 @@ impl GaussNewton {
             normal.values[t] = hii + lam * (hii + 1e-12);
         }
         let a = SparseColMatRef::new(normal.pattern.as_ref(), &normal.values);
-        let factor = normal.symbolic.factorize_numeric_llt(&mut normal.factor, a, Side::Lower, LltRegularization::default(), Par::Seq, MemStack::new(stack), Spec::default());
+        let factor = normal.symbolic.factorize_numeric_llt(&mut normal.factor, a, Side::Upper, LltRegularization::default(), Par::Seq, MemStack::new(stack), Spec::default());
         let Ok(llt) = factor else { return false };
-        for (i, gi) in g.iter().enumerate() {
-            delta[(i, 0)] = -gi;
+        let rhs = &mut normal.rhs;
+        for (q, &k) in normal.position.iter().enumerate() {
+            for c in 0..3 {
+                rhs[(3 * k + c, 0)] = -g[3 * q + c];
+            }
         }
-        llt.solve_in_place_with_conj(Conj::No, delta.as_mut(), Par::Seq, MemStack::new(stack));
+        llt.solve_in_place_with_conj(Conj::No, rhs.as_mut(), Par::Seq, MemStack::new(stack));
+        for (q, &k) in normal.position.iter().enumerate() {
+            for c in 0..3 {
+                delta[(3 * q + c, 0)] = rhs[(3 * k + c, 0)];
+            }
+        }
         true
     }
 }
@@ -605,6 +657,54 @@ mod tests {
         let m = gn.solution().to_vec();
         let err = |post: &[Vec3]| sk.bones().iter().map(|&(p, c)| (norm(sub(post[c], post[p])) - lengths[c]).abs()).sum::<f64>();
         assert!(err(&m) < err(&pr.x));
+    }
+
+    /// The joint order leaves no fill on `kinect_v1`'s neighbour coupling (the factor has the
+    /// pattern's entries), and the sparse solve equals a dense one.
+    #[test]
+    fn sparse_normal_equations_have_no_fill_and_solve_exactly() {
+        let sk = Skeleton::kinect_v1();
+        let inputs: Vec<Vec<usize>> = (0..20).map(|j| std::iter::once(j).chain(sk.neighbours(j)).collect()).collect();
+        let coupling = Coupling::from_inputs(&inputs, sk.root());
+        let mut gn = GaussNewton::new(coupling, sk.bones()).unwrap();
+        assert_eq!(gn.normal.symbolic.len_val(), gn.normal.assembled.len());
+        assert_eq!(gn.normal.assembled.len(), 462);
+        // A random symmetric positive definite H on the pattern: assemble it, solve, compare.
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut dense = Mat::<f64>::zeros(60, 60);
+        gn.normal.assembled.fill(0.0);
+        for j in 0..20 {
+            let slots: Vec<usize> = gn.coupling.slots(j).map(|s| gn.coupling.col(s)).collect();
+            let b: Vec<Mat3> = slots.iter().map(|_| std::array::from_fn(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0)))).collect();
+            for (i1, &q1) in slots.iter().enumerate() {
+                for (i2, &q2) in slots.iter().enumerate() {
+                    let v: Mat3 = std::array::from_fn(|r| std::array::from_fn(|c| (0..3).map(|k| b[i1][k][r] * b[i2][k][c]).sum()));
+                    for r in 0..3 {
+                        for c in 0..3 {
+                            dense[(3 * q1 + r, 3 * q2 + c)] += v[r][c];
+                        }
+                    }
+                    if q1 == q2 {
+                        gn.normal.add_diagonal_block(q1, &v);
+                    } else if q1 > q2 {
+                        gn.normal.add_pair(q1, q2, &v);
+                    }
+                }
+            }
+            for i in 3 * j..3 * j + 3 {
+                dense[(i, i)] += 1.0;
+                gn.normal.add_diagonal(i, 1.0);
+            }
+        }
+        for (i, g) in gn.g.iter_mut().enumerate() {
+            *g = (i as f64 * 0.37).sin();
+        }
+        assert!(gn.damped_step(0.0));
+        let rhs = Mat::<f64>::from_fn(60, 1, |i, _| -(i as f64 * 0.37).sin());
+        let want = faer::linalg::solvers::Solve::solve(&dense.llt(faer::Side::Lower).unwrap(), &rhs);
+        for i in 0..60 {
+            assert!((gn.delta[(i, 0)] - want[(i, 0)]).abs() < 1e-10, "{i}: {} vs {}", gn.delta[(i, 0)], want[(i, 0)]);
+        }
     }
 
     #[test]
