@@ -7,7 +7,8 @@ Without ``--model`` a 20-joint kinect_v1 model with M = 128 inducing inputs per 
 on synthetic pairs (SIMULATED stick figures, ``tests/synthetic.py``; about a minute). Timed:
 
 - ``Reconstructor.step`` per frame (median, p99) over one 3000-frame synthetic sequence, for the
-  closed form and for Gauss-Newton with exactly 5 iterations (``gn_tol=0``); the NumPy reference
+  closed form and for Gauss-Newton with 5 iterations (``gn_tol=0``: no early stop on a small
+  update; a frame ends sooner only where no damped step lowers the energy); the NumPy reference
   on the first ``--reference-frames`` frames only (it is slow), which the table says;
 - the GP part alone, all 20 joints of one frame: Rust (one call), the reference's
   ``predict_one`` loop, GPy 1.15 (``GPy.core.SparseGP`` with the same Z, hyper-parameters and
@@ -207,30 +208,65 @@ def work_per_frame(model: Model) -> dict[str, float]:
             continue
         m, d = gp.n_inducing, gp.input_dim
         flops += 3 * m * d + 3 * m + 6 * m + 2 * m * (m + 1) / 2 + 2 * m   # d2, exp arg, mean, kWk
-        w_bytes += 8 * m * (m + 1) / 2                                   # packed upper triangle
+        # the upper triangle in blocks of eight rows, each block from its first column
+        w_bytes += 8 * sum(min(8, m - b0) * (m - b0) for b0 in range(0, m, 8))
         exps += m
     return {"gp_flops": flops, "w_bytes": w_bytes, "exps": exps}
+
+
+def coupled_slots(model: Model) -> list[set[int]]:
+    """Per joint, the joints its spatial residual depends on (itself, its GP inputs but the
+    root): the Rust core's ``Coupling``."""
+    root = model.skeleton.root
+    return [{j} | {q for q in model.input_joints(j) if q != root} for j in range(model.skeleton.n_joints)]
+
+
+def sparse_cholesky_work(model: Model) -> tuple[float, int]:
+    """Flops of one sparse Cholesky factorisation and its two triangular solves of the coupled
+    normal equations (joints linked by a shared residual block or a bone; three unknowns each),
+    eliminated joint by joint in minimum-degree order with fill, and the factor's entries."""
+    J = model.skeleton.n_joints
+    linked = [set() for _ in range(J)]
+    for slots in coupled_slots(model):
+        for a in slots:
+            linked[a] |= slots - {a}
+    for p, c in model.skeleton.bones:
+        linked[p].add(c)
+        linked[c].add(p)
+    remaining, flops, nnz = set(range(J)), 0.0, 0
+    while remaining:
+        q = min(remaining, key=lambda k: (len(linked[k] & remaining), k))
+        later = linked[q] & remaining - {q}
+        for extra in (2, 1, 0):                      # the joint's three columns
+            c = 3 * len(later) + extra               # entries below the diagonal
+            flops += c * c + 2 * c + 1
+            nnz += c + 1
+        for a in later:
+            linked[a] |= later - {a}
+        remaining.remove(q)
+    return flops + 4 * nnz, nnz
 
 
 def gn_work_per_frame(model: Model, iterations: int) -> dict[str, float]:
     """Arithmetic of one Gauss-Newton frame with coupled inputs, each first trial accepted: the
     closed form's prediction, then the mean at the warm start and at each trial (kernel row and
-    mean), the mean's gradient at each accepted point, the coupled normal equations (Cholesky and
-    two triangular solves of n = 3J) and their assembly."""
+    mean), the mean's gradient at each accepted point, the coupled normal equations (sparse
+    Cholesky and two triangular solves) and their assembly (lower triangle)."""
     closed = work_per_frame(model)
     mean = grad = assemble = 0.0
+    slots = coupled_slots(model)
     for j, gp in enumerate(model.gps):
         if gp is None:
             continue
         m, d = gp.n_inducing, gp.input_dim
         mean += 3 * m * d + 3 * m + 6 * m                 # d2, exp argument, mean
         grad += 3 * m + 2 * 3 * m * d                     # w = alpha k, sum_m w_m (x - z_m)
-        assemble += 2 * 27 * len(model.input_joints(j)) ** 2
-    n = 3 * model.skeleton.n_joints
-    solve = n ** 3 / 3 + 2 * n ** 2
+        s = len(slots[j])
+        assemble += 2 * 27 * s * (s + 1) / 2
+    solve, nnz = sparse_cholesky_work(model)
     flops = closed["gp_flops"] + (1 + iterations) * mean + iterations * (grad + solve + assemble)
     return {"gn_flops": flops, "gn_exps": (2 + iterations) * closed["exps"],
-            "gn_solve_flops": iterations * solve}
+            "gn_solve_flops": iterations * solve, "gn_factor_entries": nnz}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -309,7 +345,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{w['w_bytes'] / med / 1e9:.1f} GB/s at the measured GP median")
     gn_med = results["gn5_rust_core"]["median_us"] * 1e-6
     print(f"Gauss-Newton x5 work per frame: {w['gn_flops'] / 1e6:.2f} Mflop "
-          f"({w['gn_solve_flops'] / 1e6:.2f} in the 5 Cholesky solves), {w['gn_exps']} exp -> "
+          f"({w['gn_solve_flops'] / 1e6:.2f} in the 5 sparse Cholesky solves, "
+          f"{w['gn_factor_entries']} factor entries), {w['gn_exps']} exp -> "
           f"{w['gn_flops'] / gn_med / 1e9:.1f} GFLOP/s at the measured median")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
