@@ -1,7 +1,7 @@
 //! The hot path at M = 64, 128, 256 inducing inputs on a synthetic 20-joint Kinect v1 model
 //! (the `kinect_v1` neighbour structure, GPs of trained magnitudes; SIMULATED data):
 //! one GP prediction (mean and noisy variance of one joint), one frame of the closed form, one
-//! frame of Gauss-Newton with exactly 5 iterations (coupled GP inputs, `gn_tol = 0`).
+//! frame of Gauss-Newton with 5 iterations (coupled GP inputs, `gn_tol = 0`).
 //!
 //! `cargo bench -p gpcore` (criterion; `--bench frame -- <filter>` for one group).
 
