@@ -1,6 +1,6 @@
 """The real benchmark: KERAAL group 3 (REAL Kinect v2 + Vicon), every method side by side.
 
-    python scripts/benchmark_keraal.py [--json FILE] [--no-baselines]
+    python scripts/benchmark_keraal.py [--json FILE] [--no-baselines] [--tune [--tune-gp] [--tune-inputs]]
 
 Pairs come through the importer (``kinect-recon import-keraal``: lag by cross-correlation, 9 ART
 targets as joints, Kabsch on the torso). Two protocols, each training on some recordings and
@@ -12,6 +12,11 @@ testing on the others (the test recordings never enter training, tuning or the b
 Per protocol, ``train --baselines`` is reproduced in Python (the GP, shen-rf, shum-knn, the
 filters tuned on the training recordings) and all methods run on the test recordings. The error
 is over the 9 joints with ground truth.
+
+``--tune`` trains the gp model as ``kinect-recon train --tune`` does (the energy weights by 3-fold
+cross-validation over the *training* recordings only); ``--tune-gp`` as ``train --tune-gp`` (first
+the GP length-scale and noise multipliers); ``--tune-inputs`` also lets stage 1 choose the GP
+input mode (neighbours, extended, posture). The choices are printed per protocol.
 """
 
 from __future__ import annotations
@@ -29,7 +34,8 @@ from keraal_pairs import keraal_pairs  # noqa: E402
 from kinect_recon.evaluate import evaluate_methods  # noqa: E402
 from kinect_recon.io import Pair  # noqa: E402
 from kinect_recon.methods import make_method  # noqa: E402
-from kinect_recon.train import train_model  # noqa: E402
+from kinect_recon.model import INPUT_MODES  # noqa: E402
+from kinect_recon.train import TrainConfig, train_model  # noqa: E402
 
 FILTERS = ("holt", "one-euro", "kalman")
 LEARNED = ("shen-rf", "shum-knn")
@@ -40,9 +46,19 @@ def exercise_of(name: str) -> str:
     return next((e for e in EXERCISES if e in name), name)
 
 
-def run(train: list[Pair], test: list[Pair], baselines: bool) -> dict[str, dict[str, float]]:
+def run(train: list[Pair], test: list[Pair], baselines: bool, tune: bool = False, tune_gp: bool = False,
+        tune_inputs: bool = False) -> dict[str, dict[str, float]]:
     """Mean error (cm) per exercise and overall, per method."""
-    model = train_model(train, progress=False)
+    if tune or tune_gp or tune_inputs:
+        from kinect_recon.tune import HYPER_GRID, tune_and_train
+        model = tune_and_train(train, TrainConfig(), progress=False,
+                               hyper_grid=HYPER_GRID if tune_gp else None,
+                               modes=INPUT_MODES if tune_inputs else None)
+        t = model.summary["tuning"]
+        print(f"  tuned on {len(train)} training recordings: gp {t['gp']['chosen']}, energy {t['chosen']}",
+              flush=True)
+    else:
+        model = train_model(train, progress=False)
     names = ["raw", "gp", *FILTERS]
     if baselines:
         from kinect_recon.baselines.learned import fit_baselines
@@ -69,6 +85,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", type=Path, help="write the tables to FILE")
     ap.add_argument("--no-baselines", action="store_true", help="skip shen-rf and shum-knn")
+    ap.add_argument("--tune", action="store_true",
+                    help="train gp as `train --tune` does (cross-validation on the training recordings)")
+    ap.add_argument("--tune-gp", action="store_true",
+                    help="--tune, and first the GP length-scale and noise multipliers (train --tune-gp)")
+    ap.add_argument("--tune-inputs", action="store_true",
+                    help="--tune, and let the cross-validation also choose the GP input mode")
     args = ap.parse_args()
     shared = ROOT.parent / "shared" / "data"
     if not (shared / "keraal").is_dir():
@@ -78,15 +100,19 @@ def main() -> int:
     results = {}
     train = [p for p in pairs if not p.name.endswith("C-2")]
     test = [p for p in pairs if p.name.endswith("C-2")]
-    results["held-out repetition (train C-0, C-1; test C-2)"] = run(train, test, baselines)
+    opts = {"tune": args.tune, "tune_gp": args.tune_gp, "tune_inputs": args.tune_inputs}
+    results["held-out repetition (train C-0, C-1; test C-2)"] = run(train, test, baselines, **opts)
     lomo: dict[str, dict[str, float]] = {}
     for ex in EXERCISES:
         t = run([p for p in pairs if exercise_of(p.name) != ex],
-                [p for p in pairs if exercise_of(p.name) == ex], baselines)
+                [p for p in pairs if exercise_of(p.name) == ex], baselines, **opts)
         lomo[ex] = t[ex]
     results["leave one exercise out (each row: trained on the other two)"] = lomo
     for title, table in results.items():
-        show(f"REAL KERAAL, {title}; mean joint error, cm", table)
+        tag = " (gp: train --tune" + (" --tune-gp" if args.tune_gp else "") \
+            + (" with input modes" if args.tune_inputs else "") + ")" \
+            if args.tune or args.tune_gp or args.tune_inputs else ""
+        show(f"REAL KERAAL, {title}; mean joint error, cm{tag}", table)
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
     return 0

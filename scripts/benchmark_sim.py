@@ -1,12 +1,15 @@
 """The simulated benchmark (SIMULATED Kinect from real Bandai-Namco mocap): the paper's Tables 2/3.
 
-    python scripts/benchmark_sim.py [--out out/bench] [--seed 0] [--tune] [--lomo] [--baselines]
+    python scripts/benchmark_sim.py [--out out/bench] [--seed 0] [--tune [--tune-gp]] [--lomo]
+                                    [--baselines]
 
 1. Simulates every in-place Bandai clip (bow, bye, byebye, call, guide, kick, punch, respond,
    slash; all styles) with the project's Kinect simulator (cached in OUT/pairs).
 2. Splits by style: the styles in TEST_STYLES are held out; training (and ``--tune``'s
    cross-validation) sees only the others.
-3. Trains, then evaluates on the held-out styles: raw, the energy ablation (E_S, E_S+E_T,
+3. Trains (``--tune``: as ``train --tune``, the energy weights by cross-validation over the
+   training clips; ``--tune --tune-gp``: as ``train --tune-gp``, first the GP length-scale and
+   noise multipliers), then evaluates on the held-out styles: raw, the energy ablation (E_S, E_S+E_T,
    E_S+E_R, all terms) and the Gauss-Newton variant, per motion.
 4. ``--lomo``: leave-one-motion-out comparison of the learned prior mean against a zero mean.
 
@@ -95,6 +98,8 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tune", action="store_true", help="cross-validate the weights on the training styles")
+    ap.add_argument("--tune-gp", action="store_true",
+                    help="with --tune: also cross-validate the GP length-scale and noise multipliers")
     ap.add_argument("--lomo", action="store_true", help="also run the leave-one-motion-out prior-mean study")
     ap.add_argument("--engine", default="reference")
     ap.add_argument("--inducing", type=int, default=128)
@@ -111,8 +116,8 @@ def main() -> int:
     config = TrainConfig(inducing=args.inducing, fit_frames=args.fit_frames, seed=args.seed)
     t0 = time.perf_counter()
     if args.tune:
-        from kinect_recon.tune import tune_and_train
-        model = tune_and_train(train, config)
+        from kinect_recon.tune import HYPER_GRID, tune_and_train
+        model = tune_and_train(train, config, hyper_grid=HYPER_GRID if args.tune_gp else None)
     else:
         model = train_model(train, config)
     extra: tuple[str, ...] = ()
@@ -136,6 +141,7 @@ def main() -> int:
               "per_joint_cm": {c: overall[c].per_joint_cm() for c in cols}}
     md = ["# Simulated benchmark (SIMULATED Kinect, real Bandai mocap; held-out styles)", "",
           f"Command: `python scripts/benchmark_sim.py{' --tune' if args.tune else ''}"
+          f"{' --tune-gp' if args.tune and args.tune_gp else ''}"
           f"{' --baselines' if args.baselines else ''}` (seed {args.seed}, engine {args.engine}); "
           f"train {len(train)} clips, test {len(test)} clips of styles {', '.join(TEST_STYLES)}.", "",
           "Mean joint error (cm) per motion, raw sensor vs the energy ablation:", "",

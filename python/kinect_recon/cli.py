@@ -64,9 +64,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
                          max_iter=args.max_iter, prior_mean=not args.no_prior_mean, up=args.up,
                          inputs=args.inputs, seed=args.seed)
     t0 = time.perf_counter()
-    if args.tune:
-        from .tune import tune_and_train
-        model = tune_and_train(pairs, config, progress=not args.quiet)
+    if args.tune or args.tune_gp:
+        from .tune import HYPER_GRID, tune_and_train
+        model = tune_and_train(pairs, config, progress=not args.quiet,
+                               hyper_grid=HYPER_GRID if args.tune_gp else None)
     else:
         model = train_model(pairs, config, progress=not args.quiet)
     baselines = None
@@ -85,6 +86,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
                 print(f"{joint:<16}{row['frames']:>8}{row['noise_sd_cm']:>10.2f}{row['mean_offset_cm']:>11.2f}")
         if "tuning" in model.summary:
             print("tuned energy:", model.summary["tuning"]["chosen"])
+            if args.tune_gp:
+                print("tuned GP scales:", model.summary["tuning"]["gp"]["chosen"])
         if baselines is not None:
             from .baselines.learned import format_baselines
             print(format_baselines(baselines))
@@ -310,6 +313,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tune", action="store_true",
                    help="choose the energy weights by cross-validation on the training pairs: the "
                         "least jitter within 1%% of the lowest error")
+    p.add_argument("--tune-gp", action="store_true",
+                   help="--tune, and first choose the GP length-scale and noise multipliers by the same "
+                        "cross-validation (lowest held-out error; see docs/evaluation.md)")
     p.add_argument("--baselines", action="store_true",
                    help="also fit the learned baselines shen-rf and shum-knn and tune the filters "
                         "holt, one-euro, kalman on the training pairs (needs scikit-learn)")

@@ -7,7 +7,10 @@
    the retargeted positions of the joint and its neighbours; the target is the offset
    ``(mocap - kinect) / s`` in the body frame, ``s`` the subject's size against the reference.
 3. One sparse GP per joint (hyper-parameters on a random subset of ``fit_frames`` frames, then
-   the posterior on up to ``posterior_frames`` frames).
+   the posterior on up to ``posterior_frames`` frames). ``t1_scale`` and ``noise_scale`` multiply
+   the fitted inverse squared length scale and noise variance before the posterior (1: the
+   marginal-likelihood optimum; ``train --tune`` chooses them by cross-validation, see
+   :mod:`kinect_recon.tune`). They change only the numbers stored, not what prediction computes.
 4. The calibrated energy's scales: per-joint variance of the ground truth's second difference
    (motion prior) and of the offsets.
 """
@@ -26,7 +29,7 @@ from .io import Pair
 from .model import Model, gp_input_joints
 from .options import EnergyConfig
 from .reference import normalize as nz
-from .reference.sparse_gp import SparseGPModel, build_sparse_gp, fit_sparse_gp
+from .reference.sparse_gp import GPParams, SparseGPModel, build_sparse_gp, fit_sparse_gp
 from .sequence import NOT_TRACKED, TRACKED
 from .skeletons import Skeleton
 
@@ -44,7 +47,15 @@ class TrainConfig:
     prior_mean: bool = True          # learned mean offset per joint
     up: str = "camera"               # "camera" or "auto" (vertical from the mean spine direction)
     inputs: str = "neighbours"       # GP input joints: "neighbours" (paper), "extended" or "posture"
+    t1_scale: float = 1.0            # multiplies the fitted t1 (> 1: shorter length scale)
+    noise_scale: float = 1.0         # multiplies the fitted noise variance 1/beta
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("t1_scale", "noise_scale"):
+            v = getattr(self, name)
+            if not (v > 0 and v < float("inf")):
+                raise KinectReconError(f"TrainConfig.{name} must be finite and > 0, got {v!r}")
 
 
 @dataclass
@@ -168,6 +179,18 @@ def _subset(rng: np.random.Generator, n: int, k: int) -> np.ndarray:
     return np.sort(rng.choice(n, size=k, replace=False)) if n > k else np.arange(n)
 
 
+def scaled_params(params: GPParams, t1_scale: float, noise_scale: float) -> GPParams:
+    """``params`` with t1 times ``t1_scale`` and the noise variance times ``noise_scale``."""
+    return GPParams(params.t0, params.t1 * t1_scale, params.t2, params.beta / noise_scale)
+
+
+def _posterior_rows(j: int, n: int, config: TrainConfig) -> np.ndarray:
+    """The frames of joint j's posterior (the same draw as in :func:`_fit_joint`)."""
+    rng = np.random.default_rng([config.seed, j])
+    _subset(rng, n, config.fit_frames)
+    return _subset(rng, n, config.posterior_frames)
+
+
 def _fit_joint(j: int, X: np.ndarray, Y: np.ndarray, config: TrainConfig) -> SparseGPModel:
     """One joint's GP: hyper-parameters on a subset, then the posterior on (up to) all frames."""
     rng = np.random.default_rng([config.seed, j])
@@ -175,8 +198,29 @@ def _fit_joint(j: int, X: np.ndarray, Y: np.ndarray, config: TrainConfig) -> Spa
     fitted = fit_sparse_gp(X[fit_rows], Y[fit_rows], M=config.inducing, method=config.method,
                            prior_mean=config.prior_mean, max_iter=config.max_iter, seed=config.seed + j)
     post_rows = _subset(rng, len(X), config.posterior_frames)
-    return build_sparse_gp(X[post_rows], Y[post_rows], fitted.Z, fitted.params, config.method,
+    params = scaled_params(fitted.params, config.t1_scale, config.noise_scale)
+    return build_sparse_gp(X[post_rows], Y[post_rows], fitted.Z, params, config.method,
                            prior_mean=config.prior_mean, n_iter=fitted.n_iter)
+
+
+def rescaled_model(model: Model, ts: TrainingSet, config: TrainConfig, t1_scale: float,
+                   noise_scale: float) -> Model:
+    """``model`` (trained with ``config`` on the data of ``ts``) with every GP's posterior rebuilt
+    for its hyper-parameters scaled by ``t1_scale`` / ``noise_scale`` *relative to the model's*
+    (the same inducing inputs, no new marginal-likelihood fit): how ``train --tune`` scores the
+    scales cheaply on every fold."""
+    import dataclasses
+
+    gps: list[SparseGPModel | None] = []
+    for j, gp in enumerate(model.gps):
+        if gp is None:
+            gps.append(None)
+            continue
+        X, Y = ts.inputs[j], ts.targets[j]
+        rows = _posterior_rows(j, len(X), config)
+        gps.append(build_sparse_gp(X[rows], Y[rows], gp.Z, scaled_params(gp.params, t1_scale, noise_scale),
+                                   config.method, prior_mean=config.prior_mean, n_iter=gp.n_iter))
+    return dataclasses.replace(model, gps=gps)
 
 
 def train_model(pairs: list[Pair], config: TrainConfig | None = None,

@@ -1,4 +1,24 @@
-"""Choosing the energy weights by cross-validation on the training pairs only (``train --tune``).
+"""Choosing training settings and energy weights by cross-validation on the training pairs only
+(``train --tune``).
+
+Two stages, on the same folds (whole recordings held out), each fold's model trained once:
+
+1. GP hyper-parameter scales (:data:`HYPER_GRID`; only with ``--tune-gp``, see below). The
+   marginal likelihood is maximised on temporally correlated frames, which hold far fewer
+   independent observations than frames, so its length scale and noise need not be what
+   predicts a held-out recording best. Every candidate ``(t1_scale, noise_scale)`` multiplies the
+   fold model's fitted t1 and noise variance, the posterior is rebuilt on the fold's training
+   frames (same inducing inputs) and the held-out recordings are reconstructed with the base
+   energy. The candidate with the lowest pooled error wins (ties: the one nearest the unscaled
+   fit). Optionally the GP input mode is a candidate too (``modes``; one fold model per mode).
+2. The energy weights (:data:`GRID`), with the stage-1 choice, as below.
+
+Stage 1 is opt-in (``train --tune --tune-gp``; ``tune_and_train(hyper_grid=HYPER_GRID)``) because
+folds of whole recordings measure generalisation to recordings like the training ones, not to
+unseen motions. On the REAL KERAAL pairs the scales it chose lowered the error on held-out
+repetitions a little (3.56 -> 3.53 cm) but raised it on unseen exercises (6.22 / 11.99 / 9.44 ->
+7.87 / 12.54 / 9.98 cm), while on the SIMULATED held-out styles it lowered it (``--tune`` 8.13 ->
+7.63 cm). See docs/evaluation.md and the README.
 
 The training pairs are split by recording into ``folds`` folds; for each fold a model is trained
 on the others and every candidate weight setting is scored on the held-out fold: the mean joint
@@ -11,6 +31,7 @@ trained on all pairs with it. Test data never enters: callers pass training pair
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -23,13 +44,21 @@ from .io import Pair
 from .metrics import SmoothnessStats
 from .model import Model
 from .options import EnergyConfig
-from .train import TrainConfig, train_model
+from .train import TrainConfig, build_training_set, rescaled_model, train_model
 
 GRID: dict[str, tuple[float, ...]] = {
     "w_temporal": (0.0, 0.1, 0.2, 0.5, 1.0, 2.0, 3.0),
     "w_reliability": (0.0, 0.05, 0.2),
 }
 SMOOTHNESS_TOLERANCE = 0.01   # relative error within which the smoothest setting wins
+#: Multipliers of the fitted inverse squared length scale and noise variance (stage 1), around
+#: the marginal-likelihood fit (1): longer (0.25, 0.5) or shorter (2, 4) length scales, more noise.
+HYPER_GRID: dict[str, tuple[float, ...]] = {
+    "t1_scale": (0.25, 0.5, 1.0, 2.0, 4.0),
+    "noise_scale": (1.0, 4.0, 16.0, 64.0),
+}
+#: Stage 1 without scales: the marginal-likelihood fit as it is (``train --tune`` without ``--tune-gp``).
+NO_SCALES: dict[str, tuple[float, ...]] = {"t1_scale": (1.0,), "noise_scale": (1.0,)}
 
 
 def choose(table: list[dict[str, Any]], tolerance: float = SMOOTHNESS_TOLERANCE) -> int:
@@ -40,42 +69,124 @@ def choose(table: list[dict[str, Any]], tolerance: float = SMOOTHNESS_TOLERANCE)
     return min(near, key=lambda i: (table[i]["heldout_jitter"], table[i]["heldout_error_cm"]))
 
 
-def cross_validate(pairs: list[Pair], config: TrainConfig, grid: dict[str, tuple[float, ...]] | None = None,
-                   folds: int = 3, base: EnergyConfig | None = None,
-                   progress: bool = True) -> tuple[dict[str, float], list[dict[str, Any]]]:
-    """(chosen setting, table of every setting's held-out error and jitter)."""
+def _folds(pairs: list[Pair], folds: int, seed: int) -> list[tuple[list[Pair], list[Pair]]]:
+    """(training, held-out) pairs of each fold: a seeded permutation of the recordings, dealt."""
+    folds = min(folds, len(pairs))
+    order = np.random.default_rng(seed).permutation(len(pairs))
+    return [([pairs[i] for k, i in enumerate(order) if k % folds != f], [pairs[i] for i in order[f::folds]])
+            for f in range(folds)]
+
+
+def _score(models: list[Model], held: list[list[Pair]], cands: list[dict[str, Any]]
+           ) -> list[tuple[ErrorStats, SmoothnessStats]]:
+    """Pooled held-out error and jitter of every energy candidate over the folds' models."""
+    skeleton = models[0].skeleton
+    out = [(ErrorStats(skeleton.joints), SmoothnessStats(skeleton)) for _ in cands]
+    for model, pairs in zip(models, held):
+        for (errors, smooth), cand in zip(out, cands):
+            for pair in pairs:
+                k = pair.kinect
+                rec = Reconstructor(model, **cand).run(k.positions, k.states, k.time)
+                errors.add(joint_errors(rec, pair.mocap))
+                smooth.add(rec, k.time, k.states > 0)
+    return out
+
+
+def _check_pairs(pairs: list[Pair]) -> None:
     if len(pairs) < 2:
         raise KinectReconError("--tune needs at least 2 training pairs (it holds some out)")
+
+
+def cross_validate(pairs: list[Pair], config: TrainConfig, grid: dict[str, tuple[float, ...]] | None = None,
+                   folds: int = 3, base: EnergyConfig | None = None, progress: bool = True,
+                   models: list[Model] | None = None) -> tuple[dict[str, float], list[dict[str, Any]]]:
+    """(chosen energy setting, table of every setting's held-out error and jitter).
+
+    ``models``: the folds' models if already trained (one per fold of :func:`_folds`, trained
+    with ``config`` and the energy ``base``), so stage 1's models are reused."""
+    _check_pairs(pairs)
     base = base or EnergyConfig()
     cands = candidates(grid or GRID)
-    folds = min(folds, len(pairs))
-    order = np.random.default_rng(config.seed).permutation(len(pairs))
-    skeleton = pairs[0].kinect.skeleton
-    errors = [ErrorStats(skeleton.joints) for _ in cands]
-    smooth = [SmoothnessStats(skeleton) for _ in cands]
-    fold_iter: Any = range(folds)
-    if progress:
-        from tqdm import tqdm
-        fold_iter = tqdm(fold_iter, desc="tuning folds", unit="fold")
-    for f in fold_iter:
-        held = [pairs[i] for i in order[f::folds]]
-        rest = [pairs[i] for k, i in enumerate(order) if k % folds != f]
-        model = train_model(rest, config, energy=base, progress=False)
-        for c, cand in enumerate(cands):
-            for pair in held:
-                k = pair.kinect
-                out = Reconstructor(model, **cand).run(k.positions, k.states, k.time)
-                errors[c].add(joint_errors(out, pair.mocap))
-                smooth[c].add(out, k.time, k.states > 0)
+    split = _folds(pairs, folds, config.seed)
+    if models is None:
+        fold_iter: Any = split
+        if progress:
+            from tqdm import tqdm
+            fold_iter = tqdm(fold_iter, desc="tuning folds", unit="fold")
+        models = [train_model(rest, config, energy=base, progress=False) for rest, _ in fold_iter]
+    scores = _score(models, [held for _, held in split], cands)
     table = [{**cand, "heldout_error_cm": e.mean_cm, "heldout_jitter": s.jitter}
-             for cand, e, s in zip(cands, errors, smooth)]
+             for cand, (e, s) in zip(cands, scores)]
     return cands[choose(table)], table
 
 
-def tune_and_train(pairs: list[Pair], config: TrainConfig, progress: bool = True) -> Model:
-    best, table = cross_validate(pairs, config, progress=progress)
+def _distance_from_fit(row: dict[str, Any]) -> float:
+    """How far a candidate's scales are from the marginal-likelihood fit (ties go to the nearest)."""
+    return abs(math.log(row["t1_scale"])) + abs(math.log(row["noise_scale"]))
+
+
+def cross_validate_training(pairs: list[Pair], config: TrainConfig,
+                            hyper_grid: dict[str, tuple[float, ...]] | None = None,
+                            modes: tuple[str, ...] | None = None, folds: int = 3,
+                            base: EnergyConfig | None = None, progress: bool = True
+                            ) -> tuple[TrainConfig, list[dict[str, Any]], list[Model]]:
+    """Stage 1: (chosen training config, table of every candidate's held-out error, the folds'
+    models for the chosen config). Candidates: every input mode of ``modes`` (default: the
+    config's) times every ``(t1_scale, noise_scale)`` of ``hyper_grid``, relative to the fit."""
+    import dataclasses
+
+    _check_pairs(pairs)
+    base = base or EnergyConfig()
+    hypers = candidates(hyper_grid or HYPER_GRID)
+    modes = modes or (config.inputs,)
+    split = _folds(pairs, folds, config.seed)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(modes) * len(split), desc="tuning GP folds", unit="fold")
+    table: list[dict[str, Any]] = []
+    fold_models: dict[tuple[str, int], list[Model]] = {}
+    for mode in modes:
+        cfg = dataclasses.replace(config, inputs=mode)
+        per_hyper: list[list[Model]] = [[] for _ in hypers]
+        for rest, _ in split:
+            fitted = train_model(rest, cfg, energy=base, progress=False)
+            ts = build_training_set(rest, cfg)
+            for h, hyper in enumerate(hypers):
+                per_hyper[h].append(rescaled_model(fitted, ts, cfg, hyper["t1_scale"], hyper["noise_scale"]))
+            if bar is not None:
+                bar.update(1)
+        for h, hyper in enumerate(hypers):
+            (errors, smooth), = _score(per_hyper[h], [held for _, held in split], [{}])
+            table.append({"inputs": mode, **hyper, "heldout_error_cm": errors.mean_cm,
+                          "heldout_jitter": smooth.jitter})
+            fold_models[(mode, h)] = per_hyper[h]
+    if bar is not None:
+        bar.close()
+    best = min(range(len(table)), key=lambda i: (table[i]["heldout_error_cm"], _distance_from_fit(table[i])))
+    row = table[best]
+    chosen = dataclasses.replace(config, inputs=row["inputs"], t1_scale=config.t1_scale * row["t1_scale"],
+                                 noise_scale=config.noise_scale * row["noise_scale"])
+    return chosen, table, fold_models[(row["inputs"], best % len(hypers))]
+
+
+def tune_and_train(pairs: list[Pair], config: TrainConfig, progress: bool = True,
+                   hyper_grid: dict[str, tuple[float, ...]] | None = None,
+                   modes: tuple[str, ...] | None = None) -> Model:
+    """Stage 1 (GP scales of ``hyper_grid``, default none; input mode if ``modes``), stage 2
+    (energy), then the final model on every pair; ``model.summary["tuning"]`` records both tables
+    and choices."""
+    hyper_grid = hyper_grid or NO_SCALES
+    chosen, gp_table, models = cross_validate_training(pairs, config, hyper_grid, modes, progress=progress)
+    best, table = cross_validate(pairs, chosen, progress=progress, models=models)
     energy = EnergyConfig().replace(**best)
-    model = train_model(pairs, config, energy=energy, progress=progress)
-    model.summary["tuning"] = {"chosen": best, "table": table, "grid": GRID,
-                               "rule": f"least jitter within {SMOOTHNESS_TOLERANCE:.0%} of the lowest error"}
+    model = train_model(pairs, chosen, energy=energy, progress=progress)
+    model.summary["tuning"] = {
+        "chosen": best, "table": table, "grid": GRID,
+        "rule": f"least jitter within {SMOOTHNESS_TOLERANCE:.0%} of the lowest error",
+        "gp": {"chosen": {"inputs": chosen.inputs, "t1_scale": chosen.t1_scale,
+                          "noise_scale": chosen.noise_scale},
+               "table": gp_table, "grid": {"inputs": list(modes or (config.inputs,)), **hyper_grid},
+               "rule": "lowest held-out error (base energy); scales relative to the marginal-likelihood fit"},
+    }
     return model
