@@ -360,9 +360,8 @@ mod avx512 {
         super::avx2::hsum2(_mm512_castpd512_pd256(v), _mm512_extractf64x4_pd::<1>(v))
     }
 
-    #[inline]
     #[target_feature(enable = "avx512f,fma")]
-    fn dot8(a: &[f64], b: &[f64]) -> f64 {
+    pub unsafe fn dot_impl(a: &[f64], b: &[f64]) -> f64 {
         let n = a.len().min(b.len());
         let chunks = n / LANES;
         let mut acc = _mm512_setzero_pd();
@@ -376,11 +375,6 @@ mod avx512 {
         let t = chunks * LANES;
         let tail: f64 = a[t..n].iter().zip(&b[t..n]).map(|(x, y)| x * y).sum();
         hsum(acc) + tail
-    }
-
-    #[target_feature(enable = "avx512f,fma")]
-    pub unsafe fn dot_impl(a: &[f64], b: &[f64]) -> f64 {
-        dot8(a, b)
     }
 
     #[target_feature(enable = "avx512f,fma")]

@@ -208,21 +208,14 @@ impl SparseNormal {
         // A fill-reducing order of the joints (faer's AMD on the joint graph), so that each
         // joint's three unknowns stay together; the pattern is then stored in that order and
         // factorised as it is (no permutation per factorisation).
-        let joint_pattern = |order: &[usize]| {
-            let (mut col_ptr, mut row_idx) = (vec![0], Vec::new());
-            for (pc, &qc) in order.iter().enumerate() {
-                for (pr, &qr) in order.iter().enumerate().take(pc + 1) {
-                    if linked[qr * nj + qc] {
-                        row_idx.push(pr);
-                    }
-                }
-                col_ptr.push(row_idx.len());
-            }
-            SymbolicSparseColMat::new_checked(nj, nj, col_ptr, None, row_idx)
-        };
-        let natural: Vec<usize> = (0..nj).collect();
-        let amd = factorize_symbolic_cholesky(joint_pattern(&natural).as_ref(), Side::Upper, SymmetricOrdering::Amd, CholeskySymbolicParams::default()).map_err(oom)?;
-        let order: Vec<usize> = amd.perm().map_or(natural.clone(), |p| p.arrays().0.to_vec());
+        let (mut col_ptr, mut row_idx) = (vec![0], Vec::new());
+        for qc in 0..nj {
+            row_idx.extend((0..=qc).filter(|&qr| linked[qr * nj + qc]));
+            col_ptr.push(row_idx.len());
+        }
+        let joints = SymbolicSparseColMat::new_checked(nj, nj, col_ptr, None, row_idx);
+        let amd = factorize_symbolic_cholesky(joints.as_ref(), Side::Upper, SymmetricOrdering::Amd, CholeskySymbolicParams::default()).map_err(oom)?;
+        let order: Vec<usize> = amd.perm().map_or_else(|| (0..nj).collect(), |p| p.arrays().0.to_vec());
         let mut position = vec![0; nj];
         for (k, &q) in order.iter().enumerate() {
             position[q] = k;
@@ -420,8 +413,8 @@ impl GaussNewton {
         GnResult { iterations: done, energy: e }
     }
 
-    /// The lower triangle of `H = Jᵀ J` and `g = Jᵀ res` at the current point, from the
-    /// residuals' block structure, into the sparse pattern.
+    /// `H = Jᵀ J` (each joint pair once, into the sparse pattern's upper triangle) and
+    /// `g = Jᵀ res` at the current point, from the residuals' block structure.
     fn assemble(&mut self, pb: &FrameProblem<'_>, skeleton: &Skeleton, bone: Option<BoneTerm<'_>>) {
         let Self { coupling, normal, g, m, mu, dmu, blocks, .. } = self;
         normal.assembled.fill(0.0);
@@ -664,8 +657,7 @@ mod tests {
     #[test]
     fn sparse_normal_equations_have_no_fill_and_solve_exactly() {
         let sk = Skeleton::kinect_v1();
-        let inputs: Vec<Vec<usize>> = (0..20).map(|j| std::iter::once(j).chain(sk.neighbours(j)).collect()).collect();
-        let coupling = Coupling::from_inputs(&inputs, sk.root());
+        let coupling = Coupling::from_inputs(&crate::Model::neighbour_inputs(&sk), sk.root());
         let mut gn = GaussNewton::new(coupling, sk.bones()).unwrap();
         assert_eq!(gn.normal.symbolic.len_val(), gn.normal.assembled.len());
         assert_eq!(gn.normal.assembled.len(), 462);

@@ -11,9 +11,10 @@
 //! Training stays in Python; this is the per-frame path, so nothing here allocates: the caller
 //! passes scratch slices of length `M`. The arrays are stored for the loops of [`crate::simd`]:
 //! `Z` and `alpha` dimension-major (each loop runs over the M inducing inputs), and `W`, which is
-//! symmetric, as its upper triangle in blocks of eight rows ([`simd::pack_upper`]). `W` is the largest array (M^2 per joint, 2.6 MB for
-//! 20 joints at M = 128), and for a whole frame reading it is what bounds the time: the packed
-//! half is read at the cache's bandwidth instead of memory's.
+//! symmetric, as its upper triangle in blocks of eight rows ([`simd::pack_upper`]). `W` is the
+//! largest array (M^2 per joint, 2.6 MB for 20 joints at M = 128), and for a whole frame reading
+//! it is what bounds the time: the packed half is read at the cache's bandwidth instead of
+//! memory's.
 
 use faer::MatRef;
 
