@@ -151,8 +151,13 @@ def cross_validate_training(pairs: list[Pair], config: TrainConfig,
         per_hyper: list[list[Model]] = [[] for _ in hypers]
         for rest, _ in split:
             fitted = train_model(rest, cfg, energy=base, progress=False)
-            ts = build_training_set(rest, cfg)
+            # The unscaled candidate is the fitted model itself; the others rebuild its posteriors.
+            ts = None
             for h, hyper in enumerate(hypers):
+                if (hyper["t1_scale"], hyper["noise_scale"]) == (1.0, 1.0):
+                    per_hyper[h].append(fitted)
+                    continue
+                ts = ts or build_training_set(rest, cfg)
                 per_hyper[h].append(rescaled_model(fitted, ts, cfg, hyper["t1_scale"], hyper["noise_scale"]))
             if bar is not None:
                 bar.update(1)
