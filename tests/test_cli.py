@@ -137,5 +137,15 @@ def test_import_keraal_writes_real_pairs(shared_data: Path, tmp_path: Path) -> N
     pairs = load_pairs(tmp_path / "k")
     assert len(pairs) == 9 and pairs[0].kinect.skeleton.name == "kinect_v2"
     assert "registration" in res.stdout.lower() or "rms" in res.stdout.lower()
+
+    def registered_on(stdout: str) -> set[str]:
+        rows = [line.split("|") for line in stdout.splitlines() if line.startswith("| ") and "-C-" in line]
+        return {cells[6].strip() for cells in rows}
+
+    assert registered_on(res.stdout) == {"9"}                       # one session transform by default
+    res = cli("import-keraal", str(shared_data / "keraal"), "-o", str(tmp_path / "k1"), "-q",
+              "--registration", "recording")
+    assert res.returncode == 0, res.stderr
+    assert registered_on(res.stdout) == {"1"}
     res = cli("import-keraal", str(tmp_path / "nothing"), "-o", str(tmp_path / "x"))
     assert res.returncode == 2 and "not a directory" in res.stderr

@@ -136,6 +136,30 @@ def test_synthetic_recovers_lag_and_transform(tmp_path: Path) -> None:
     assert np.all(p.kinect.states[40:45, hand_tip] == 0) and p.kinect.states[39, hand_tip] == 2
 
 
+def test_session_registration_fits_one_transform_to_every_recording(tmp_path: Path) -> None:
+    R = _rot([0.3, 1.0, -0.2], 2.1)
+    t = np.array([1.2, -0.4, 3.0])
+    for name, delay in (("SYN-A", 0.1), ("SYN-B", 0.0)):
+        _synthetic(tmp_path / "src", name, delay, R, t)
+    session = import_keraal(tmp_path / "src", tmp_path / "out", progress=False)
+    alone = import_keraal(tmp_path / "src", tmp_path / "out1", progress=False, registration="recording")
+    assert [r.session_recordings for r in session] == [2, 2]
+    assert [r.session_recordings for r in alone] == [1, 1]
+    np.testing.assert_array_equal(session[0].rotation, session[1].rotation)
+    for r in session + alone:
+        np.testing.assert_allclose(r.rotation, R.T, atol=1e-3)            # the same, true transform
+        assert r.registration_rms_cm < 0.5 and r.own_registration_rms_cm <= r.registration_rms_cm + 1e-9
+        assert r.own_rotation_deg < 0.1 and r.own_translation_cm < 0.1
+    for r in alone:                                 # alone, the own fit is the transform used
+        assert r.own_rotation_deg == pytest.approx(0.0, abs=1e-5)
+        assert r.own_registration_rms_cm == pytest.approx(r.registration_rms_cm)
+    assert "registered on" in format_reports(session)
+    comments = (tmp_path / "out" / "SYN-A.mocap.csv").read_text().splitlines()[:12]
+    assert any("2 recordings of its session together" in c for c in comments)
+    with pytest.raises(FormatError, match="unknown registration"):
+        import_keraal(tmp_path / "src", tmp_path / "out2", progress=False, registration="pooled")
+
+
 def test_synthetic_positive_lag(tmp_path: Path) -> None:
     _synthetic(tmp_path, "SYN-B", -0.2, np.eye(3), np.zeros(3))       # Vicon 6 frames behind
     (r,) = import_keraal(tmp_path, tmp_path / "out", progress=False)

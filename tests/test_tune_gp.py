@@ -46,6 +46,23 @@ def test_scales_multiply_the_fitted_hyper_parameters_and_rescaling_matches_train
     assert scaled.summary["train"]["t1_scale"] == 2.0
 
 
+def test_a_training_set_on_another_reference_keeps_the_offsets_and_records_the_scales() -> None:
+    pairs = _pairs(3)
+    train = build_training_set(pairs[:2], CONFIG)
+    own = build_training_set(pairs[2:], CONFIG)
+    held = build_training_set(pairs[2:], CONFIG, reference=(train.ref_lengths, train.ref_pose))
+    np.testing.assert_array_equal(held.ref_lengths, train.ref_lengths)
+    assert not np.allclose(own.ref_lengths, train.ref_lengths)
+    same = build_training_set(pairs[2:], CONFIG, reference=(own.ref_lengths, own.ref_pose))
+    for j in range(own.skeleton.n_joints):
+        assert own.scales[j].shape == (len(own.targets[j]),)
+        np.testing.assert_array_equal(same.inputs[j], own.inputs[j])
+        np.testing.assert_array_equal(same.targets[j], own.targets[j])
+        # The offsets in metres are the recording's whatever the reference; only s and the inputs move.
+        np.testing.assert_allclose(held.targets[j] * held.scales[j][:, None],
+                                   own.targets[j] * own.scales[j][:, None], rtol=1e-12, atol=1e-15)
+
+
 @pytest.mark.parametrize("bad", [0.0, -1.0, float("inf"), float("nan")])
 def test_scales_must_be_positive(bad: float) -> None:
     with pytest.raises(KinectReconError, match="t1_scale"):

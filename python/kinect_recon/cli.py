@@ -215,7 +215,8 @@ def _evaluate_command(args: argparse.Namespace) -> str:
 def _cmd_import_keraal(args: argparse.Namespace) -> int:
     from .keraal import format_reports, import_keraal
 
-    reports = import_keraal(Path(args.source), Path(args.output), progress=not args.quiet)
+    reports = import_keraal(Path(args.source), Path(args.output), progress=not args.quiet,
+                            registration=args.registration)
     print(format_reports(reports))
     return 0
 
@@ -284,6 +285,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "folders: resampled, lag-corrected, mapped to kinect_v2, registered.")
     p.add_argument("source", metavar="KERAAL_DIR", help="the dataset root or its group3 folder")
     p.add_argument("-o", "--output", required=True, metavar="PAIRS_DIR")
+    p.add_argument("--registration", choices=["session", "recording"], default="session",
+                   help="one Vicon->Kinect transform per group folder (session; default) or per recording")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(func=_cmd_import_keraal)
 

@@ -52,8 +52,15 @@ one row per frame, whitespace-separated, no time stamps:
 4. **Registration**: one rigid transform (Kabsch, rotation + translation, no scale) from the
    Vicon frame (converted to metres) onto the Kinect camera space, estimated on the torso points
    only (Head, ShoulderLeft, ShoulderRight, SpineMid/Chest, SpineBase/Hips) over every frame where
-   both the Kinect joint and the target are valid. The RMS residual over those points (cm) is
-   reported; it includes the target-to-joint-centre offsets (surface vs. centre), so it is a few
+   both the Kinect joint and the target are valid. By default (``--registration session``) one
+   transform is fitted to the torso points of *every recording of a group folder together*: the
+   group is one recording session, the two systems do not move between takes, and a single
+   recording's fit absorbs part of its posture's surface-to-centre offsets into the transform.
+   Measured on group 3: each recording's own fit lowers its residual by only 0.1-0.4 cm, yet sits
+   2.0-5.7 degrees and 1.1-3.3 cm away from the session's, so the ground truth of each take would
+   be in a slightly different frame. ``--registration recording`` fits one per recording. The
+   RMS residual over the torso points (cm) is reported with the recording's own fit for
+   comparison; it includes the target-to-joint-centre offsets (surface vs. centre), so it is a few
    centimetres even for perfect data.
 
 Source and licence: the KERAAL project (Nguyen, Devanne et al.); the code repository is BSD-2,
@@ -112,6 +119,13 @@ class KeraalReport:
     #: Vicon (metres) -> Kinect camera space: ``kinect ~= rotation @ vicon + translation``.
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3), repr=False)
     translation: np.ndarray = field(default_factory=lambda: np.zeros(3), repr=False)
+    #: How many recordings the transform was fitted on (1: this recording alone).
+    session_recordings: int = 1
+    #: This recording's own Kabsch fit, for comparison: its residual (cm), and how far its
+    #: rotation (degrees) and its placement of the torso centroid (cm) are from the transform used.
+    own_registration_rms_cm: float = float("nan")
+    own_rotation_deg: float = 0.0
+    own_translation_cm: float = 0.0
 
 
 # ---------------------------------------------------------------- reading
@@ -220,51 +234,121 @@ def estimate_lag(sig_kinect: np.ndarray, sig_vicon: np.ndarray, max_lag: int) ->
 
 # ---------------------------------------------------------------- import
 
-def convert_pair(name: str, kinect_file: Path, vicon_file: Path) -> tuple[Sequence, Sequence, KeraalReport]:
-    """Read, synchronise, map and register one recording."""
+REGISTRATIONS = ("session", "recording")
+
+
+@dataclass
+class _Synced:
+    """One recording read and synchronised, before registration."""
+
+    name: str
+    kinect: np.ndarray          # (T, 25, 3) camera space, metres
+    kvalid: np.ndarray          # (T, 25)
+    vicon: np.ndarray           # (T, 17, 3) lab frame, metres, resampled onto the Kinect frames
+    vvalid: np.ndarray          # (T, 17)
+    lag: float
+    peak: float
+    vicon_rows: int
+    kinect_file: Path
+    vicon_file: Path
+
+    def torso_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(vicon, kinect)`` torso points valid in both files, for the Kabsch registration."""
+        skel = get_skeleton("kinect_v2")
+        tj = [skel.index(TARGET_TO_JOINT[t]) for t in TORSO_TARGETS]
+        tt = list(TORSO_TARGETS)
+        both = self.kvalid[:, tj] & self.vvalid[:, tt]
+        return self.vicon[:, tt][both], self.kinect[:, tj][both]
+
+
+def _synchronise(name: str, kinect_file: Path, vicon_file: Path) -> _Synced:
+    """Read one recording, stretch the Vicon rows onto the Kinect frames and remove the lag."""
     skel = get_skeleton("kinect_v2")
     k = read_keraal_txt(kinect_file, KINECT_JOINTS)[:, :, :3]
     v = read_keraal_txt(vicon_file, VICON_TARGETS)[:, :, :3] / 1000.0
     T = k.shape[0]
     kvalid = np.any(k != 0, axis=2)
-    kstates = np.where(kvalid, TRACKED, NOT_TRACKED).astype(np.uint8)
-
     targets = list(TARGET_TO_JOINT)
     jidx = [skel.index(TARGET_TO_JOINT[t]) for t in targets]
-
-    # 1. stretch, 2. lag by motion-speed cross-correlation
     v0, ok0 = resample(v, T, 0.0)
     sig_k = _motion_signal(k[:, jidx], kvalid[:, jidx])
     sig_v = _motion_signal(v0[:, targets], ok0[:, targets])
     lag, peak = estimate_lag(sig_k, sig_v, int(round(MAX_LAG_S * FPS)))
     vr, vok = resample(v, T, lag)
-
-    # 3. registration on torso points
-    torso = [targets.index(t) for t in TORSO_TARGETS]
-    tj = [jidx[i] for i in torso]
-    tt = [targets[i] for i in torso]
-    both = kvalid[:, tj] & vok[:, tt]
-    if both.sum() < 3:
+    synced = _Synced(name, k, kvalid, vr, vok, lag, peak, v.shape[0], Path(kinect_file), Path(vicon_file))
+    if len(synced.torso_points()[0]) < 3:
         raise FormatError(f"{vicon_file}: fewer than 3 torso points valid in both files; cannot register")
-    src, dst = vr[:, tt][both], k[:, tj][both]
-    R, t = kabsch(src, dst)
-    rms_cm = float(np.sqrt(np.mean(np.sum((src @ R.T + t - dst) ** 2, axis=1)))) * 100.0
+    return synced
 
+
+def _rms_cm(src: np.ndarray, dst: np.ndarray, R: np.ndarray, t: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.sum((src @ R.T + t - dst) ** 2, axis=1)))) * 100.0
+
+
+def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(Ra @ Rb.T) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def _assemble(s: _Synced, R: np.ndarray, t: np.ndarray, session: int) -> tuple[Sequence, Sequence, KeraalReport]:
+    """The pair of sequences and the report of one recording registered with ``R, t``."""
+    skel = get_skeleton("kinect_v2")
+    T = s.kinect.shape[0]
+    kstates = np.where(s.kvalid, TRACKED, NOT_TRACKED).astype(np.uint8)
     mocap = np.zeros((T, skel.n_joints, 3))
     mstates = np.zeros((T, skel.n_joints), np.uint8)
-    for target, j in zip(targets, jidx):
-        ok = vok[:, target]
-        mocap[ok, j] = vr[ok, target] @ R.T + t
+    for target, joint in TARGET_TO_JOINT.items():
+        j = skel.index(joint)
+        ok = s.vvalid[:, target]
+        mocap[ok, j] = s.vicon[ok, target] @ R.T + t
         mstates[ok, j] = TRACKED
-
+    src, dst = s.torso_points()
+    R_own, t_own = kabsch(src, dst)
     time = np.arange(T) / FPS
     report = KeraalReport(
-        name=name, frames=T, lag_frames=lag, lag_seconds=lag / FPS, correlation=peak,
-        registration_rms_cm=rms_cm,
+        name=s.name, frames=T, lag_frames=s.lag, lag_seconds=s.lag / FPS, correlation=s.peak,
+        registration_rms_cm=_rms_cm(src, dst, R, t),
         joints_with_truth=tuple(j for j in skel.joints if np.any(mstates[:, skel.index(j)])),
-        vicon_rows=v.shape[0], kinect_file=Path(kinect_file), vicon_file=Path(vicon_file),
-        rotation=R, translation=t)
-    return (Sequence(time, k, kstates, skel), Sequence(time, mocap, mstates, skel), report)
+        vicon_rows=s.vicon_rows, kinect_file=s.kinect_file, vicon_file=s.vicon_file,
+        rotation=R, translation=t, session_recordings=session,
+        own_registration_rms_cm=_rms_cm(src, dst, R_own, t_own),
+        own_rotation_deg=_angle_deg(R_own, R), own_translation_cm=float(np.linalg.norm(
+            (src.mean(0) @ R_own.T + t_own) - (src.mean(0) @ R.T + t))) * 100.0)
+    return Sequence(time, s.kinect, kstates, skel), Sequence(time, mocap, mstates, skel), report
+
+
+def convert_recordings(found: list[tuple[str, Path, Path]], registration: str = "session"
+                       ) -> list[tuple[Sequence, Sequence, KeraalReport]]:
+    """Read, synchronise, map and register recordings (``(name, kinect_txt, vicon_txt)``).
+
+    ``registration="session"`` (default) fits one Kabsch transform to the torso points of every
+    recording of a group folder together (one recording session: the cameras do not move between
+    takes); ``"recording"`` fits one per recording. The report gives both residuals and how far
+    the recording's own transform is from the one used.
+    """
+    if registration not in REGISTRATIONS:
+        raise FormatError(f"unknown registration {registration!r} (known: {', '.join(REGISTRATIONS)})")
+    synced = [_synchronise(name, kf, vf) for name, kf, vf in found]
+    groups: dict[Path, list[int]] = {}
+    for i, s in enumerate(synced):
+        key = s.vicon_file.parent.parent if registration == "session" else Path(f"#{i}")
+        groups.setdefault(key, []).append(i)
+    out: list[tuple[Sequence, Sequence, KeraalReport] | None] = [None] * len(synced)
+    for members in groups.values():
+        pts = [synced[i].torso_points() for i in members]
+        R, t = kabsch(np.concatenate([a for a, _ in pts]), np.concatenate([b for _, b in pts]))
+        for i in members:
+            out[i] = _assemble(synced[i], R, t, len(members))
+    return [o for o in out if o is not None]
+
+
+def convert_pair(name: str, kinect_file: Path, vicon_file: Path) -> tuple[Sequence, Sequence, KeraalReport]:
+    """Read, synchronise, map and register one recording on its own (``registration="recording"``)."""
+    return convert_recordings([(name, Path(kinect_file), Path(vicon_file))], "recording")[0]
+
+
+def _fitted_on(r: KeraalReport) -> str:
+    n = r.session_recordings
+    return "this recording alone" if n == 1 else f"the {n} recordings of its session together"
 
 
 def _comments(r: KeraalReport) -> list[str]:
@@ -279,32 +363,39 @@ def _comments(r: KeraalReport) -> list[str]:
         f"sync: {r.vicon_rows} Vicon rows stretched linearly onto {r.frames} Kinect frames, then shifted by "
         f"lag {r.lag_frames:+.2f} frames ({r.lag_seconds:+.4f} s); motion-speed correlation peak {r.correlation:.3f}",
         "registration: one rigid transform (Kabsch, no scale) Vicon -> Kinect on torso points "
-        f"(Head, shoulders, Chest->SpineMid, Hips->SpineBase); RMS residual {r.registration_rms_cm:.2f} cm",
+        f"(Head, shoulders, Chest->SpineMid, Hips->SpineBase) of {_fitted_on(r)}; "
+        f"RMS residual {r.registration_rms_cm:.2f} cm (this recording's own fit: {r.own_registration_rms_cm:.2f} cm, "
+        f"rotated {r.own_rotation_deg:.2f} deg and shifted {r.own_translation_cm:.2f} cm from it)",
         LICENCE,
     ]
 
 
-def import_keraal(src_dir: Path, out_dir: Path, progress: bool = True) -> list[KeraalReport]:
-    """Import every KERAAL recording under ``src_dir`` into the paired folder ``out_dir``."""
+def import_keraal(src_dir: Path, out_dir: Path, progress: bool = True,
+                  registration: str = "session") -> list[KeraalReport]:
+    """Import every KERAAL recording under ``src_dir`` into the paired folder ``out_dir``
+    (``registration``: see :func:`convert_recordings`)."""
     found = find_keraal_pairs(Path(src_dir))
     out_dir = Path(out_dir)
     reports = []
-    for name, kf, vf in found:
-        kinect, mocap, report = convert_pair(name, kf, vf)
-        write_pair(out_dir, name, kinect, mocap, ".csv", _comments(report))
+    for kinect, mocap, report in convert_recordings(found, registration):
+        write_pair(out_dir, report.name, kinect, mocap, ".csv", _comments(report))
         reports.append(report)
         if progress:
-            print(f"keraal: {name}: {report.frames} frames, lag {report.lag_frames:+.2f} frames, "
-                  f"corr {report.correlation:.3f}, registration {report.registration_rms_cm:.2f} cm",
+            print(f"keraal: {report.name}: {report.frames} frames, lag {report.lag_frames:+.2f} frames, "
+                  f"corr {report.correlation:.3f}, registration {report.registration_rms_cm:.2f} cm "
+                  f"(own fit {report.own_registration_rms_cm:.2f} cm, {report.own_rotation_deg:.1f} deg away)",
                   file=sys.stderr)
     return reports
 
 
 def format_reports(reports: list[KeraalReport]) -> str:
     """A Markdown table of the reports."""
-    lines = ["| recording | frames | lag (frames) | lag (s) | correlation | registration RMS (cm) | joints with truth |",
-             "|---|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| recording | frames | lag (frames) | lag (s) | correlation | registered on | registration RMS (cm) "
+             "| own fit RMS (cm) | own fit rotated (deg) | own fit shifted (cm) | joints with truth |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in reports:
         lines.append(f"| {r.name} | {r.frames} | {r.lag_frames:+.2f} | {r.lag_seconds:+.4f} | "
-                     f"{r.correlation:.3f} | {r.registration_rms_cm:.2f} | {len(r.joints_with_truth)} |")
+                     f"{r.correlation:.3f} | {r.session_recordings} | {r.registration_rms_cm:.2f} | "
+                     f"{r.own_registration_rms_cm:.2f} | {r.own_rotation_deg:.2f} | {r.own_translation_cm:.2f} | "
+                     f"{len(r.joints_with_truth)} |")
     return "\n".join(lines) + "\n"

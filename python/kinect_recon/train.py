@@ -67,6 +67,7 @@ class TrainingSet:
     ref_pose: np.ndarray
     inputs: list[np.ndarray] = field(default_factory=list)    # per joint (N_j, D_j)
     targets: list[np.ndarray] = field(default_factory=list)   # per joint (N_j, 3)
+    scales: list[np.ndarray] = field(default_factory=list)    # per joint (N_j,): s of each row
     var_temporal: np.ndarray | None = None
     frames: int = 0
 
@@ -140,7 +141,11 @@ def _second_difference_variance(pairs: list[Pair], J: int) -> np.ndarray:
     return np.maximum(np.where(np.isfinite(var_t), var_t, fill), 1e-10)
 
 
-def build_training_set(pairs: list[Pair], config: TrainConfig) -> TrainingSet:
+def build_training_set(pairs: list[Pair], config: TrainConfig,
+                       reference: tuple[np.ndarray, np.ndarray] | None = None) -> TrainingSet:
+    """GP inputs and targets of ``pairs``. ``reference`` (``ref_lengths``, ``ref_pose``) expresses
+    them on another training set's reference skeleton (to score a model on held-out pairs);
+    without it the reference is made from ``pairs`` (:func:`reference_skeleton`)."""
     if not pairs:
         raise KinectReconError("no training pairs")
     skel = pairs[0].kinect.skeleton
@@ -148,13 +153,17 @@ def build_training_set(pairs: list[Pair], config: TrainConfig) -> TrainingSet:
         if p.kinect.skeleton is not skel:
             raise KinectReconError(f"pair {p.name!r} uses {p.kinect.skeleton.name}, others {skel.name}")
     J = skel.n_joints
-    ref_lengths = reference_skeleton(pairs)
     frames = [(pair, *_body_frames(pair, _pair_up(pair, config.up))) for pair in pairs]
-    mean_pose = _mean_pose(frames, J)
-    ref_pose = nz.retarget(mean_pose, skel, ref_lengths, mean_pose)
+    if reference is None:
+        ref_lengths = reference_skeleton(pairs)
+        mean_pose = _mean_pose(frames, J)
+        ref_pose = nz.retarget(mean_pose, skel, ref_lengths, mean_pose)
+    else:
+        ref_lengths, ref_pose = reference
     inputs = [np.array(gp_input_joints(skel, j, config.inputs)) for j in range(J)]
     xs: list[list[np.ndarray]] = [[] for _ in range(J)]
     ys: list[list[np.ndarray]] = [[] for _ in range(J)]
+    ss: list[list[np.ndarray]] = [[] for _ in range(J)]
     for pair, idx, Xl, Ml in frames:
         if idx.size == 0:
             continue
@@ -167,11 +176,13 @@ def build_training_set(pairs: list[Pair], config: TrainConfig) -> TrainingSet:
             if rows.any():
                 xs[j].append(F[rows][:, inputs[j]].reshape(int(rows.sum()), -1))
                 ys[j].append((Ml[rows, j] - Xl[rows, j]) / s)
+                ss[j].append(np.full(int(rows.sum()), s))
     ts = TrainingSet(skel, ref_lengths, ref_pose, frames=int(sum(f[1].size for f in frames)),
                      var_temporal=_second_difference_variance(pairs, J))
     for j in range(J):
         ts.inputs.append(np.concatenate(xs[j]) if xs[j] else np.zeros((0, 3 * len(inputs[j]))))
         ts.targets.append(np.concatenate(ys[j]) if ys[j] else np.zeros((0, 3)))
+        ts.scales.append(np.concatenate(ss[j]) if ss[j] else np.zeros(0))
     return ts
 
 

@@ -15,9 +15,9 @@ Two stages, on the same folds (whole recordings held out), each fold's model tra
 
 Stage 1 is opt-in (``train --tune --tune-gp``; ``tune_and_train(hyper_grid=HYPER_GRID)``) because
 folds of whole recordings measure generalisation to recordings like the training ones, not to
-unseen motions. On the REAL KERAAL pairs the scales it chose lowered the error on held-out
-repetitions a little (3.56 -> 3.53 cm) but raised it on unseen exercises (6.22 / 11.99 / 9.44 ->
-7.87 / 12.54 / 9.98 cm), while on the SIMULATED held-out styles it lowered it (``--tune`` 8.13 ->
+unseen motions. On the REAL KERAAL pairs the scales it chose left the error on held-out
+repetitions as it was (2.78 -> 2.77 cm) but raised it on unseen exercises (5.55 / 10.24 / 8.45 ->
+6.96 / 10.48 / 9.14 cm), while on the SIMULATED held-out styles it lowered it (``--tune`` 8.13 ->
 7.63 cm). See docs/evaluation.md and the README.
 
 The training pairs are split by recording into ``folds`` folds; for each fold a model is trained
