@@ -57,7 +57,7 @@ one row per frame, whitespace-separated, no time stamps:
    group is one recording session, the two systems do not move between takes, and a single
    recording's fit absorbs part of its posture's surface-to-centre offsets into the transform.
    Measured on group 3: each recording's own fit lowers its residual by only 0.1-0.4 cm, yet sits
-   2.0-5.7 degrees and 1.1-3.3 cm away from the session's, so the ground truth of each take would
+   1.7-5.7 degrees and 1.1-3.3 cm away from the session's, so the ground truth of each take would
    be in a slightly different frame. ``--registration recording`` fits one per recording. The
    RMS residual over the torso points (cm) is reported with the recording's own fit for
    comparison; it includes the target-to-joint-centre offsets (surface vs. centre), so it is a few
@@ -251,14 +251,8 @@ class _Synced:
     vicon_rows: int
     kinect_file: Path
     vicon_file: Path
-
-    def torso_points(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(vicon, kinect)`` torso points valid in both files, for the Kabsch registration."""
-        skel = get_skeleton("kinect_v2")
-        tj = [skel.index(TARGET_TO_JOINT[t]) for t in TORSO_TARGETS]
-        tt = list(TORSO_TARGETS)
-        both = self.kvalid[:, tj] & self.vvalid[:, tt]
-        return self.vicon[:, tt][both], self.kinect[:, tj][both]
+    torso_vicon: np.ndarray     # (n, 3) torso points valid in both files, for the registration
+    torso_kinect: np.ndarray    # (n, 3) the Kinect joints they stand for
 
 
 def _synchronise(name: str, kinect_file: Path, vicon_file: Path) -> _Synced:
@@ -275,10 +269,13 @@ def _synchronise(name: str, kinect_file: Path, vicon_file: Path) -> _Synced:
     sig_v = _motion_signal(v0[:, targets], ok0[:, targets])
     lag, peak = estimate_lag(sig_k, sig_v, int(round(MAX_LAG_S * FPS)))
     vr, vok = resample(v, T, lag)
-    synced = _Synced(name, k, kvalid, vr, vok, lag, peak, v.shape[0], Path(kinect_file), Path(vicon_file))
-    if len(synced.torso_points()[0]) < 3:
+    tj = [skel.index(TARGET_TO_JOINT[t]) for t in TORSO_TARGETS]
+    tt = list(TORSO_TARGETS)
+    both = kvalid[:, tj] & vok[:, tt]
+    if both.sum() < 3:
         raise FormatError(f"{vicon_file}: fewer than 3 torso points valid in both files; cannot register")
-    return synced
+    return _Synced(name, k, kvalid, vr, vok, lag, peak, v.shape[0], Path(kinect_file), Path(vicon_file),
+                   vr[:, tt][both], k[:, tj][both])
 
 
 def _rms_cm(src: np.ndarray, dst: np.ndarray, R: np.ndarray, t: np.ndarray) -> float:
@@ -301,7 +298,7 @@ def _assemble(s: _Synced, R: np.ndarray, t: np.ndarray, session: int) -> tuple[S
         ok = s.vvalid[:, target]
         mocap[ok, j] = s.vicon[ok, target] @ R.T + t
         mstates[ok, j] = TRACKED
-    src, dst = s.torso_points()
+    src, dst = s.torso_vicon, s.torso_kinect
     R_own, t_own = kabsch(src, dst)
     time = np.arange(T) / FPS
     report = KeraalReport(
@@ -328,14 +325,13 @@ def convert_recordings(found: list[tuple[str, Path, Path]], registration: str = 
     if registration not in REGISTRATIONS:
         raise FormatError(f"unknown registration {registration!r} (known: {', '.join(REGISTRATIONS)})")
     synced = [_synchronise(name, kf, vf) for name, kf, vf in found]
-    groups: dict[Path, list[int]] = {}
+    groups: dict[Path | int, list[int]] = {}
     for i, s in enumerate(synced):
-        key = s.vicon_file.parent.parent if registration == "session" else Path(f"#{i}")
-        groups.setdefault(key, []).append(i)
+        groups.setdefault(s.vicon_file.parent.parent if registration == "session" else i, []).append(i)
     out: list[tuple[Sequence, Sequence, KeraalReport] | None] = [None] * len(synced)
     for members in groups.values():
-        pts = [synced[i].torso_points() for i in members]
-        R, t = kabsch(np.concatenate([a for a, _ in pts]), np.concatenate([b for _, b in pts]))
+        R, t = kabsch(np.concatenate([synced[i].torso_vicon for i in members]),
+                      np.concatenate([synced[i].torso_kinect for i in members]))
         for i in members:
             out[i] = _assemble(synced[i], R, t, len(members))
     return [o for o in out if o is not None]
