@@ -1,6 +1,6 @@
 """Where the gp method's error on REAL KERAAL comes from: offset predictors side by side.
 
-    python scripts/keraal_offset_study.py [--json FILE]      (about 10 min on 2 cores)
+    python scripts/keraal_offset_study.py [--json FILE]      (about 5 min on 2 cores)
 
 An exploration, not a benchmark of the shipped methods (that is ``scripts/benchmark_keraal.py``).
 It isolates the learned offset: per joint with ground truth, each predictor's offset is added to
@@ -65,8 +65,6 @@ def study(train: list[Pair], test: list[Pair]) -> dict[str, float]:
         tr = build_training_set(train, cfg)
         sets[mode] = (cfg, tr, build_training_set(test, cfg, reference=(tr.ref_lengths, tr.ref_pose)))
     (cfg_n, tr_n, te_n), (cfg_p, tr_p, te_p) = sets["neighbours"], sets["posture"]
-    reference = (tr_n.ref_lengths, tr_n.ref_pose)
-    each = [build_training_set([p], cfg_n, reference=reference) for p in test]   # for "own mean"
     for j in range(tr_n.skeleton.n_joints):
         if len(tr_n.targets[j]) < MIN_FRAMES or len(te_n.targets[j]) == 0:
             continue
@@ -82,8 +80,10 @@ def study(train: list[Pair], test: list[Pair]) -> dict[str, float]:
         kappa = np.clip(1.0 - v_n / prior_n, 0.0, 1.0) ** SHRINK_POWER
         w = np.stack([1 / v_n, 1 / v_p, np.full_like(v_n, 2 / (prior_n + prior_p))])
         w /= w.sum(0)
-        own = np.concatenate([np.broadcast_to(e.targets[j].mean(0), e.targets[j].shape)
-                              for e in each if len(e.targets[j])])   # build_training_set keeps pair order
+        rec = te_n.recordings[j]
+        own = np.empty_like(te_n.targets[j])
+        for i in np.unique(rec):
+            own[rec == i] = te_n.targets[j][rec == i].mean(0)
         preds = {"constant": np.broadcast_to(m, mu_n.shape), "gp": mu_n, "gp posture": mu_p,
                  "gp shrunk": m + kappa[:, None] * (mu_n - m),
                  "gPoE": w[0][:, None] * mu_n + w[1][:, None] * mu_p + w[2][:, None] * m, "own mean": own}

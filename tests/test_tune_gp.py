@@ -49,13 +49,18 @@ def test_scales_multiply_the_fitted_hyper_parameters_and_rescaling_matches_train
 def test_a_training_set_on_another_reference_keeps_the_offsets_and_records_the_scales() -> None:
     pairs = _pairs(3)
     train = build_training_set(pairs[:2], CONFIG)
+    for j in range(train.skeleton.n_joints):
+        if len(train.targets[j]):                                  # rows in pair order, both pairs
+            assert set(np.unique(train.recordings[j])) == {0, 1}
+            assert np.all(np.diff(train.recordings[j]) >= 0)
     own = build_training_set(pairs[2:], CONFIG)
     held = build_training_set(pairs[2:], CONFIG, reference=(train.ref_lengths, train.ref_pose))
     np.testing.assert_array_equal(held.ref_lengths, train.ref_lengths)
     assert not np.allclose(own.ref_lengths, train.ref_lengths)
     same = build_training_set(pairs[2:], CONFIG, reference=(own.ref_lengths, own.ref_pose))
     for j in range(own.skeleton.n_joints):
-        assert own.scales[j].shape == (len(own.targets[j]),)
+        assert own.scales[j].shape == own.recordings[j].shape == (len(own.targets[j]),)
+        assert set(np.unique(own.recordings[j])) <= {0}            # one pair: every row is pair 0
         np.testing.assert_array_equal(same.inputs[j], own.inputs[j])
         np.testing.assert_array_equal(same.targets[j], own.targets[j])
         # The offsets in metres are the recording's whatever the reference; only s and the inputs move.

@@ -68,6 +68,7 @@ class TrainingSet:
     inputs: list[np.ndarray] = field(default_factory=list)    # per joint (N_j, D_j)
     targets: list[np.ndarray] = field(default_factory=list)   # per joint (N_j, 3)
     scales: list[np.ndarray] = field(default_factory=list)    # per joint (N_j,): s of each row
+    recordings: list[np.ndarray] = field(default_factory=list)  # per joint (N_j,): index of its pair
     var_temporal: np.ndarray | None = None
     frames: int = 0
 
@@ -164,7 +165,8 @@ def build_training_set(pairs: list[Pair], config: TrainConfig,
     xs: list[list[np.ndarray]] = [[] for _ in range(J)]
     ys: list[list[np.ndarray]] = [[] for _ in range(J)]
     ss: list[list[np.ndarray]] = [[] for _ in range(J)]
-    for pair, idx, Xl, Ml in frames:
+    rs: list[list[np.ndarray]] = [[] for _ in range(J)]
+    for i, (pair, idx, Xl, Ml) in enumerate(frames):
         if idx.size == 0:
             continue
         ks, ms = pair.kinect.states[idx], pair.mocap.states[idx]
@@ -177,12 +179,14 @@ def build_training_set(pairs: list[Pair], config: TrainConfig,
                 xs[j].append(F[rows][:, inputs[j]].reshape(int(rows.sum()), -1))
                 ys[j].append((Ml[rows, j] - Xl[rows, j]) / s)
                 ss[j].append(np.full(int(rows.sum()), s))
+                rs[j].append(np.full(int(rows.sum()), i))
     ts = TrainingSet(skel, ref_lengths, ref_pose, frames=int(sum(f[1].size for f in frames)),
                      var_temporal=_second_difference_variance(pairs, J))
     for j in range(J):
         ts.inputs.append(np.concatenate(xs[j]) if xs[j] else np.zeros((0, 3 * len(inputs[j]))))
         ts.targets.append(np.concatenate(ys[j]) if ys[j] else np.zeros((0, 3)))
         ts.scales.append(np.concatenate(ss[j]) if ss[j] else np.zeros(0))
+        ts.recordings.append(np.concatenate(rs[j]) if rs[j] else np.zeros(0, dtype=np.int64))
     return ts
 
 
