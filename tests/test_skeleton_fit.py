@@ -100,6 +100,32 @@ def test_rust_matches_reference(sk: Skeleton) -> None:
         np.testing.assert_array_equal(out, pr[f])
 
 
+@pytest.mark.parametrize("sk", SKELETONS, ids=lambda s: s.name)
+def test_refinement_rust_matches_reference_and_moves_bones_only_on_schedule(sk: Skeleton) -> None:
+    """Refined from tracked frames (every fourth frame not tracked) up to 40: Rust = reference to
+    1e-9, and the bone lengths change only at the re-estimates (collected 2..10, 20, 40)."""
+    X = moving_figure(sk, 80, seed=5, noise=0.01, length_wobble=0.05)
+    tracked = np.arange(80) % 4 != 3
+    rust = SkeletonFit(sk, calib_frames=10, refine_frames=40)
+    refr = SkeletonFit(sk, calib_frames=10, refine_frames=40, engine="reference")
+    pr, qr = rust.run(X, tracked=tracked)
+    pf, qf = refr.run(X, tracked=tracked)
+    np.testing.assert_allclose(pr, pf, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(qr, qf, rtol=0, atol=1e-9)
+    assert rust.frozen and refr.frozen
+    collected = np.cumsum(tracked | (np.arange(80) == 0))
+    moved = np.flatnonzero(np.abs(np.diff(bone_lengths(sk, pr), axis=0)).max(axis=1) > 1e-12) + 1
+    assert sorted(set(collected[moved])) == [2, 3, 4, 5, 6, 7, 8, 9, 10, 20, 40]
+    # Without refinement the skeleton is frozen after the window, as before.
+    plain = SkeletonFit(sk, calib_frames=10)
+    p0, _ = plain.run(X, tracked=tracked)
+    assert np.abs(np.diff(bone_lengths(sk, p0[12:]), axis=0)).max() < 1e-12
+    with pytest.raises(FormatError, match="refine_frames"):
+        SkeletonFit(sk, calib_frames=10, refine_frames=5)
+    with pytest.raises(FormatError, match="tracked"):
+        rust.run(X, tracked=tracked[:5])
+
+
 def test_weights_rust_matches_reference_and_zero_weight_joints_follow() -> None:
     sk = KINECT_V2
     X = moving_figure(sk, 30, seed=4, noise=0.01, length_wobble=0.05)

@@ -16,8 +16,12 @@ The method (the core's module documentation has the details):
   frame (y along the first child, x from the second child to the last). A joint with one child
   gets the median bone length along the bone's median direction in the root's frame. Medians make
   it robust to the odd glitch. Online (:meth:`SkeletonFit.step`), the first ``calib_frames``
-  frames (default 30, one second at 30 Hz) re-estimate it frame by frame, after which it is frozen
-  until :meth:`~SkeletonFit.reset` (online it is not refined later); offline
+  frames (default 30, one second at 30 Hz) re-estimate it frame by frame; with ``refine_frames``
+  (default: no refinement) it is then refined while the user is tracked: the frames that
+  ``step(..., tracked=True)`` marks keep being collected up to ``refine_frames``, and it is
+  re-estimated from all of them when their count reaches ``calib_frames * 2^k`` and
+  ``refine_frames`` (a few rarer and rarer small updates, each from twice the frames of the last),
+  after which it is frozen until :meth:`~SkeletonFit.reset`; offline
   (:func:`fit_sequence`, the CLI's ``.bvh`` and ``--skeleton-fit`` output), it is estimated from
   the whole recording (or its first ``calib_seconds``) before any frame is fitted, so every output
   frame has the same bones. Or give it (``offsets=``).
@@ -63,6 +67,8 @@ class SkeletonFit:
         offsets: a known rest skeleton ``(J, 3)`` (see :attr:`offsets`); else it is estimated
             from the first ``calib_frames`` frames.
         calib_frames: frames that estimate the rest skeleton online.
+        refine_frames: tracked frames that keep refining it after that (``None``: as many as
+            ``calib_frames``, no refinement); at least ``calib_frames``.
         sweeps: descent sweeps per frame after the follow-the-leader pass.
         weights: ``(J,)`` weight of each joint's squared error (default 1 each; see
             :func:`model_weights`).
@@ -71,9 +77,12 @@ class SkeletonFit:
 
     def __init__(self, skeleton: Skeleton, offsets: npt.ArrayLike | None = None,
                  calib_frames: int = DEFAULT_CALIB_FRAMES, sweeps: int = DEFAULT_SWEEPS,
-                 weights: npt.ArrayLike | None = None, engine: str = "rust") -> None:
+                 weights: npt.ArrayLike | None = None, engine: str = "rust",
+                 refine_frames: int | None = None) -> None:
         if calib_frames < 1:
             raise FormatError(f"calib_frames must be at least 1, got {calib_frames}")
+        if refine_frames is not None and refine_frames < calib_frames:
+            raise FormatError(f"refine_frames must be at least calib_frames ({calib_frames}), got {refine_frames}")
         if sweeps < 0:
             raise FormatError(f"sweeps must be >= 0, got {sweeps}")
         if engine not in ("rust", "reference"):
@@ -81,6 +90,8 @@ class SkeletonFit:
         self.skeleton, self.engine = skeleton, engine
         self._core: Any = (_gpcore.RustSkeletonFit(list(skeleton.parents), calib_frames, sweeps)
                            if engine == "rust" else ref.SkeletonFit(skeleton, calib_frames, sweeps))
+        if refine_frames is not None and refine_frames > calib_frames:
+            self._core.set_refine_frames(int(refine_frames))
         self._given = None if offsets is None else self._offsets_array(offsets)
         if self._given is not None:
             self._core.set_offsets(self._given)
@@ -102,6 +113,11 @@ class SkeletonFit:
     def calibrated(self) -> bool:
         """Whether the rest skeleton is fixed (calibration window full, calibrated, or given)."""
         return bool(self._core.calibrated)
+
+    @property
+    def frozen(self) -> bool:
+        """Whether the rest skeleton will change no more (refinement done, calibrated or given)."""
+        return bool(self._core.frozen)
 
     @property
     def offsets(self) -> np.ndarray:
@@ -136,8 +152,11 @@ class SkeletonFit:
         return np.ascontiguousarray(X)
 
     def step(self, positions: npt.ArrayLike, out: np.ndarray | None = None,
-             out_quats: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Fit one frame ``(J, 3)``: (fitted positions ``(J, 3)``, local rotations ``(J, 4)``)."""
+             out_quats: np.ndarray | None = None, tracked: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Fit one frame ``(J, 3)``: (fitted positions ``(J, 3)``, local rotations ``(J, 4)``).
+
+        ``tracked``: whether this frame may calibrate or refine the rest skeleton (say False
+        where the sensor lost joints; the very first frame is used regardless)."""
         J = self.skeleton.n_joints
         if self.engine == "rust":
             # The core checks the shape and finiteness itself: no copy or scan here (hot path).
@@ -145,13 +164,13 @@ class SkeletonFit:
                               and positions.flags.c_contiguous) else \
                 np.ascontiguousarray(real_array("positions", positions))
             try:
-                return self._core.step(X, out, out_quats)
+                return self._core.step(X, out, out_quats, bool(tracked))
             except ValueError as exc:          # CoreValueError (non-finite) or a shape error
                 raise FormatError(f"step ({self.skeleton.name}, {J} joints): {exc}") from None
         X = real_array("positions", positions)
         if X.shape != (J, 3) or not np.all(np.isfinite(X)):
             raise FormatError(f"step expects finite positions ({J}, 3) for {self.skeleton.name}, got {X.shape}")
-        p, q = self._core.step(X)
+        p, q = self._core.step(X, bool(tracked))
         if out is not None:
             out[...] = p
             p = out
@@ -160,15 +179,23 @@ class SkeletonFit:
             q = out_quats
         return p, q
 
-    def run(self, positions: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`step` over ``(T, J, 3)`` frames: ``(T, J, 3)`` positions, ``(T, J, 4)`` rotations."""
+    def run(self, positions: npt.ArrayLike, tracked: npt.ArrayLike | None = None
+            ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`step` over ``(T, J, 3)`` frames: ``(T, J, 3)`` positions, ``(T, J, 4)`` rotations;
+        ``tracked`` ``(T,)``: each frame's ``tracked`` (default: every frame)."""
         X = self._frames("positions", positions)
+        mask = None
+        if tracked is not None:
+            mask = np.ascontiguousarray(np.asarray(tracked), dtype=bool)
+            if mask.shape != (X.shape[0],):
+                raise FormatError(f"tracked must have shape ({X.shape[0]},), got {mask.shape}")
         if self.engine == "rust":
             try:
-                return self._core.run(X)
+                return self._core.run(X, mask)
             except _gpcore.CoreValueError as exc:
                 raise FormatError(str(exc)) from None
-        outs = [self._core.step(x) for x in X]
+        flags = np.ones(X.shape[0], dtype=bool) if mask is None else mask
+        outs = [self._core.step(x, bool(t)) for x, t in zip(X, flags)]
         J = self.skeleton.n_joints
         return (np.array([o[0] for o in outs]).reshape(-1, J, 3),
                 np.array([o[1] for o in outs]).reshape(-1, J, 4))

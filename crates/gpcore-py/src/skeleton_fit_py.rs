@@ -59,10 +59,27 @@ impl PySkeletonFit {
         Ok(slf.try_borrow().map_err(|_| in_use())?.core.calibrated())
     }
 
-    /// Frames collected towards the calibration.
+    /// Frames collected towards the calibration (and its refinement).
     #[getter]
     fn calib_count(slf: &Bound<'_, Self>) -> PyResult<usize> {
         Ok(slf.try_borrow().map_err(|_| in_use())?.core.calib_count())
+    }
+
+    /// Whether the rest skeleton will change no more (until `reset`).
+    #[getter]
+    fn frozen(slf: &Bound<'_, Self>) -> PyResult<bool> {
+        Ok(slf.try_borrow().map_err(|_| in_use())?.core.frozen())
+    }
+
+    /// Tracked frames the refinement collects (calib_frames unless set).
+    #[getter]
+    fn refine_frames(slf: &Bound<'_, Self>) -> PyResult<usize> {
+        Ok(slf.try_borrow().map_err(|_| in_use())?.core.refine_frames())
+    }
+
+    /// set_refine_frames(n): refine the rest skeleton from tracked frames up to n (>= calib_frames).
+    fn set_refine_frames(slf: &Bound<'_, Self>, refine_frames: usize) -> PyResult<()> {
+        slf.try_borrow_mut().map_err(|_| in_use())?.core.set_refine_frames(refine_frames).map_err(map_err)
     }
 
     /// offsets() -> (J, 3): each joint's rest offset from its parent, in the parent's rest frame.
@@ -105,17 +122,18 @@ impl PySkeletonFit {
         py.detach(|| core.calibrate(f)).map_err(map_err)
     }
 
-    /// step(positions, out=None, out_quats=None) -> (positions (J, 3), quats (J, 4))
+    /// step(positions, out=None, out_quats=None, tracked=True) -> (positions (J, 3), quats (J, 4))
     ///
     /// Fit one frame of positions (J, 3) float64: the fitted positions and each joint's local
     /// rotation (w, x, y, z). With `out` / `out_quats` (writeable C-contiguous) no array is
-    /// allocated.
-    #[pyo3(signature = (positions, out = None, out_quats = None))]
+    /// allocated. `tracked`: whether the frame may refine the rest skeleton.
+    #[pyo3(signature = (positions, out = None, out_quats = None, tracked = true))]
     fn step<'py>(
         slf: &Bound<'py, Self>,
         positions: PyReadonlyArrayDyn<'py, f64>,
         out: Option<Bound<'py, PyArrayDyn<f64>>>,
         out_quats: Option<Bound<'py, PyArrayDyn<f64>>>,
+        tracked: bool,
     ) -> PyResult<Fitted<'py, PyArrayDyn<f64>>> {
         let py = slf.py();
         let mut this = slf.try_borrow_mut().map_err(|_| in_use())?;
@@ -129,21 +147,28 @@ impl PySkeletonFit {
             let o = rw.as_slice_mut().map_err(|_| PyValueError::new_err("out must be a C-contiguous array"))?;
             let q = rq.as_slice_mut().map_err(|_| PyValueError::new_err("out_quats must be a C-contiguous array"))?;
             let core = &mut this.core;
-            py.detach(|| core.step(pos, o, q)).map_err(map_err)?;
+            py.detach(|| core.step_observed(pos, tracked, o, q)).map_err(map_err)?;
         }
         Ok((out, quats))
     }
 
-    /// run(positions) -> (positions (T, J, 3), quats (T, J, 4)): `step` over a sequence.
+    /// run(positions, tracked=None) -> (positions (T, J, 3), quats (T, J, 4)): `step` over a
+    /// sequence; `tracked` (T,) bool, each frame's `tracked` (default all).
+    #[pyo3(signature = (positions, tracked = None))]
     fn run<'py>(
         slf: &Bound<'py, Self>,
         positions: PyReadonlyArrayDyn<'py, f64>,
+        tracked: Option<PyReadonlyArrayDyn<'py, bool>>,
     ) -> PyResult<Fitted<'py, PyArray3<f64>>> {
         let py = slf.py();
         let mut this = slf.try_borrow_mut().map_err(|_| in_use())?;
         let n = this.core.n_joints();
         let pos = c_slice(&positions, "positions", &[None, Some(n), Some(3)])?;
         let t = pos.len() / (3 * n).max(1);
+        let tracked = match &tracked {
+            Some(a) => Some(c_slice(a, "tracked", &[Some(t)])?),
+            None => None,
+        };
         let out = PyArray3::<f64>::zeros(py, [t, n, 3], false);
         let quats = PyArray3::<f64>::zeros(py, [t, n, 4], false);
         {
@@ -154,7 +179,8 @@ impl PySkeletonFit {
             let core = &mut this.core;
             py.detach(|| -> Result<(), gpcore::CoreError> {
                 for f in 0..t {
-                    core.step(&pos[3 * n * f..3 * n * (f + 1)], &mut o[3 * n * f..3 * n * (f + 1)], &mut q[4 * n * f..4 * n * (f + 1)])?;
+                    let tr = tracked.is_none_or(|m| m[f]);
+                    core.step_observed(&pos[3 * n * f..3 * n * (f + 1)], tr, &mut o[3 * n * f..3 * n * (f + 1)], &mut q[4 * n * f..4 * n * (f + 1)])?;
                 }
                 Ok(())
             })

@@ -15,10 +15,17 @@
 //! the user upright, limbs as they typically were during calibration.
 //!
 //! **Calibration.** Until `calib_frames` frames have been seen, each `step` re-estimates the
-//! rest skeleton from the frames so far (the output's bone lengths can move during that window);
-//! then it is frozen until [`SkeletonFit::reset`]. [`SkeletonFit::calibrate`] estimates it from
-//! given frames up front (the offline path: constant from the first frame), and
-//! [`SkeletonFit::set_offsets`] takes a known skeleton.
+//! rest skeleton from the frames so far (the output's bone lengths can move during that window).
+//! With [`SkeletonFit::set_refine_frames`] it is then *refined while the user is tracked*: frames
+//! that [`SkeletonFit::step_observed`] marks tracked keep being collected, up to `refine_frames`,
+//! and the rest skeleton is re-estimated from all of them when their count reaches
+//! `calib_frames * 2^k` and `refine_frames` (a handful of small, rarer and rarer updates, each
+//! from twice the frames of the last); then it is frozen until [`SkeletonFit::reset`]. Frames
+//! not marked tracked (the sensor lost joints) are fitted but not collected, except the very
+//! first frame, so that there is always a skeleton. Without refinement (`refine_frames` =
+//! `calib_frames`, the default) it is frozen after the first window. [`SkeletonFit::calibrate`]
+//! estimates it from given frames up front (the offline path: constant from the first frame),
+//! and [`SkeletonFit::set_offsets`] takes a known skeleton.
 //!
 //! **Per-frame fit.** World rotations `G_j` (independent per joint; a child's position is
 //! `p_j + G_j o_c`), warm-started at the previous frame's. A follow-the-leader pass top-down
@@ -52,10 +59,14 @@ pub struct SkeletonFit {
     kids: Vec<usize>,
     kid_start: Vec<usize>,
     calib_frames: usize,
+    /// Capacity of the collection buffer: the tracked frames the refinement may use (>= calib_frames).
+    refine_frames: usize,
     sweeps: usize,
     /// Rest offset of each joint from its parent (J, 3), in the parent's rest frame; root zero.
     rest: Vec<f64>,
     calibrated: bool,
+    /// No more frames are collected (buffer full, calibrated or given).
+    frozen: bool,
     buf: Vec<f64>,
     n_buf: usize,
     scratch: Vec<f64>,
@@ -117,9 +128,11 @@ impl SkeletonFit {
             kids,
             kid_start,
             calib_frames,
+            refine_frames: calib_frames,
             sweeps,
             rest: alloc(3 * n)?,
             calibrated: false,
+            frozen: false,
             buf: alloc(buf_len)?,
             n_buf: 0,
             scratch: alloc(calib_frames)?,
@@ -137,14 +150,48 @@ impl SkeletonFit {
         self.n
     }
 
-    /// Whether the rest skeleton is fixed (calibration window full, or given).
+    /// Whether the first calibration window is full (or the skeleton was calibrated or given);
+    /// with refinement it may still change until [`Self::frozen`].
     pub fn calibrated(&self) -> bool {
         self.calibrated
     }
 
-    /// Frames collected towards the calibration so far.
+    /// Frames collected towards the calibration (and its refinement) so far.
     pub fn calib_count(&self) -> usize {
         self.n_buf
+    }
+
+    /// Whether the rest skeleton will change no more (until [`Self::reset`]).
+    pub fn frozen(&self) -> bool {
+        self.frozen
+    }
+
+    /// The number of tracked frames the refinement collects (`calib_frames` by default).
+    pub fn refine_frames(&self) -> usize {
+        self.refine_frames
+    }
+
+    /// Keep refining the rest skeleton from tracked frames until `refine_frames` (>=
+    /// `calib_frames`) have been collected (module docs). Allocates the buffer; call it before
+    /// streaming (it forgets the frames collected so far, as [`Self::reset`] does).
+    pub fn set_refine_frames(&mut self, refine_frames: usize) -> Result<(), CoreError> {
+        if refine_frames < self.calib_frames {
+            return Err(CoreError::InvalidParameter { what: "refine_frames must be at least calib_frames" });
+        }
+        let len = refine_frames.checked_mul(3 * self.n).ok_or(CoreError::OutOfMemory { what: "calibration buffer" })?;
+        let mut buf = Vec::new();
+        buf.try_reserve_exact(len).map_err(|_| CoreError::OutOfMemory { what: "calibration buffer" })?;
+        buf.resize(len, 0.0);
+        let mut scratch = Vec::new();
+        scratch.try_reserve_exact(refine_frames).map_err(|_| CoreError::OutOfMemory { what: "calibration buffer" })?;
+        scratch.resize(refine_frames, 0.0);
+        self.buf = buf;
+        self.scratch = scratch;
+        self.refine_frames = refine_frames;
+        if self.n_buf > 0 {
+            self.reset();
+        }
+        Ok(())
     }
 
     /// Rest offsets (J, 3) row-major: each joint's from its parent in the parent's rest frame.
@@ -156,6 +203,7 @@ impl SkeletonFit {
     /// with `keep`) and the previous frame.
     pub fn reset(&mut self) {
         self.calibrated = false;
+        self.frozen = false;
         self.n_buf = 0;
         self.has_prev = false;
         self.rot.fill(IDENTITY);
@@ -189,23 +237,25 @@ impl SkeletonFit {
         self.rest.copy_from_slice(offsets);
         store(&mut self.rest, self.root, ZERO);
         self.calibrated = true;
+        self.frozen = true;
         self.has_prev = false;
         Ok(())
     }
 
     /// Estimate the rest skeleton from `frames` (F >= 1 frames of (J, 3), row-major; only the
-    /// first `calib_frames` are used) and freeze it.
+    /// first `refine_frames` are used, `calib_frames` unless refined) and freeze it.
     pub fn calibrate(&mut self, frames: &[f64]) -> Result<(), CoreError> {
         let per = 3 * self.n;
         if frames.is_empty() || !frames.len().is_multiple_of(per) {
             return Err(CoreError::ShapeMismatch { what: "calibration frames (F * J * 3 values)", expected: per, got: frames.len() });
         }
-        let f = (frames.len() / per).min(self.calib_frames);
+        let f = (frames.len() / per).min(self.refine_frames);
         self.check_frames(&frames[..f * per], f, "calibration frames")?;
         self.buf[..f * per].copy_from_slice(&frames[..f * per]);
         self.n_buf = f;
         self.estimate_rest();
         self.calibrated = true;
+        self.frozen = true;
         self.has_prev = false;
         Ok(())
     }
@@ -299,6 +349,19 @@ impl SkeletonFit {
     /// root's relative to the camera axes, every other joint's relative to its parent's frame
     /// (leaves: the identity).
     pub fn step(&mut self, positions: &[f64], out_positions: &mut [f64], out_quats: &mut [f64]) -> Result<(), CoreError> {
+        self.step_observed(positions, true, out_positions, out_quats)
+    }
+
+    /// Whether the rest skeleton is re-estimated when the `count`-th frame has been collected.
+    fn estimate_due(&self, count: usize) -> bool {
+        count <= self.calib_frames
+            || count == self.refine_frames
+            || (count.is_multiple_of(self.calib_frames) && (count / self.calib_frames).is_power_of_two())
+    }
+
+    /// [`Self::step`], saying whether the user is tracked in this frame: only tracked frames
+    /// (and the first) are collected towards the rest skeleton.
+    pub fn step_observed(&mut self, positions: &[f64], tracked: bool, out_positions: &mut [f64], out_quats: &mut [f64]) -> Result<(), CoreError> {
         let n = self.n;
         self.check_frames(positions, 1, "positions")?;
         if out_positions.len() != 3 * n {
@@ -307,12 +370,15 @@ impl SkeletonFit {
         if out_quats.len() != 4 * n {
             return Err(CoreError::ShapeMismatch { what: "rotations", expected: 4 * n, got: out_quats.len() });
         }
-        if !self.calibrated {
+        if !self.frozen && (tracked || self.n_buf == 0) {
             let per = 3 * n;
             self.buf[self.n_buf * per..(self.n_buf + 1) * per].copy_from_slice(positions);
             self.n_buf += 1;
-            self.estimate_rest();
-            self.calibrated = self.n_buf == self.calib_frames;
+            if self.estimate_due(self.n_buf) {
+                self.estimate_rest();
+            }
+            self.calibrated = self.n_buf >= self.calib_frames;
+            self.frozen = self.n_buf == self.refine_frames;
         }
         if !self.has_prev {
             self.rot.fill(IDENTITY);
@@ -807,6 +873,41 @@ mod tests {
         for j in 0..20 {
             assert!(norm(sub(load(&p, j), load(&pos, j))) < 1e-9);
         }
+    }
+
+    #[test]
+    fn refinement_updates_on_schedule_from_tracked_frames_only() {
+        let mut fit = SkeletonFit::new(&V1, 4, 2).unwrap();
+        assert!(fit.set_refine_frames(3).is_err());
+        fit.set_refine_frames(16).unwrap();
+        let mut pos = vec![0.0; 60];
+        let mut quat = vec![0.0; 80];
+        let mut changed = Vec::new();
+        let mut last: Option<Vec<f64>> = None;
+        for f in 0..40 {
+            // Bones grow over the first frames, then stay: every re-estimate moves the lengths.
+            let x = figure(0.02 * f64::from(f), [0.0, 0.0, 2.0], 0.01 * f64::from(f.min(30)));
+            // Every third frame is not tracked: fitted, not collected.
+            let tracked = f % 3 != 2;
+            fit.step_observed(&x, tracked, &mut pos, &mut quat).unwrap();
+            let l = bone_lengths(&pos);
+            if let Some(l0) = &last {
+                if l.iter().zip(l0).any(|(a, b)| (a - b).abs() > 1e-12) {
+                    changed.push(fit.calib_count());
+                }
+            }
+            last = Some(l);
+            assert_eq!(fit.calibrated(), fit.calib_count() >= 4);
+        }
+        // Collected counts at which the skeleton moved: each of the window's frames, then 8, 16.
+        assert_eq!(changed, vec![2, 3, 4, 8, 16]);
+        assert!(fit.frozen() && fit.calib_count() == 16);
+        // Untracked first frame is still collected, so that a skeleton exists.
+        fit.reset();
+        fit.step_observed(&figure(0.0, ZERO, 0.0), false, &mut pos, &mut quat).unwrap();
+        assert_eq!(fit.calib_count(), 1);
+        fit.step_observed(&figure(0.0, ZERO, 0.0), false, &mut pos, &mut quat).unwrap();
+        assert_eq!(fit.calib_count(), 1);
     }
 
     #[test]

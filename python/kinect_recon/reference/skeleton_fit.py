@@ -109,6 +109,7 @@ class SkeletonFit:
             raise ValueError("calib_frames must be at least 1")
         self.skeleton = skeleton
         self.calib_frames, self.sweeps = int(calib_frames), int(sweeps)
+        self.refine_frames = self.calib_frames
         n = skeleton.n_joints
         self.order = list(skeleton.topological_order)
         self.kids = [list(c) for c in skeleton.children]
@@ -128,10 +129,17 @@ class SkeletonFit:
             raise ValueError("weights must be finite, >= 0 and not all 0")
         self.weights = w.copy()
 
+    def set_refine_frames(self, refine_frames: int) -> None:
+        if refine_frames < self.calib_frames:
+            raise ValueError("refine_frames must be at least calib_frames")
+        self.refine_frames = int(refine_frames)
+        if self.buf:
+            self.reset()
+
     def reset(self) -> None:
         n = self.skeleton.n_joints
         self.rest = np.zeros((n, 3))
-        self.calibrated = False
+        self.calibrated = self.frozen = False
         self.buf: list[np.ndarray] = []
         self.rot = np.tile(np.eye(3), (n, 1, 1))
         self.has_prev = False
@@ -139,13 +147,19 @@ class SkeletonFit:
     def set_offsets(self, offsets: np.ndarray) -> None:
         self.rest = np.array(offsets, dtype=np.float64).reshape(self.skeleton.n_joints, 3)
         self.rest[self.skeleton.root] = 0.0
-        self.calibrated, self.has_prev = True, False
+        self.calibrated = self.frozen = True
+        self.has_prev = False
 
     def calibrate(self, frames: np.ndarray) -> None:
         frames = np.asarray(frames, dtype=np.float64)
-        self.buf = list(frames[: self.calib_frames])
+        self.buf = list(frames[: self.refine_frames])
         self._estimate_rest()
-        self.calibrated, self.has_prev = True, False
+        self.calibrated = self.frozen = True
+        self.has_prev = False
+
+    def _estimate_due(self, count: int) -> bool:
+        q, r = divmod(count, self.calib_frames)
+        return count <= self.calib_frames or count == self.refine_frames or (r == 0 and q & (q - 1) == 0)
 
     def _estimate_rest(self) -> None:
         sk = self.skeleton
@@ -198,16 +212,18 @@ class SkeletonFit:
         q = vecs[:, int(np.argmax(vals))]
         self.rot[j] = quat_to_matrix(q / np.sqrt(q @ q))
 
-    def step(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def step(self, positions: np.ndarray, tracked: bool = True) -> tuple[np.ndarray, np.ndarray]:
         x = np.asarray(positions, dtype=np.float64)
         sk = self.skeleton
         n = sk.n_joints
         if x.shape != (n, 3) or not np.all(np.isfinite(x)):
             raise ValueError(f"positions must be finite ({n}, 3)")
-        if not self.calibrated:
+        if not self.frozen and (tracked or not self.buf):
             self.buf.append(x.copy())
-            self._estimate_rest()
-            self.calibrated = len(self.buf) == self.calib_frames
+            if self._estimate_due(len(self.buf)):
+                self._estimate_rest()
+            self.calibrated = len(self.buf) >= self.calib_frames
+            self.frozen = len(self.buf) == self.refine_frames
         if not self.has_prev:
             self.rot = np.tile(np.eye(3), (n, 1, 1))
         fitted = np.zeros((n, 3))
