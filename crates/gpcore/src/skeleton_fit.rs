@@ -59,7 +59,7 @@ pub struct SkeletonFit {
     kids: Vec<usize>,
     kid_start: Vec<usize>,
     calib_frames: usize,
-    /// Capacity of the collection buffer: the tracked frames the refinement may use (>= calib_frames).
+    /// Capacity of the collection buffer: the tracked frames the refinement may use (>= `calib_frames`).
     refine_frames: usize,
     sweeps: usize,
     /// Rest offset of each joint from its parent (J, 3), in the parent's rest frame; root zero.

@@ -112,7 +112,10 @@ impl SparseGp {
             if !sc.iter().all(|v| v.is_finite() && *v > 0.0) {
                 return Err(CoreError::InvalidParameter { what: "GP input_scale must be finite and > 0" });
             }
-            self.scale = if sc.iter().all(|&v| v == 1.0) { None } else { Some(sc.to_vec()) };
+            // Exactly 1 everywhere is the isotropic kernel: skip the scaling (same results).
+            #[allow(clippy::float_cmp)]
+            let identity = sc.iter().all(|&v| v == 1.0);
+            self.scale = if identity { None } else { Some(sc.to_vec()) };
         }
         if shrink.is_nan() || shrink < 0.0 {
             return Err(CoreError::InvalidParameter { what: "GP shrink must be >= 0 (inf: the mean is the prior)" });
@@ -152,6 +155,7 @@ impl SparseGp {
         self.shrink > 0.0
     }
 
+    #[allow(clippy::float_cmp)] // exactly 1: no fallback at all, the mean unchanged
     fn gated(&self, mean: Vec3, g: f64) -> Vec3 {
         if g == 1.0 {
             return mean;
@@ -267,6 +271,7 @@ impl SparseGp {
 }
 
 #[cfg(test)]
+#[allow(clippy::float_cmp)] // the tests check exact equalities (fast paths that change nothing)
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
