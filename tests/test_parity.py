@@ -138,6 +138,47 @@ def test_matches_reference_to_1e_9_m(well_conditioned, options) -> None:
     assert np.all(got_status[[0, 50, 99, 105, 119]] == 0)
 
 
+def test_skeleton_fit_stage_matches_reference_and_keeps_bones(well_conditioned) -> None:
+    """``skeleton_fit=True`` on the hard sequence (pass-through, held frames, a reset): Rust =
+    reference to 1e-9 m; step by step = run; bones constant wherever the rest skeleton is frozen
+    (within each user, after the refinement); a different rest skeleton after the reset."""
+    from kinect_recon.skeleton_fit import bone_lengths
+    pos, st, tm = hard_sequence()
+    opts = {"skeleton_fit": True, "fit_calib_frames": 5, "fit_refine_frames": 20}
+    want, want_status = Reference(well_conditioned, **opts).run(pos, st, tm, return_status=True)
+    rec = Reconstructor(well_conditioned, **opts)
+    got, got_status = rec.run(pos, st, tm, return_status=True)
+    np.testing.assert_allclose(got, want, atol=ATOL, rtol=0)
+    np.testing.assert_array_equal(got_status, want_status)
+    free = Reconstructor(well_conditioned).run(pos, st, tm)
+    assert np.all(np.isfinite(got)) and np.abs(got - free).max() > 1e-3
+    sk = well_conditioned.skeleton
+    L = bone_lengths(sk, got)
+    # The first user: constant bones from the frame its rest skeleton froze to the first reset.
+    resets = [int(t) for t in np.flatnonzero(got_status == 2)]
+    frozen_from = next(t for t in range(resets[0]) if rec_frozen_at(well_conditioned, opts, pos, st, tm, t))
+    assert np.abs(L[frozen_from:resets[0]] - L[frozen_from]).max() < 1e-12
+    assert rec.rotations is not None and rec.rotations.shape == (sk.n_joints, 4)
+    step = Reconstructor(well_conditioned, **opts)
+    for t in range(len(tm)):
+        np.testing.assert_allclose(step.step(pos[t], st[t], tm[t]), got[t], atol=1e-12, rtol=0)
+    np.testing.assert_allclose(step.rotations, rec.rotations, atol=1e-12, rtol=0)
+    assert Reconstructor(well_conditioned).rotations is None
+    seqs = [synthetic_pair(f"m{i}", 20 + i).kinect for i in range(3)]
+    many = run_many(well_conditioned, seqs, threads=2, **opts)
+    for s_, m in zip(seqs, many):
+        np.testing.assert_array_equal(m, Reconstructor(well_conditioned, **opts).run(s_.positions, s_.states, s_.time))
+    with pytest.raises(ValueError, match="fit_calib_frames"):
+        Reconstructor(well_conditioned, skeleton_fit=True, fit_calib_frames=10, fit_refine_frames=5)
+
+
+def rec_frozen_at(model, opts, pos, st, tm, t: int) -> bool:
+    """Whether the fit of a fresh reconstructor is frozen after frames ``0..t``."""
+    r = Reconstructor(model, **opts)
+    r.run(pos[:t + 1], st[:t + 1], tm[:t + 1])
+    return r._fit.fit.frozen
+
+
 @pytest.mark.parametrize("options", [pytest.param({}, id="closed"),
                                      pytest.param({"solver": "gauss-newton", "w_bone": 1.0},
                                                   id="gn-coupled-bone")])

@@ -29,7 +29,7 @@ from kinect_recon.reference.reconstructor import Reconstructor as Reference  # n
 from kinect_recon.reference.reconstructor import mean_gradient  # noqa: E402
 from kinect_recon.reference.sparse_gp import (GPParams, _evaluate, build_sparse_gp,  # noqa: E402
                                               fit_sparse_gp, kmeans_inducing)
-from kinect_recon.select import (SHRINKS, SOLVERS, TRAINED, Candidate, candidate_order,  # noqa: E402
+from kinect_recon.select import (SHRINKS, SOLVERS, TOLERANCE, TRAINED, Candidate, candidate_order,  # noqa: E402
                                  group_keys, grouped_folds, select_predictor, with_shrink)
 from kinect_recon.train import TrainConfig, build_training_set, train_model  # noqa: E402
 
@@ -298,9 +298,15 @@ def test_train_cli_selects_by_default_and_none_keeps_the_paper(tmp_path, capsys)
             assert gp.shrink == (np.inf if name in sel["floor_joints"] else chosen)
     assert model.energy.solver == sel["chosen"]["solver"]
     energy = sel["energy"]["chosen"]
-    assert set(energy) == {"w_temporal", "w_reliability"}
+    assert set(energy) == {"w_temporal", "w_reliability", "skeleton_fit"}
     assert (model.energy.w_temporal, model.energy.w_reliability) == (energy["w_temporal"], energy["w_reliability"])
     assert "energy weights, on the same folds" in text
+    # The output stage: both rows scored on the folds, the rule applied, the choice in the model.
+    free, fit = sel["output"]["table"]
+    assert (free["skeleton_fit"], fit["skeleton_fit"]) == (False, True) and fit["bone_sd_cm"] < free["bone_sd_cm"]
+    assert model.energy.skeleton_fit == energy["skeleton_fit"] == (
+        fit["heldout_error_cm"] <= free["heldout_error_cm"] * (1 + TOLERANCE))
+    assert "output, on the same folds:" in text
     assert main(["info", str(out)]) == 0
     assert "selected by 2-fold cross-validation" in capsys.readouterr().out
     assert main(["train", str(d), *common, "--select", "none"]) == 0

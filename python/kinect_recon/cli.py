@@ -7,6 +7,7 @@ stderr, naming the file and what is wrong, and exits 2 (no traceback).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 from typing import Callable, Sequence as Seq
@@ -160,9 +161,14 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
         return _reconstruct_batch(args)
     seq = read_sequence(args.inputs[0])
     model = _load_model(args.model, seq.skeleton.name)
-    out = _reconstruct_fn(model, args.method, args.engine)(seq)
     if Path(args.output).suffix.lower() == ".bvh" or args.skeleton_fit:
+        # The offline fit (rest skeleton from the whole recording) of the unconstrained output,
+        # also where the model's own output stage would fit online.
+        free = model if args.method != "gp" else dataclasses.replace(
+            model, energy=model.energy.replace(skeleton_fit=False))
+        out = _reconstruct_fn(free, args.method, args.engine)(seq)
         return _write_fitted(seq.with_positions(out), model, args)
+    out = _reconstruct_fn(model, args.method, args.engine)(seq)
     write_sequence(seq.with_positions(out), args.output, comments=[output_comment(args.method, args.inputs[0])])
     if args.method == "gp":
         _warn_novel(model, [seq], args.inputs[0], args.model)

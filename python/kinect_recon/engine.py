@@ -12,6 +12,7 @@ runs many sequences in parallel.
 
 from __future__ import annotations
 
+import os
 from typing import Any, Sequence as Seq
 
 import numpy as np
@@ -23,6 +24,7 @@ from .model import Model
 from .options import EnergyConfig
 from .reference.reconstructor import STATUS_NAMES, FrameInfo
 from .sequence import Sequence, real_array, state_array
+from .skeleton_fit import OutputFit
 from .skeletons import Skeleton
 
 __all__ = ["Reconstructor", "run_many"]
@@ -84,6 +86,9 @@ class Reconstructor:
 
     ``Reconstructor(model, **options)``: options override the model's energy settings (see
     :class:`kinect_recon.options.EnergyConfig`; reliability options may be given flat).
+    ``skeleton_fit=True`` (or a model trained to use it) makes every output frame the user's
+    constant-bone skeleton (:class:`kinect_recon.skeleton_fit.OutputFit`); :attr:`rotations`
+    then gives the last frame's joint rotations.
     """
 
     def __init__(self, model: Model, **options: Any) -> None:
@@ -91,6 +96,7 @@ class Reconstructor:
         self.skeleton = model.skeleton
         self.config = model.energy_with(**options)
         self._core = build_core(model, self.config)
+        self._fit: OutputFit | None = OutputFit(model, self.config) if self.config.skeleton_fit else None
 
     @property
     def core(self) -> _gpcore.RustReconstructor:
@@ -98,8 +104,21 @@ class Reconstructor:
         return self._core
 
     def reset(self) -> None:
-        """Forget the user: history, bone lengths, vertical estimate."""
+        """Forget the user: history, bone lengths, vertical estimate (and fitted skeleton)."""
         self._core.reset()
+        if self._fit is not None:
+            self._fit.reset()
+
+    @property
+    def rotations(self) -> np.ndarray | None:
+        """With the skeleton fit, the last frame's local joint rotations ``(J, 4)`` ``(w, x, y,
+        z)`` (see :class:`kinect_recon.skeleton_fit.SkeletonFit`); else None."""
+        return None if self._fit is None else self._fit.rotations.copy()
+
+    @property
+    def fitted_offsets(self) -> np.ndarray | None:
+        """With the skeleton fit, the user's rest skeleton so far ``(J, 3)``; else None."""
+        return None if self._fit is None else self._fit.fit.offsets
 
     @property
     def info(self) -> FrameInfo:
@@ -134,10 +153,11 @@ class Reconstructor:
             raise FormatError(f"step expects positions ({J}, 3) and states ({J},) for "
                               f"{self.skeleton.name}, got {X.shape} and {st.shape}")
         try:
-            return self._core.step(X, st, float(time), out)
+            M = self._core.step(X, st, float(time), out)
         except _gpcore.CoreValueError as exc:
             # The package's error for bad frame data, as the reference raises (a ValueError too).
             raise FormatError(str(exc)) from None
+        return M if self._fit is None else self._fit.step(M, st, self._core.status)
 
     def run(self, positions: npt.ArrayLike, states: npt.ArrayLike, times: npt.ArrayLike,
             return_status: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
@@ -156,13 +176,16 @@ class Reconstructor:
         if positions.shape[1:] != (J, 3) or states.shape != (T, J):
             raise FormatError(f"run expects positions ({T}, {J}, 3) and states ({T}, {J}) for "
                               f"{self.skeleton.name}, got {positions.shape} and {states.shape}")
-        status = np.zeros(T, dtype=np.uint8) if return_status else None
+        status = np.zeros(T, dtype=np.uint8) if return_status or self._fit is not None else None
         try:
             # real_array / _states above already gave C-contiguous float64 and uint8.
             out = self._core.run(positions, states, times, status)
         except _gpcore.CoreValueError as exc:
             raise FormatError(str(exc)) from None
-        return (out, status) if status is not None else out
+        if self._fit is not None:
+            assert status is not None
+            self._fit.run(out, states, status)
+        return (out, status) if return_status and status is not None else out
 
 
 def run_many(model: Model, sequences: Seq[Sequence], threads: int = 0,
@@ -170,7 +193,17 @@ def run_many(model: Model, sequences: Seq[Sequence], threads: int = 0,
     """Reconstruct many sequences in parallel (``threads`` workers; 0: one per core), each from
     a fresh state, with the GIL released: the result of ``Reconstructor(model, **options).run``
     on each, in order."""
-    core = Reconstructor(model, **options).core
+    rec = Reconstructor(model, **options)
+    if rec.config.skeleton_fit:
+        # The fit is a per-user Python stage: each sequence through its own Reconstructor (the
+        # Rust parts release the GIL, so the threads still run in parallel).
+        from concurrent.futures import ThreadPoolExecutor
+
+        def one(s: Sequence) -> np.ndarray:
+            return np.asarray(Reconstructor(model, **options).run(s.positions, s.states, s.time))
+        with ThreadPoolExecutor(max_workers=threads or os.cpu_count() or 1) as pool:
+            return list(pool.map(one, sequences))
+    core = rec.core
     try:
         return _gpcore.run_many(core, [s.positions for s in sequences],
                                 [_states(s.states) for s in sequences],

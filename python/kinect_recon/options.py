@@ -62,6 +62,12 @@ class EnergyConfig:
     teleport_min: float = 0.3     # m: root jump always allowed between frames (inf: never reset)
     frame_dt: float = 1.0 / 30.0  # s: nominal frame step the temporal term is scaled to
     scale_offsets: bool = True    # rescale offsets by the user's size against the reference
+    # Output stage: the constant-bone skeleton fit (kinect_recon.skeleton_fit.OutputFit), its
+    # rest skeleton from the first fit_calib_frames frames, refined from tracked frames up to
+    # fit_refine_frames (about 1 s and 10 s at 30 fps).
+    skeleton_fit: bool = False
+    fit_calib_frames: int = 30
+    fit_refine_frames: int = 300
     reliability: ReliabilityConfig = field(default_factory=ReliabilityConfig)
 
     def __post_init__(self) -> None:
@@ -78,6 +84,11 @@ class EnergyConfig:
         if not (self.gn_iterations >= 1 and self.paper_unit > 0 and self.bone_sd > 0
                 and self.max_gap > 0 and self.frame_dt > 0):
             raise ValueError("gn_iterations >= 1; paper_unit, bone_sd, max_gap, frame_dt > 0")
+        if not (isinstance(self.fit_calib_frames, int) and isinstance(self.fit_refine_frames, int)
+                and 1 <= self.fit_calib_frames <= self.fit_refine_frames):
+            raise ValueError(f"fit_calib_frames and fit_refine_frames must be integers with 1 <= "
+                             f"fit_calib_frames <= fit_refine_frames, got {self.fit_calib_frames!r} "
+                             f"and {self.fit_refine_frames!r}")
         if not (self.teleport_speed > 0 and self.teleport_min >= 0):
             raise ValueError("teleport_speed > 0 and teleport_min >= 0 (either may be inf)")
 

@@ -27,8 +27,13 @@ candidates within :data:`TOLERANCE` of it, the first in the order of :func:`cand
 (simplest first). Then, per joint (the closed form is separable by joint), the floor (``shrink``
 inf) where its pooled error is lower by more than the tolerance; then the energy weights on the
 same folds and fold models (``train --tune``'s grid and rule, :func:`kinect_recon.tune.
-cross_validate`). The floors ``raw`` and ``mean-offset`` are scored on the same folds and shown
-beside the candidates. Deterministic for a seed.
+cross_validate`); then the output stage on the same folds: the free positions or the
+constant-bone skeleton fit (:class:`kinect_recon.skeleton_fit.OutputFit`, online, as a user's
+``Reconstructor`` gets it), the fit unless it is more than :data:`TOLERANCE` less accurate
+(constant bones are what animation needs, and a real sensor's bones hardly vary: the free
+correction made them vary 4x as much on REAL MSR Action3D). The floors ``raw`` and
+``mean-offset`` are scored on the same folds and shown beside the candidates. Deterministic for
+a seed.
 """
 
 from __future__ import annotations
@@ -179,8 +184,9 @@ class Selection:
     fold_models: list[Model]           # the chosen candidate's fold models (for --tune)
     split: list[tuple[list[Pair], list[Pair]]]
     floor_joints: dict[str, tuple[float, float]] = dataclasses.field(default_factory=dict)
-    energy: dict[str, float] = dataclasses.field(default_factory=dict)
+    energy: dict[str, Any] = dataclasses.field(default_factory=dict)
     energy_table: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    output_table: list[dict[str, Any]] = dataclasses.field(default_factory=list)
 
     @property
     def fallback(self) -> tuple[str, ...]:
@@ -194,6 +200,9 @@ class Selection:
                 "floor_joints": {j: {"chosen_cm": a, "floor_cm": b} for j, (a, b) in self.floor_joints.items()},
                 "energy": {"chosen": self.energy, "table": self.energy_table,
                            "rule": "the least jitter within 1% of the lowest error (kinect_recon.tune)"},
+                "output": {"skeleton_fit": bool(self.energy.get("skeleton_fit", False)), "table": self.output_table,
+                           "rule": f"the skeleton fit (constant bones) unless it is more than {TOLERANCE:.1%} "
+                                   f"less accurate than the free output"},
                 "table": self.table, "floors": self.floors, "seconds": round(self.seconds, 1)}
 
     def format(self, top: int = 12) -> str:
@@ -222,11 +231,18 @@ class Selection:
         if self.floor_joints:
             lines.append("per joint, the floor (gate 0) where it cross-validated lower: " + ", ".join(
                 f"{j} ({b:.2f} against {a:.2f} cm)" for j, (a, b) in self.floor_joints.items()))
-        if self.energy:
-            row = next(r for r in self.energy_table if all(r[k] == v for k, v in self.energy.items()))
-            lines.append("energy weights, on the same folds: " + ", ".join(f"{k} {v:g}" for k, v in self.energy.items())
+        weights = {k: v for k, v in self.energy.items() if k != "skeleton_fit"}
+        if weights:
+            row = next(r for r in self.energy_table if all(r[k] == v for k, v in weights.items()))
+            lines.append("energy weights, on the same folds: " + ", ".join(f"{k} {v:g}" for k, v in weights.items())
                          + f" ({row['heldout_error_cm']:.2f} cm, jitter {row['heldout_jitter']:.1f} m/s^2: the least "
                          f"jitter within 1% of the lowest error)")
+        if len(self.output_table) == 2:
+            free, fit = self.output_table
+            lines.append(f"output, on the same folds: {'skeleton fit (constant bones)' if self.energy.get('skeleton_fit') else 'free'}"
+                         f" (free {free['heldout_error_cm']:.2f} cm, bone-length sd {free['bone_sd_cm']:.2f} cm; fitted "
+                         f"{fit['heldout_error_cm']:.2f} cm, bone-length sd {fit['bone_sd_cm']:.2f} cm: the fit unless "
+                         f"more than {TOLERANCE:.1%} less accurate)")
         return "\n".join(lines)
 
 
@@ -235,7 +251,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
                      folds: int = FOLDS, trained: tuple[tuple[str, str], ...] = TRAINED,
                      shrinks: tuple[float, ...] = SHRINKS, solvers: tuple[str, ...] = SOLVERS,
                      fold_fit_frames: int = FOLD_FIT_FRAMES, tune_energy: bool = True,
-                     progress: bool = True) -> Selection:
+                     choose_output: bool = True, progress: bool = True) -> Selection:
     """Cross-validate every candidate on the training ``pairs`` (module docstring)."""
     from .baselines.mean_offset import make_mean_offset
     from .engine import Reconstructor
@@ -307,14 +323,27 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     fold_models = [with_floor(with_shrink(m, chosen.shrink), tuple(floor_joints)) for m in
                    chosen_models[(chosen.inputs, chosen.kernel)]]
     fold_models = [dataclasses.replace(m, energy=m.energy.replace(solver=chosen.solver)) for m in fold_models]
-    energy_choice: dict[str, float] = {}
+    energy_choice: dict[str, Any] = {}
     energy_table: list[dict[str, Any]] = []
     if tune_energy:
         from .tune import cross_validate
         energy_choice, energy_table = cross_validate(pairs, config, base=energy, progress=False,
                                                      models=fold_models, split=split)
+    output_table: list[dict[str, Any]] = []
+    if choose_output:
+        # The output stage, on the same folds: free positions, or the constant-bone skeleton fit
+        # (kinect_recon.skeleton_fit.OutputFit, online as a user gets it). Constant bones are
+        # what an animation needs, so the fit wins unless it costs more than the tolerance.
+        from .tune import _score
+        cands = [{**energy_choice, "skeleton_fit": fit} for fit in (False, True)]
+        for cand, (err, smooth) in zip(cands, _score(fold_models, [held for _, held in split], cands)):
+            output_table.append({"skeleton_fit": cand["skeleton_fit"], "heldout_error_cm": err.mean_cm,
+                                 "heldout_jitter": smooth.jitter, "bone_sd_cm": smooth.bone_sd_cm})
+        free, fit = output_table
+        energy_choice = {**energy_choice, "skeleton_fit":
+                         bool(fit["heldout_error_cm"] <= free["heldout_error_cm"] * (1 + TOLERANCE))}
     return Selection(chosen=chosen, table=table, floors=floors, groups=len(set(keys)), floor_joints=floor_joints,
-                     energy=energy_choice, energy_table=energy_table,
+                     energy=energy_choice, energy_table=energy_table, output_table=output_table,
                      folds=[sorted({k for p, k in zip(pairs, keys) if any(p is h for h in held)}) for _, held in split],
                      group_by=group_by or "recording", seconds=_time.perf_counter() - t_start,
                      fold_models=fold_models, split=split)

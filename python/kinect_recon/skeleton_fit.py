@@ -53,10 +53,13 @@ from .reference import skeleton_fit as ref
 from .sequence import Sequence, real_array
 from .skeletons import Skeleton
 
-__all__ = ["FittedMotion", "SkeletonFit", "bone_lengths", "fit_sequence", "model_weights"]
+__all__ = ["FittedMotion", "OutputFit", "SkeletonFit", "bone_lengths", "fit_sequence", "model_weights"]
 
 DEFAULT_CALIB_FRAMES = 30
 DEFAULT_SWEEPS = 4
+#: A frame refines the rest skeleton online when at least this share of the fitted joints (weight
+#: > 0) are tracked (state 2): inferred and lost joints give poor bone lengths.
+TRACKED_SHARE = 0.9
 
 
 class SkeletonFit:
@@ -113,6 +116,11 @@ class SkeletonFit:
     def calibrated(self) -> bool:
         """Whether the rest skeleton is fixed (calibration window full, calibrated, or given)."""
         return bool(self._core.calibrated)
+
+    @property
+    def collected(self) -> int:
+        """Frames collected towards the rest skeleton so far (0: none fitted since the reset)."""
+        return int(self._core.calib_count) if self.engine == "rust" else len(self._core.buf)
 
     @property
     def frozen(self) -> bool:
@@ -199,6 +207,69 @@ class SkeletonFit:
         J = self.skeleton.n_joints
         return (np.array([o[0] for o in outs]).reshape(-1, J, 3),
                 np.array([o[1] for o in outs]).reshape(-1, J, 4))
+
+
+STATUS_HELD, STATUS_RESET = 1, 2     # kinect_recon.engine's status codes
+
+
+class OutputFit:
+    """The skeleton fit as a reconstructor's output stage (``EnergyConfig.skeleton_fit``, or
+    ``Reconstructor(model, skeleton_fit=True)``): every output frame is replaced by the fitted
+    constant-bone skeleton, online (:class:`SkeletonFit` with ``fit_calib_frames`` and
+    ``fit_refine_frames``, :func:`model_weights`). A frame refines the rest skeleton when at
+    least :data:`TRACKED_SHARE` of the fitted joints are tracked and it was not held; a reset
+    (another person) starts a new skeleton. A frame the fit cannot take (non-finite positions,
+    or held before anything was fitted) is passed through unchanged.
+    """
+
+    def __init__(self, model: Any, config: Any, engine: str = "rust") -> None:
+        sk = model.skeleton
+        w = model_weights(model)
+        self.fit = SkeletonFit(sk, calib_frames=config.fit_calib_frames, refine_frames=config.fit_refine_frames,
+                               weights=w, engine=engine)
+        self._watched = np.arange(sk.n_joints) if w is None else np.flatnonzero(w > 0)
+        self.rotations = np.zeros((sk.n_joints, 4))
+        self.rotations[:, 0] = 1.0
+        self._buf = np.zeros((sk.n_joints, 3))
+
+    def reset(self) -> None:
+        self.fit.reset()
+
+    def tracked(self, states: np.ndarray) -> np.ndarray | bool:
+        """Whether each frame of ``states`` (``(J,)`` or ``(T, J)``) may refine the skeleton."""
+        return np.mean(np.asarray(states)[..., self._watched] == 2, axis=-1) >= TRACKED_SHARE
+
+    def step(self, M: np.ndarray, states: np.ndarray, status: int) -> np.ndarray:
+        """Fit one reconstructed frame ``M`` ``(J, 3)`` in place (and return it)."""
+        if status == STATUS_RESET:
+            self.fit.reset()
+        if not np.all(np.isfinite(M)) or (status == STATUS_HELD and self.fit.collected == 0):
+            return M
+        p, _ = self.fit.step(M, out=self._buf, out_quats=self.rotations,
+                             tracked=bool(self.tracked(states)) and status != STATUS_HELD)
+        M[...] = p
+        return M
+
+    def run(self, M: np.ndarray, states: np.ndarray, status: np.ndarray) -> np.ndarray:
+        """Fit a reconstructed sequence ``M`` ``(T, J, 3)`` in place (and return it), each frame
+        as :meth:`step` with its status (resets split it into users)."""
+        T = M.shape[0]
+        tracked = self.tracked(states) & (status != STATUS_HELD)
+        cuts = [0] + [int(t) for t in np.flatnonzero(status == STATUS_RESET) if t > 0] + [T]
+        for a, b in zip(cuts[:-1], cuts[1:]):
+            if a == b:
+                continue
+            if status[a] == STATUS_RESET:
+                self.fit.reset()
+            seg = M[a:b]
+            if np.all(np.isfinite(seg)) and not (status[a] == STATUS_HELD and self.fit.collected == 0):
+                p, q = self.fit.run(seg, tracked=tracked[a:b])
+                seg[...] = p
+                self.rotations[...] = q[-1]
+            else:
+                for t in range(a, b):
+                    self.step(M[t], states[t], 0 if t == a and status[t] == STATUS_RESET else int(status[t]))
+        return M
 
 
 @dataclass(frozen=True)

@@ -80,6 +80,10 @@ class Reconstructor:
         self.skeleton = model.skeleton
         self.config = model.energy_with(**options)
         self._inputs = [np.array(model.input_joints(j)) for j in range(self.skeleton.n_joints)]
+        self._fit = None
+        if self.config.skeleton_fit:
+            from ..skeleton_fit import OutputFit
+            self._fit = OutputFit(model, self.config, engine="reference")
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -98,6 +102,13 @@ class Reconstructor:
         self._last_root: tuple[np.ndarray, float] | None = None
         self._last_out: np.ndarray | None = None
         self.info = FrameInfo()
+        if self._fit is not None:
+            self._fit.reset()
+
+    @property
+    def rotations(self) -> np.ndarray | None:
+        """With the skeleton fit, the last frame's local joint rotations (J, 4); else None."""
+        return None if self._fit is None else self._fit.rotations.copy()
 
     @property
     def status_code(self) -> int:
@@ -206,6 +217,12 @@ class Reconstructor:
     # ------------------------------------------------------------------ step
     def step(self, positions: np.ndarray, states: np.ndarray, time: float) -> np.ndarray:
         """Reconstruct one frame: positions (J,3) metres camera space, states (J,), time (s)."""
+        M = self._reconstruct(positions, states, time)
+        if self._fit is not None:
+            M = self._fit.step(np.array(M), np.asarray(states), self.status_code)
+        return M
+
+    def _reconstruct(self, positions: np.ndarray, states: np.ndarray, time: float) -> np.ndarray:
         J = self.skeleton.n_joints
         X = np.array(real_array("positions", positions))
         st = np.array(state_array("states", states))
