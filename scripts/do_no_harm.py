@@ -1,6 +1,6 @@
 """Do the bundled default models harm REAL recordings? Bone-length variation and jitter per recording.
 
-    python scripts/do_no_harm.py [--data DIR] [--method gp] [--json FILE]
+    python scripts/do_no_harm.py [--data DIR] [--method gp] [--option KEY=VALUE ...] [--json FILE]
 
 Reconstructs every REAL MSR Action3D recording (387, kinect_v1, 15 fps; read as
 ``kinect-recon import-msr`` reads them) with the bundled kinect_v1 model and every REAL KERAAL
@@ -42,9 +42,9 @@ def smoothness(positions: np.ndarray, seq: Sequence) -> tuple[float, float]:
     return s.bone_sd_cm, s.jitter
 
 
-def measure(seqs: list[tuple[str, Sequence]], method: str, skeleton: str) -> dict:
+def measure(seqs: list[tuple[str, Sequence]], method: str, skeleton: str, options: dict | None = None) -> dict:
     model = load_default_model(skeleton)
-    run = make_method(method, model)
+    run = make_method(method, model, **(options or {}))
     rows = []
     for name, seq in seqs:
         out = run(seq)
@@ -60,7 +60,8 @@ def measure(seqs: list[tuple[str, Sequence]], method: str, skeleton: str) -> dic
                 "p95": float(np.percentile(r, 95)), "mean": float(r.mean()),
                 "fraction_at_most_1": float(np.mean(r <= 1.0))}
 
-    return {"model": default_model_path(skeleton).name, "method": method, "recordings": int(ok.sum()),
+    return {"model": default_model_path(skeleton).name, "method": method, "options": options or {},
+            "recordings": int(ok.sum()),
             "bone_sd_cm": {"input_mean": float(b_in[ok].mean()), "output_mean": float(b_out[ok].mean()),
                            "ratio": dist(rb)},
             "jitter_m_s2": {"input_mean": float(j_in[ok].mean()), "output_mean": float(j_out[ok].mean()),
@@ -70,7 +71,8 @@ def measure(seqs: list[tuple[str, Sequence]], method: str, skeleton: str) -> dic
 
 
 def table(name: str, res: dict) -> str:
-    lines = [f"### REAL {name}: {res['recordings']} recordings, bundled {res['model']}, method {res['method']}\n",
+    opts = "".join(f", {k}={v}" for k, v in res["options"].items())
+    lines = [f"### REAL {name}: {res['recordings']} recordings, bundled {res['model']}, method {res['method']}{opts}\n",
              "| statistic | input mean | output mean | ratio p5 | ratio median | ratio p95 | ratio mean "
              "| recordings not worse |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for key, label in (("bone_sd_cm", "bone-length sd, cm"), ("jitter_m_s2", "jitter, m/s^2")):
@@ -85,8 +87,19 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=SHARED, help="the shared data folder (../shared/data)")
     ap.add_argument("--method", default="gp")
+    ap.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a reconstruction option (JSON value), e.g. skeleton_fit=true")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
+    options = {}
+    for item in args.option:
+        key, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--option {item!r}: expected KEY=VALUE")
+        try:
+            options[key] = json.loads(value)
+        except json.JSONDecodeError:
+            options[key] = value
     for d in (args.data / "msr_action3d", args.data / "keraal"):
         if not d.is_dir():
             print(f"error: {d}: no such folder (the shared data is needed)", file=sys.stderr)
@@ -94,8 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     msr = [(p.name, read_msr_action3d(p)) for p in find_msr_files(args.data / "msr_action3d")]
     keraal = [(r.name, k) for k, _, r in convert_recordings(find_keraal_pairs(args.data / "keraal"))]
-    result = {"msr_action3d": measure(msr, args.method, "kinect_v1"),
-              "keraal": measure(keraal, args.method, "kinect_v2")}
+    result = {"msr_action3d": measure(msr, args.method, "kinect_v1", options),
+              "keraal": measure(keraal, args.method, "kinect_v2", options)}
     print("## Do no harm: REAL recordings through the bundled default models\n")
     print(table("MSR Action3D (Kinect v1, 15 fps)", result["msr_action3d"]) + "\n")
     print(table("KERAAL Kinect v2 streams (30 fps)", result["keraal"]) + "\n")
