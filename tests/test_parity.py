@@ -29,7 +29,7 @@ from synthetic import synthetic_pair  # noqa: E402
 
 import kinect_recon  # noqa: E402
 from kinect_recon import _gpcore  # noqa: E402
-from kinect_recon.engine import Reconstructor, build_core, run_many  # noqa: E402
+from kinect_recon.engine import Reconstructor, build_core, reconstruct_recording, run_many  # noqa: E402
 from kinect_recon.errors import FormatError  # noqa: E402
 from kinect_recon.methods import make_method  # noqa: E402
 from kinect_recon.reference import normalize as nz  # noqa: E402
@@ -165,9 +165,23 @@ def test_skeleton_fit_stage_matches_reference_and_keeps_bones(well_conditioned) 
     np.testing.assert_allclose(step.rotations, rec.rotations, atol=1e-12, rtol=0)
     assert Reconstructor(well_conditioned).rotations is None
     seqs = [synthetic_pair(f"m{i}", 20 + i).kinect for i in range(3)]
-    many = run_many(well_conditioned, seqs, threads=2, **opts)
+    many = run_many(well_conditioned, seqs, threads=2, **opts)   # whole recordings: the offline fit
     for s_, m in zip(seqs, many):
-        np.testing.assert_array_equal(m, Reconstructor(well_conditioned, **opts).run(s_.positions, s_.states, s_.time))
+        np.testing.assert_array_equal(m, reconstruct_recording(well_conditioned, s_, **opts))
+        assert np.abs(np.diff(bone_lengths(sk, m), axis=0)).max() < 1e-12
+    # A whole recording (reconstruct, evaluate): the offline fit, Rust = reference, one skeleton
+    # per user (constant bones within each, a new one after the reset).
+    from kinect_recon.skeleton_fit import fit_reconstruction
+    free, free_status = Reconstructor(well_conditioned).run(pos, st, tm, return_status=True)
+    whole = fit_reconstruction(well_conditioned, free, free_status)
+    np.testing.assert_allclose(whole, fit_reconstruction(well_conditioned, free, free_status, engine="reference"),
+                               atol=ATOL, rtol=0)
+    Lw = bone_lengths(sk, whole)
+    assert np.abs(Lw[:resets[0]] - Lw[0]).max() < 1e-12 and np.abs(Lw[resets[0]] - Lw[0]).max() > 1e-6
+    from kinect_recon.methods import make_method
+    np.testing.assert_allclose(make_method("gp", well_conditioned, **opts)(seqs[0]),
+                               make_method("gp", well_conditioned, engine="reference", **opts)(seqs[0]),
+                               atol=ATOL, rtol=0)
     with pytest.raises(ValueError, match="fit_calib_frames"):
         Reconstructor(well_conditioned, skeleton_fit=True, fit_calib_frames=10, fit_refine_frames=5)
 

@@ -103,7 +103,7 @@ def test_rust_matches_reference(sk: Skeleton) -> None:
 @pytest.mark.parametrize("sk", SKELETONS, ids=lambda s: s.name)
 def test_refinement_rust_matches_reference_and_moves_bones_only_on_schedule(sk: Skeleton) -> None:
     """Refined from tracked frames (every fourth frame not tracked) up to 40: Rust = reference to
-    1e-9, and the bone lengths change only at the re-estimates (collected 2..10, 20, 40)."""
+    1e-9, and the bone lengths change only at the re-estimates (collected 2, 4, 8, 10, 20, 40)."""
     X = moving_figure(sk, 80, seed=5, noise=0.01, length_wobble=0.05)
     tracked = np.arange(80) % 4 != 3
     rust = SkeletonFit(sk, calib_frames=10, refine_frames=40)
@@ -115,7 +115,7 @@ def test_refinement_rust_matches_reference_and_moves_bones_only_on_schedule(sk: 
     assert rust.frozen and refr.frozen
     collected = np.cumsum(tracked | (np.arange(80) == 0))
     moved = np.flatnonzero(np.abs(np.diff(bone_lengths(sk, pr), axis=0)).max(axis=1) > 1e-12) + 1
-    assert sorted(set(collected[moved])) == [2, 3, 4, 5, 6, 7, 8, 9, 10, 20, 40]
+    assert sorted(set(collected[moved])) == [2, 4, 8, 10, 20, 40]
     # Without refinement the skeleton is frozen after the window, as before.
     plain = SkeletonFit(sk, calib_frames=10)
     p0, _ = plain.run(X, tracked=tracked)

@@ -13,7 +13,7 @@ from synthetic import synthetic_pair  # noqa: E402
 from kinect_recon.baselines.tuning import candidates  # noqa: E402
 from kinect_recon.errors import KinectReconError  # noqa: E402
 from kinect_recon.train import TrainConfig  # noqa: E402
-from kinect_recon.tune import SMOOTHNESS_TOLERANCE, choose, cross_validate, tune_and_train  # noqa: E402
+from kinect_recon.tune import DO_NO_HARM_SHARE, SMOOTHNESS_TOLERANCE, choose, cross_validate, tune_and_train  # noqa: E402
 
 
 def test_choose_takes_the_smoothest_setting_within_the_tolerance() -> None:
@@ -23,6 +23,24 @@ def test_choose_takes_the_smoothest_setting_within_the_tolerance() -> None:
     assert choose(table) == 1
     assert choose(table, tolerance=0.0) == 0
     assert choose(table, tolerance=0.1) == 2
+
+
+def test_choose_does_no_harm_to_the_jitter_first() -> None:
+    """Only settings leaving >= 95% of held-out recordings no more jittery than the input are
+    eligible (where none is, the closest); the 1% rule then applies among them."""
+    table = [{"heldout_error_cm": 8.00, "heldout_jitter": 30.0, "jitter_not_worse": 0.80},
+             {"heldout_error_cm": 8.05, "heldout_jitter": 20.0, "jitter_not_worse": 0.90},
+             {"heldout_error_cm": 8.30, "heldout_jitter": 12.0, "jitter_not_worse": 0.96},
+             {"heldout_error_cm": 8.35, "heldout_jitter": 11.0, "jitter_not_worse": 0.99},   # within 1% of 8.30
+             {"heldout_error_cm": 9.50, "heldout_jitter": 5.0, "jitter_not_worse": 1.00}]
+    assert choose(table) == 3
+    for row in table:
+        row["jitter_not_worse"] = min(row["jitter_not_worse"], 0.9)
+    # None reaches 95%: the ones that come closest (0.90: rows 1-4), then the 1% rule among them.
+    assert choose(table) == 1
+    table[1]["jitter_not_worse"] = 0.85
+    assert choose(table) == 3
+    assert DO_NO_HARM_SHARE == 0.95
 
 
 def test_cross_validation_scores_every_setting_and_the_model_keeps_the_choice() -> None:

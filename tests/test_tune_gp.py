@@ -107,7 +107,7 @@ def test_ties_go_to_the_scales_nearest_the_fit(monkeypatch: pytest.MonkeyPatch) 
     import kinect_recon.tune as tune
 
     # Every candidate scores the same: the choice must be the unscaled fit, wherever it is in the grid.
-    monkeypatch.setattr(tune, "_score", lambda models, held, cands: [(_Stats(5.0), _Stats(1.0)) for _ in cands])
+    monkeypatch.setattr(tune, "_score", lambda models, held, cands: [(_Stats(5.0), _Stats(1.0), 1.0) for _ in cands])
     chosen, table, _ = cross_validate_training(_pairs(2), CONFIG, {"t1_scale": (0.5, 4.0, 1.0), "noise_scale": (16.0, 1.0)},
                                                folds=2, progress=False)
     assert len({r["heldout_error_cm"] for r in table}) == 1

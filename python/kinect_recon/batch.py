@@ -230,7 +230,7 @@ class Runner:
 
     def __init__(self, model: Model, settings: BatchSettings) -> None:
         self.model = model
-        if settings.method == "gp" and settings.engine == "rust":
+        if settings.method == "gp" and settings.engine == "rust" and not model.energy.skeleton_fit:
             from .engine import Reconstructor
             rec = Reconstructor(model)
 

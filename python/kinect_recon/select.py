@@ -28,8 +28,9 @@ candidates within :data:`TOLERANCE` of it, the first in the order of :func:`cand
 inf) where its pooled error is lower by more than the tolerance; then the energy weights on the
 same folds and fold models (``train --tune``'s grid and rule, :func:`kinect_recon.tune.
 cross_validate`); then the output stage on the same folds: the free positions or the
-constant-bone skeleton fit (:class:`kinect_recon.skeleton_fit.OutputFit`, online, as a user's
-``Reconstructor`` gets it), the fit unless it is more than :data:`TOLERANCE` less accurate
+constant-bone skeleton fit (as ``reconstruct`` gives it: offline over each held-out recording,
+:func:`kinect_recon.skeleton_fit.fit_reconstruction`; a streaming ``Reconstructor`` fits the same
+online, :class:`kinect_recon.skeleton_fit.OutputFit`), the fit unless it is more than :data:`TOLERANCE` less accurate
 (constant bones are what animation needs, and a real sensor's bones hardly vary: the free
 correction made them vary 4x as much on REAL MSR Action3D). The floors ``raw`` and
 ``mean-offset`` are scored on the same folds and shown beside the candidates. Deterministic for
@@ -235,8 +236,10 @@ class Selection:
         if weights:
             row = next(r for r in self.energy_table if all(r[k] == v for k, v in weights.items()))
             lines.append("energy weights, on the same folds: " + ", ".join(f"{k} {v:g}" for k, v in weights.items())
-                         + f" ({row['heldout_error_cm']:.2f} cm, jitter {row['heldout_jitter']:.1f} m/s^2: the least "
-                         f"jitter within 1% of the lowest error)")
+                         + f" ({row['heldout_error_cm']:.2f} cm, jitter {row['heldout_jitter']:.1f} m/s^2, at most "
+                         f"the input's on {row.get('jitter_not_worse', float('nan')):.0%} of held-out recordings: "
+                         f"among the settings that do no harm to the jitter of 95% of them, the "
+                         f"least jitter within 1% of their lowest error)")
         if len(self.output_table) == 2:
             free, fit = self.output_table
             lines.append(f"output, on the same folds: {'skeleton fit (constant bones)' if self.energy.get('skeleton_fit') else 'free'}"
@@ -332,13 +335,14 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     output_table: list[dict[str, Any]] = []
     if choose_output:
         # The output stage, on the same folds: free positions, or the constant-bone skeleton fit
-        # (kinect_recon.skeleton_fit.OutputFit, online as a user gets it). Constant bones are
+        # (offline over each held-out recording, as reconstruct gives it). Constant bones are
         # what an animation needs, so the fit wins unless it costs more than the tolerance.
         from .tune import _score
         cands = [{**energy_choice, "skeleton_fit": fit} for fit in (False, True)]
-        for cand, (err, smooth) in zip(cands, _score(fold_models, [held for _, held in split], cands)):
+        for cand, (err, smooth, not_worse) in zip(cands, _score(fold_models, [held for _, held in split], cands)):
             output_table.append({"skeleton_fit": cand["skeleton_fit"], "heldout_error_cm": err.mean_cm,
-                                 "heldout_jitter": smooth.jitter, "bone_sd_cm": smooth.bone_sd_cm})
+                                 "heldout_jitter": smooth.jitter, "bone_sd_cm": smooth.bone_sd_cm,
+                                 "jitter_not_worse": not_worse})
         free, fit = output_table
         energy_choice = {**energy_choice, "skeleton_fit":
                          bool(fit["heldout_error_cm"] <= free["heldout_error_cm"] * (1 + TOLERANCE))}

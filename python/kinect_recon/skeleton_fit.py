@@ -16,7 +16,8 @@ The method (the core's module documentation has the details):
   frame (y along the first child, x from the second child to the last). A joint with one child
   gets the median bone length along the bone's median direction in the root's frame. Medians make
   it robust to the odd glitch. Online (:meth:`SkeletonFit.step`), the first ``calib_frames``
-  frames (default 30, one second at 30 Hz) re-estimate it frame by frame; with ``refine_frames``
+  frames (default 30, one second at 30 Hz) re-estimate it at the 1st, 2nd, 4th, 8th, ... and the
+  ``calib_frames``-th frame (the bones move at those frames only); with ``refine_frames``
   (default: no refinement) it is then refined while the user is tracked: the frames that
   ``step(..., tracked=True)`` marks keep being collected up to ``refine_frames``, and it is
   re-estimated from all of them when their count reaches ``calib_frames * 2^k`` and
@@ -53,7 +54,8 @@ from .reference import skeleton_fit as ref
 from .sequence import Sequence, real_array
 from .skeletons import Skeleton
 
-__all__ = ["FittedMotion", "OutputFit", "SkeletonFit", "bone_lengths", "fit_sequence", "model_weights"]
+__all__ = ["FittedMotion", "OutputFit", "SkeletonFit", "bone_lengths", "fit_reconstruction", "fit_sequence",
+           "model_weights"]
 
 DEFAULT_CALIB_FRAMES = 30
 DEFAULT_SWEEPS = 4
@@ -330,6 +332,27 @@ def fit_sequence(seq: Sequence, offsets: npt.ArrayLike | None = None,
         fit.calibrate(X[:n_cal])
     pos, quats = fit.run(X)
     return FittedMotion(seq.skeleton, seq.time.copy(), pos, quats, fit.offsets)
+
+
+def fit_reconstruction(model: Any, positions: npt.ArrayLike, status: npt.ArrayLike | None = None,
+                       engine: str = "rust") -> np.ndarray:
+    """The output stage for a whole recording (``EnergyConfig.skeleton_fit`` in ``reconstruct``,
+    ``evaluate``, batches and :func:`kinect_recon.engine.run_many`): a model's reconstruction
+    ``positions`` ``(T, J, 3)`` fitted offline with :func:`model_weights`, one rest skeleton per
+    user, each from all of that user's frames (a reset ``status``, 2, starts the next user), so
+    the bones are constant in every frame of a user. Returns the fitted positions."""
+    X = np.array(positions, dtype=np.float64)
+    T = X.shape[0]
+    st = np.zeros(T, dtype=np.uint8) if status is None else np.asarray(status)
+    w = model_weights(model)
+    cuts = [0] + [int(t) for t in np.flatnonzero(st == STATUS_RESET) if t > 0] + [T]
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        if b > a:
+            seg = fill_missing(X[a:b])
+            fit = SkeletonFit(model.skeleton, calib_frames=b - a, weights=w, engine=engine)
+            fit.calibrate(seg)
+            X[a:b] = fit.run(seg)[0]
+    return X
 
 
 def model_weights(model: Any) -> np.ndarray | None:

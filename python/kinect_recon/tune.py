@@ -22,10 +22,13 @@ repetitions as it was (2.78 -> 2.77 cm) but raised it on unseen exercises (5.55 
 
 The training pairs are split by recording into ``folds`` folds; for each fold a model is trained
 on the others and every candidate weight setting is scored on the held-out fold: the mean joint
-error and the jitter (mean acceleration magnitude, :mod:`kinect_recon.metrics`). The choice:
-among the settings whose pooled error is within ``SMOOTHNESS_TOLERANCE`` (1%) of the lowest, the
-one with the least jitter, since errors that close are not told apart by a few recordings while
-the jitter a user sees differs by up to half (README, held-out styles). The final model is
+error and the jitter (mean acceleration magnitude, :mod:`kinect_recon.metrics`), and the share
+of held-out recordings whose jitter the setting leaves at most the input's. The choice (:func:`choose`):
+first, do no harm: only the settings that leave at least ``DO_NO_HARM_SHARE`` (95%) of the
+held-out recordings no more jittery than the sensor gave them (or, where none does, those that
+come closest); among those, the one with the least jitter within ``SMOOTHNESS_TOLERANCE`` (1%)
+of their lowest pooled error, since errors that close are not told apart by a few recordings
+while the jitter a user sees differs by up to half (README, held-out styles). The final model is
 trained on all pairs with it. Test data never enters: callers pass training pairs only.
 """
 
@@ -37,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from .baselines.tuning import candidates
-from .engine import Reconstructor
+from .engine import reconstruct_recording
 from .errors import KinectReconError
 from .evaluate import ErrorStats, joint_errors
 from .io import Pair
@@ -47,10 +50,13 @@ from .options import EnergyConfig
 from .train import TrainConfig, build_training_set, rescaled_model, train_model
 
 GRID: dict[str, tuple[float, ...]] = {
-    "w_temporal": (0.0, 0.1, 0.2, 0.5, 1.0, 2.0, 3.0),
+    "w_temporal": (0.0, 0.1, 0.2, 0.5, 1.0, 2.0, 3.0, 5.0),
     "w_reliability": (0.0, 0.05, 0.2),
 }
 SMOOTHNESS_TOLERANCE = 0.01   # relative error within which the smoothest setting wins
+#: Share of held-out recordings whose jitter a chosen energy setting must leave at most the
+#: input's (issue 15's "do no harm" target, asked of the training folds).
+DO_NO_HARM_SHARE = 0.95
 #: Multipliers of the fitted inverse squared length scale and noise variance (stage 1), around
 #: the marginal-likelihood fit (1): longer (0.25, 0.5) or shorter (2, 4) length scales, more noise.
 HYPER_GRID: dict[str, tuple[float, ...]] = {
@@ -62,10 +68,17 @@ NO_SCALES: dict[str, tuple[float, ...]] = {"t1_scale": (1.0,), "noise_scale": (1
 
 
 def choose(table: list[dict[str, Any]], tolerance: float = SMOOTHNESS_TOLERANCE) -> int:
-    """Index of the chosen row of ``table`` (rows with ``heldout_error_cm``, ``heldout_jitter``):
-    the least jitter among the rows within ``tolerance`` of the lowest error (ties: lower error)."""
-    best = min(row["heldout_error_cm"] for row in table)
-    near = [i for i, row in enumerate(table) if row["heldout_error_cm"] <= best * (1 + tolerance)]
+    """Index of the chosen row of ``table`` (rows with ``heldout_error_cm``, ``heldout_jitter``
+    and optionally ``jitter_not_worse``): first, do no harm, the rows that leave the held-out
+    recordings' jitter at most the input's on :data:`DO_NO_HARM_SHARE` of them (or, where none
+    does, the rows that come closest); among those, the least jitter within ``tolerance`` of their
+    lowest error (ties: lower error)."""
+    rows = list(range(len(table)))
+    if rows and all("jitter_not_worse" in row for row in table):
+        top = max(row["jitter_not_worse"] for row in table)
+        rows = [i for i in rows if table[i]["jitter_not_worse"] >= min(DO_NO_HARM_SHARE, top) - 1e-12]
+    best = min(table[i]["heldout_error_cm"] for i in rows)
+    near = [i for i in rows if table[i]["heldout_error_cm"] <= best * (1 + tolerance)]
     return min(near, key=lambda i: (table[i]["heldout_jitter"], table[i]["heldout_error_cm"]))
 
 
@@ -78,18 +91,31 @@ def _folds(pairs: list[Pair], folds: int, seed: int) -> list[tuple[list[Pair], l
 
 
 def _score(models: list[Model], held: list[list[Pair]], cands: list[dict[str, Any]]
-           ) -> list[tuple[ErrorStats, SmoothnessStats]]:
-    """Pooled held-out error and jitter of every energy candidate over the folds' models."""
+           ) -> list[tuple[ErrorStats, SmoothnessStats, float]]:
+    """Pooled held-out error and jitter of every energy candidate over the folds' models, and the
+    share of held-out recordings whose output jitter is at most the input's (on the input's
+    present joints, as ``scripts/do_no_harm.py`` measures it)."""
     skeleton = models[0].skeleton
     out = [(ErrorStats(skeleton.joints), SmoothnessStats(skeleton)) for _ in cands]
+    not_worse = np.zeros(len(cands))
+    n = 0
     for model, pairs in zip(models, held):
-        for (errors, smooth), cand in zip(out, cands):
-            for pair in pairs:
-                k = pair.kinect
-                rec = Reconstructor(model, **cand).run(k.positions, k.states, k.time)
+        for pair in pairs:
+            k = pair.kinect
+            j_in = _jitter(skeleton, k.positions, k)
+            n += 1
+            for c, ((errors, smooth), cand) in enumerate(zip(out, cands)):
+                rec = reconstruct_recording(model, k, **cand)
                 errors.add(joint_errors(rec, pair.mocap), k.states)
                 smooth.add(rec, k.time, k.states > 0)
-    return out
+                not_worse[c] += not (_jitter(skeleton, rec, k) > j_in)
+    return [(e, s, float(w / max(n, 1))) for (e, s), w in zip(out, not_worse)]
+
+
+def _jitter(skeleton: Any, positions: np.ndarray, seq: Any) -> float:
+    s = SmoothnessStats(skeleton)
+    s.add(positions, seq.time, seq.states > 0)
+    return s.jitter
 
 
 def _check_pairs(pairs: list[Pair]) -> None:
@@ -118,8 +144,8 @@ def cross_validate(pairs: list[Pair], config: TrainConfig, grid: dict[str, tuple
             fold_iter = tqdm(fold_iter, desc="tuning folds", unit="fold")
         models = [train_model(rest, config, energy=base, progress=False) for rest, _ in fold_iter]
     scores = _score(models, [held for _, held in split], cands)
-    table = [{**cand, "heldout_error_cm": e.mean_cm, "heldout_jitter": s.jitter}
-             for cand, (e, s) in zip(cands, scores)]
+    table = [{**cand, "heldout_error_cm": e.mean_cm, "heldout_jitter": s.jitter, "jitter_not_worse": w}
+             for cand, (e, s, w) in zip(cands, scores)]
     return cands[choose(table)], table
 
 
@@ -165,7 +191,7 @@ def cross_validate_training(pairs: list[Pair], config: TrainConfig,
             if bar is not None:
                 bar.update(1)
         for h, hyper in enumerate(hypers):
-            (errors, smooth), = _score(per_hyper[h], [held for _, held in split], [{}])
+            (errors, smooth, _), = _score(per_hyper[h], [held for _, held in split], [{}])
             table.append({"inputs": mode, **hyper, "heldout_error_cm": errors.mean_cm,
                           "heldout_jitter": smooth.jitter})
             fold_models[(mode, h)] = per_hyper[h]

@@ -14,8 +14,10 @@
 //! bone in the root's data frame (the identity where the root has one child). So the rest pose is
 //! the user upright, limbs as they typically were during calibration.
 //!
-//! **Calibration.** Until `calib_frames` frames have been seen, each `step` re-estimates the
-//! rest skeleton from the frames so far (the output's bone lengths can move during that window).
+//! **Calibration.** Until `calib_frames` frames have been seen, the rest skeleton is re-estimated
+//! from the frames so far at the 1st, 2nd, 4th, 8th, ... frame and at the `calib_frames`-th (the
+//! output's bone lengths move at those frames only, each time towards the median of twice the
+//! frames: a handful of steps, not a wobble every frame).
 //! With [`SkeletonFit::set_refine_frames`] it is then *refined while the user is tracked*: frames
 //! that [`SkeletonFit::step_observed`] marks tracked keep being collected, up to `refine_frames`,
 //! and the rest skeleton is re-estimated from all of them when their count reaches
@@ -353,8 +355,12 @@ impl SkeletonFit {
     }
 
     /// Whether the rest skeleton is re-estimated when the `count`-th frame has been collected.
+    /// Doubling from the first frame: counts 1, 2, 4, ... up to `calib_frames`, `calib_frames`
+    /// itself, then `calib_frames * 2^k` and `refine_frames`, so that the bones move about
+    /// log2(refine_frames) times in all, each time towards the median of twice the frames.
     fn estimate_due(&self, count: usize) -> bool {
-        count <= self.calib_frames
+        (count <= self.calib_frames && count.is_power_of_two())
+            || count == self.calib_frames
             || count == self.refine_frames
             || (count.is_multiple_of(self.calib_frames) && (count / self.calib_frames).is_power_of_two())
     }
@@ -899,8 +905,8 @@ mod tests {
             last = Some(l);
             assert_eq!(fit.calibrated(), fit.calib_count() >= 4);
         }
-        // Collected counts at which the skeleton moved: each of the window's frames, then 8, 16.
-        assert_eq!(changed, vec![2, 3, 4, 8, 16]);
+        // Collected counts at which the skeleton moved: doubling (2, 4 = the window), then 8, 16.
+        assert_eq!(changed, vec![2, 4, 8, 16]);
         assert!(fit.frozen() && fit.calib_count() == 16);
         // Untracked first frame is still collected, so that a skeleton exists.
         fit.reset();

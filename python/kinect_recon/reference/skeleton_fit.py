@@ -159,7 +159,9 @@ class SkeletonFit:
 
     def _estimate_due(self, count: int) -> bool:
         q, r = divmod(count, self.calib_frames)
-        return count <= self.calib_frames or count == self.refine_frames or (r == 0 and q & (q - 1) == 0)
+        pow2 = count & (count - 1) == 0
+        return ((count <= self.calib_frames and pow2) or count in (self.calib_frames, self.refine_frames)
+                or (r == 0 and q & (q - 1) == 0))
 
     def _estimate_rest(self) -> None:
         sk = self.skeleton
