@@ -10,7 +10,8 @@
   on the other styles with ``--inducing`` / ``--fit-frames``).
 
 For raw and gp, with and without the fit (``fit_sequence``; ``+fit``: the rest skeleton from the
-whole recording, the offline default; ``+fit1s``: from its first second, as the online fit), the
+whole recording, the offline default; ``+fit1s``: from its first second, as the online fit;
+``+fitnk``: as ``+fit`` without the knee limit), the
 mean joint error (cm) and the mean over bones of each bone length's standard deviation over time
 (cm). gp's fit weighs the joints the model reconstructs (``model_weights``: 1 with a GP, 0
 without); raw's weighs every joint the same.
@@ -34,13 +35,14 @@ from kinect_recon.evaluate import evaluate_methods  # noqa: E402
 from kinect_recon.io import Pair  # noqa: E402
 from kinect_recon.methods import make_method  # noqa: E402
 from kinect_recon.metrics import bone_length_sd  # noqa: E402
-from kinect_recon.skeleton_fit import fit_sequence, model_weights  # noqa: E402
+from kinect_recon.skeleton_fit import DEFAULT_KNEE_LIMIT, fit_sequence, model_weights  # noqa: E402
 from kinect_recon.train import TrainConfig, train_model  # noqa: E402
 
 
-def with_fit(fn, weights, calib_seconds):
+def with_fit(fn, weights, calib_seconds, knee_limit=DEFAULT_KNEE_LIMIT):
     def run(seq):
-        return fit_sequence(seq.with_positions(fn(seq)), weights=weights, calib_seconds=calib_seconds).positions
+        return fit_sequence(seq.with_positions(fn(seq)), weights=weights, calib_seconds=calib_seconds,
+                            knee_limit=knee_limit).positions
     return run
 
 
@@ -66,6 +68,7 @@ def study(train: list[Pair], test: list[Pair], config: TrainConfig) -> dict[str,
         w = weights if name == "gp" else None
         methods[f"{name}+fit"] = memo(f"{name}+fit", with_fit(methods[name], w, None))
         methods[f"{name}+fit1s"] = memo(f"{name}+fit1s", with_fit(methods[name], w, 1.0))
+        methods[f"{name}+fitnk"] = memo(f"{name}+fitnk", with_fit(methods[name], w, None, None))
     overall, _ = evaluate_methods(test, methods)
     out: dict[str, dict[str, float]] = {}
     for name in methods:
@@ -79,7 +82,7 @@ def study(train: list[Pair], test: list[Pair], config: TrainConfig) -> dict[str,
         print(f"  {name:9s} error {out[name]['mean_error_cm']:.3f} cm, bone-length sd "
               f"{out[name]['bone_length_sd_cm']:.3f} cm", flush=True)
     for name in base:
-        for v in ("fit", "fit1s"):
+        for v in ("fit", "fit1s", "fitnk"):
             out[name][f"{v}_delta_cm"] = out[f"{name}+{v}"]["mean_error_cm"] - out[name]["mean_error_cm"]
     return out
 

@@ -82,13 +82,13 @@ def fk(sk: Skeleton, root: np.ndarray, quats: np.ndarray, offsets: np.ndarray) -
 def test_rust_matches_reference(sk: Skeleton) -> None:
     """Online (calibrating over the first 10 frames, then frozen) and offline, to 1e-9."""
     X = moving_figure(sk, 40, seed=3, noise=0.01, length_wobble=0.05)
-    rust, refr = SkeletonFit(sk, calib_frames=10), SkeletonFit(sk, calib_frames=10, engine="reference")
+    rust, refr = SkeletonFit(sk, calib_frames=10, knee_limit=None), SkeletonFit(sk, calib_frames=10, engine="reference", knee_limit=None)
     pr, qr = rust.run(X)
     pf, qf = refr.run(X)
     np.testing.assert_allclose(pr, pf, rtol=0, atol=1e-9)
     np.testing.assert_allclose(qr, qf, rtol=0, atol=1e-9)
     np.testing.assert_allclose(rust.offsets, refr.offsets, rtol=0, atol=1e-12)
-    a, b = fit_sequence(seq_of(sk, X)), fit_sequence(seq_of(sk, X), engine="reference")
+    a, b = fit_sequence(seq_of(sk, X), knee_limit=None), fit_sequence(seq_of(sk, X), engine="reference", knee_limit=None)
     np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-9)
     np.testing.assert_allclose(a.rotations, b.rotations, rtol=0, atol=1e-9)
     # One step at a time into given arrays is the same as run.
@@ -106,8 +106,8 @@ def test_refinement_rust_matches_reference_and_moves_bones_only_on_schedule(sk: 
     1e-9, and the bone lengths change only at the re-estimates (collected 2, 4, 8, 10, 20, 40)."""
     X = moving_figure(sk, 80, seed=5, noise=0.01, length_wobble=0.05)
     tracked = np.arange(80) % 4 != 3
-    rust = SkeletonFit(sk, calib_frames=10, refine_frames=40)
-    refr = SkeletonFit(sk, calib_frames=10, refine_frames=40, engine="reference")
+    rust = SkeletonFit(sk, calib_frames=10, refine_frames=40, knee_limit=None)
+    refr = SkeletonFit(sk, calib_frames=10, refine_frames=40, engine="reference", knee_limit=None)
     pr, qr = rust.run(X, tracked=tracked)
     pf, qf = refr.run(X, tracked=tracked)
     np.testing.assert_allclose(pr, pf, rtol=0, atol=1e-9)
@@ -117,11 +117,11 @@ def test_refinement_rust_matches_reference_and_moves_bones_only_on_schedule(sk: 
     moved = np.flatnonzero(np.abs(np.diff(bone_lengths(sk, pr), axis=0)).max(axis=1) > 1e-12) + 1
     assert sorted(set(collected[moved])) == [2, 4, 8, 10, 20, 40]
     # Without refinement the skeleton is frozen after the window, as before.
-    plain = SkeletonFit(sk, calib_frames=10)
+    plain = SkeletonFit(sk, calib_frames=10, knee_limit=None)
     p0, _ = plain.run(X, tracked=tracked)
     assert np.abs(np.diff(bone_lengths(sk, p0[12:]), axis=0)).max() < 1e-12
     with pytest.raises(FormatError, match="refine_frames"):
-        SkeletonFit(sk, calib_frames=10, refine_frames=5)
+        SkeletonFit(sk, calib_frames=10, refine_frames=5, knee_limit=None)
     with pytest.raises(FormatError, match="tracked"):
         rust.run(X, tracked=tracked[:5])
 
@@ -133,26 +133,26 @@ def test_weights_rust_matches_reference_and_zero_weight_joints_follow() -> None:
     thumbs = [sk.index("ThumbLeft"), sk.index("ThumbRight")]
     w[thumbs] = 0.0
     X[:, thumbs] += 0.2                        # wild thumbs: with weight 0 they change nothing else
-    a = fit_sequence(seq_of(sk, X), weights=w)
-    b = fit_sequence(seq_of(sk, X), weights=w, engine="reference")
+    a = fit_sequence(seq_of(sk, X), weights=w, knee_limit=None)
+    b = fit_sequence(seq_of(sk, X), weights=w, engine="reference", knee_limit=None)
     np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-9)
     np.testing.assert_allclose(a.rotations, b.rotations, rtol=0, atol=1e-9)
-    uniform = fit_sequence(seq_of(sk, X))
+    uniform = fit_sequence(seq_of(sk, X), knee_limit=None)
     others = [j for j in range(sk.n_joints) if j not in thumbs]
     err_w = np.linalg.norm(a.positions - X, axis=-1)[:, others].mean()
     err_u = np.linalg.norm(uniform.positions - X, axis=-1)[:, others].mean()
     assert err_w < err_u
     with pytest.raises(FormatError, match="weights"):
-        SkeletonFit(sk, weights=np.zeros(sk.n_joints))
+        SkeletonFit(sk, weights=np.zeros(sk.n_joints), knee_limit=None)
     with pytest.raises(FormatError, match="weights"):
-        SkeletonFit(sk, weights=-np.ones(sk.n_joints))
+        SkeletonFit(sk, weights=-np.ones(sk.n_joints), knee_limit=None)
 
 
 @pytest.mark.parametrize("sk", SKELETONS, ids=lambda s: s.name)
 def test_constant_bones_and_rotations_rebuild_positions(sk: Skeleton) -> None:
     X = moving_figure(sk, 60, seed=5, noise=0.01, length_wobble=0.05)
     raw_sd = bone_lengths(sk, X).std(axis=0).mean()
-    fitted = fit_sequence(seq_of(sk, X))
+    fitted = fit_sequence(seq_of(sk, X), knee_limit=None)
     sd = bone_lengths(sk, fitted.positions).std(axis=0)
     assert raw_sd > 0.003 and sd.max() < 1e-12
     np.testing.assert_allclose(bone_lengths(sk, fitted.positions)[0], fitted.lengths[[c for _, c in sk.bones]],
@@ -170,16 +170,16 @@ def test_rigid_figure_is_reproduced_exactly() -> None:
     """Without noise or wobble the figure is a constant-bone skeleton: the fit is exact up to
     the descent's convergence (micrometres after 4 sweeps, less with more)."""
     X = moving_figure(KINECT_V1, 30, seed=9)
-    err4 = np.abs(fit_sequence(seq_of(KINECT_V1, X)).positions - X).max()
-    err16 = np.abs(fit_sequence(seq_of(KINECT_V1, X), sweeps=16).positions - X).max()
+    err4 = np.abs(fit_sequence(seq_of(KINECT_V1, X), knee_limit=None).positions - X).max()
+    err16 = np.abs(fit_sequence(seq_of(KINECT_V1, X), sweeps=16, knee_limit=None).positions - X).max()
     assert err4 < 2e-5 and err16 < err4
 
 
 def test_given_offsets_and_bad_input() -> None:
     sk = KINECT_V1
     X = moving_figure(sk, 20, seed=1)
-    off = fit_sequence(seq_of(sk, X)).offsets
-    fit = SkeletonFit(sk, offsets=off)
+    off = fit_sequence(seq_of(sk, X), knee_limit=None).offsets
+    fit = SkeletonFit(sk, offsets=off, knee_limit=None)
     assert fit.calibrated
     np.testing.assert_allclose(fit.offsets, off)
     fit.step(X[0])
@@ -190,10 +190,10 @@ def test_given_offsets_and_bad_input() -> None:
     with pytest.raises(FormatError, match=r"\(20, 3\)"):
         fit.step(np.zeros((19, 3)))
     with pytest.raises(FormatError, match="offsets"):
-        SkeletonFit(sk, offsets=np.zeros((3, 3)))
+        SkeletonFit(sk, offsets=np.zeros((3, 3)), knee_limit=None)
     with pytest.raises(FormatError, match="calib_frames"):
-        SkeletonFit(sk, calib_frames=0)
-    online = SkeletonFit(sk, calib_frames=5)
+        SkeletonFit(sk, calib_frames=0, knee_limit=None)
+    online = SkeletonFit(sk, calib_frames=5, knee_limit=None)
     online.run(X[:4])
     assert not online.calibrated
     online.run(X[4:6])
@@ -262,3 +262,44 @@ def test_bvh_round_trip_own_reader_and_bvhio(tmp_path: Path, sk: Skeleton, units
         # chain of 8 joints adds them up; in centimetres (the default) it keeps 1e-6 m.
         np.testing.assert_allclose(theirs, fitted.positions[held[f]], rtol=0,
                                    atol=1e-6 if units == "cm" else 3e-6)
+
+
+@pytest.mark.parametrize("sk", SKELETONS, ids=lambda s: s.name)
+def test_knee_limit_rust_matches_reference_and_keeps_knees_from_bending_backwards(sk: Skeleton) -> None:
+    """The random figure's knees point every way: with the limit (default 10 degrees) no fitted
+    shin points more than 10 degrees ahead of its thigh line; Rust = reference to 1e-9; bones
+    stay constant; without the limit some do."""
+    from kinect_recon.skeleton_fit import DEFAULT_KNEE_LIMIT, knee_joints
+    X = moving_figure(sk, 60, seed=11, noise=0.01)
+    a = fit_sequence(seq_of(sk, X))
+    b = fit_sequence(seq_of(sk, X), engine="reference")
+    np.testing.assert_allclose(a.positions, b.positions, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.rotations, b.rotations, rtol=0, atol=1e-9)
+    free = fit_sequence(seq_of(sk, X), knee_limit=None)
+    kids = sk.children
+    root_kids = kids[sk.root]
+
+    def ahead(P: np.ndarray, k: int) -> np.ndarray:
+        u = P[:, k] - P[:, sk.parents[k]]
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        # The root cluster's left-to-right axis, orthogonal to its first child's (the spine's).
+        y = P[:, root_kids[0]] - P[:, sk.root]
+        y /= np.linalg.norm(y, axis=1, keepdims=True)
+        x = P[:, root_kids[-1]] - P[:, root_kids[1]]
+        x -= np.sum(x * y, axis=1, keepdims=True) * y
+        n = x - np.sum(x * u, axis=1, keepdims=True) * u
+        g = np.cross(n / np.linalg.norm(n, axis=1, keepdims=True), u)
+        d = P[:, kids[k][0]] - P[:, k]
+        return np.sum(d / np.linalg.norm(d, axis=1, keepdims=True) * g, axis=1)
+
+    sin_m = np.sin(np.radians(DEFAULT_KNEE_LIMIT))
+    knees = knee_joints(sk)
+    assert len(knees) == 2
+    # The fit takes x from the root's rotation, whose rest frame is the data frame of medians:
+    # it follows the fitted hips only approximately, hence the small slack.
+    assert max(ahead(a.positions, k).max() for k in knees) <= sin_m + 0.02
+    assert max(ahead(free.positions, k).max() for k in knees) > sin_m + 0.1
+    L = bone_lengths(sk, a.positions)
+    assert np.abs(L - L[0]).max() < 1e-9
+    with pytest.raises(FormatError, match="knee_limit"):
+        SkeletonFit(sk, knee_limit=95)

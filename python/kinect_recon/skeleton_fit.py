@@ -62,6 +62,14 @@ DEFAULT_SWEEPS = 4
 #: A frame refines the rest skeleton online when at least this share of the fitted joints (weight
 #: > 0) are tracked (state 2): inferred and lost joints give poor bone lengths.
 TRACKED_SHARE = 0.9
+#: Degrees a knee may bend the wrong way (its shin ahead of the thigh line): real knees
+#: hyperextend a few degrees; the sensor's bend them backwards when it loses the legs.
+DEFAULT_KNEE_LIMIT = 10.0
+
+
+def knee_joints(skeleton: Skeleton) -> list[int]:
+    """The joint set's knees (the joints named ``*Knee*``)."""
+    return [j for j, name in enumerate(skeleton.joints) if "Knee" in name]
 
 
 class SkeletonFit:
@@ -78,12 +86,14 @@ class SkeletonFit:
         weights: ``(J,)`` weight of each joint's squared error (default 1 each; see
             :func:`model_weights`).
         engine: ``"rust"`` (default) or ``"reference"`` (NumPy).
+        knee_limit: degrees a knee may bend the wrong way (``None``: no limit); see
+            :data:`DEFAULT_KNEE_LIMIT` and ``docs/animation.md``.
     """
 
     def __init__(self, skeleton: Skeleton, offsets: npt.ArrayLike | None = None,
                  calib_frames: int = DEFAULT_CALIB_FRAMES, sweeps: int = DEFAULT_SWEEPS,
                  weights: npt.ArrayLike | None = None, engine: str = "rust",
-                 refine_frames: int | None = None) -> None:
+                 refine_frames: int | None = None, knee_limit: float | None = DEFAULT_KNEE_LIMIT) -> None:
         if calib_frames < 1:
             raise FormatError(f"calib_frames must be at least 1, got {calib_frames}")
         if refine_frames is not None and refine_frames < calib_frames:
@@ -106,6 +116,12 @@ class SkeletonFit:
             if w.shape != (J,) or not np.all(np.isfinite(w)) or np.any(w < 0) or not np.any(w > 0):
                 raise FormatError(f"weights must be ({J},) finite, >= 0 and not all 0, got shape {w.shape}")
             self._core.set_weights(np.ascontiguousarray(w))
+        if knee_limit is not None:
+            if not (isinstance(knee_limit, (int, float)) and 0 <= knee_limit < 90):
+                raise FormatError(f"knee_limit must be degrees in [0, 90) or None, got {knee_limit!r}")
+            knees = knee_joints(skeleton)
+            if knees and len(skeleton.children[skeleton.root]) >= 3:
+                self._core.set_knee_limit(knees, float(np.radians(knee_limit)))
 
     def _offsets_array(self, offsets: npt.ArrayLike) -> np.ndarray:
         o = real_array("offsets", offsets)
@@ -316,18 +332,20 @@ def fill_missing(positions: np.ndarray) -> np.ndarray:
 
 def fit_sequence(seq: Sequence, offsets: npt.ArrayLike | None = None,
                  calib_seconds: float | None = None, sweeps: int = DEFAULT_SWEEPS,
-                 weights: npt.ArrayLike | None = None, engine: str = "rust") -> FittedMotion:
+                 weights: npt.ArrayLike | None = None, engine: str = "rust",
+                 knee_limit: float | None = DEFAULT_KNEE_LIMIT) -> FittedMotion:
     """Fit a whole recording offline: the rest skeleton from all of it (the user as tracked over
     the whole recording), or from its first ``calib_seconds`` (at least one frame, as the online
     fit does), or given (``offsets``); then every frame. Non-finite positions (joints the raw
-    stream lost) are held at their last finite value first (:func:`fill_missing`)."""
+    stream lost) are held at their last finite value first (:func:`fill_missing`). ``knee_limit``:
+    as :class:`SkeletonFit`."""
     if seq.n_frames == 0:
         raise FormatError("the recording has no frames: nothing to fit")
     X = fill_missing(seq.positions)
     n_cal = seq.n_frames if calib_seconds is None else \
         max(1, int(np.sum(seq.time < seq.time[0] + calib_seconds)))
     fit = SkeletonFit(seq.skeleton, offsets=offsets, calib_frames=n_cal, sweeps=sweeps, weights=weights,
-                      engine=engine)
+                      engine=engine, knee_limit=knee_limit)
     if offsets is None:
         fit.calibrate(X[:n_cal])
     pos, quats = fit.run(X)

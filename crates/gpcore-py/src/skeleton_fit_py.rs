@@ -111,6 +111,12 @@ impl PySkeletonFit {
         this.core.set_weights(w).map_err(map_err)
     }
 
+    /// set_knee_limit(knees, margin): keep the knees (joint indices) from bending the wrong way
+    /// by more than margin radians ([] removes the limit).
+    fn set_knee_limit(slf: &Bound<'_, Self>, knees: Vec<usize>, margin: f64) -> PyResult<()> {
+        slf.try_borrow_mut().map_err(|_| in_use())?.core.set_knee_limit(&knees, margin).map_err(map_err)
+    }
+
     /// calibrate(frames): estimate the rest skeleton from (F, J, 3) frames (the first
     /// calib_frames of them) and freeze it.
     fn calibrate(slf: &Bound<'_, Self>, frames: PyReadonlyArrayDyn<'_, f64>) -> PyResult<()> {

@@ -36,7 +36,15 @@
 //! [`SkeletonFit::set_weights`]): the root translation (weighted mean residual), then each joint's rotation with its subtrees moving rigidly, in closed form:
 //! for one child the minimal rotation aiming the bone at the mean target of its subtree (the
 //! twist is kept from the previous frame), for a cluster Horn's quaternion (the top eigenvector
-//! of a symmetric 4x4, by Jacobi). No joint limits: the bend comes from the positions.
+//! of a symmetric 4x4, by QCP).
+//!
+//! **Knee limit** ([`SkeletonFit::set_knee_limit`]): a knee bends one way. Its shin may point
+//! ahead of the thigh line by at most `margin`: with `u` the fitted thigh direction and `x` the
+//! body's left-to-right axis (the root cluster's x, from its fitted rotation), the hinge axis is
+//! `n = x ⟂ u` and "ahead of the thigh" is `g = n × u` (forward for a hanging thigh, up for a
+//! thigh raised forward); the shin's aim `d` is kept to `d · g <= sin(margin)`, by moving it to
+//! the nearest direction on that cap (exact for the aim step). Elbows get no limit: which way an
+//! elbow bends depends on the upper arm's twist, which positions do not show.
 //! Allocation-free after construction.
 
 use crate::vec3::{add, cross, dot, load, norm, scale, store, sub, Mat3, Vec3, ZERO};
@@ -81,6 +89,10 @@ pub struct SkeletonFit {
     weights: Vec<f64>,
     /// Summed weights of each joint's subtree.
     sub_weight: Vec<f64>,
+    /// Per joint: whether it is a knee under the limit (see the module docs).
+    knee: Vec<bool>,
+    /// sin of the knee limit's margin.
+    knee_sin: f64,
 }
 
 impl SkeletonFit {
@@ -145,7 +157,62 @@ impl SkeletonFit {
             targets: vec![(ZERO, 0.0); n],
             weights: vec![1.0; n],
             sub_weight,
+            knee: vec![false; n],
+            knee_sin: 0.0,
         })
+    }
+
+    /// Keep the knees `knees` (joints with a parent and exactly one child) from bending the
+    /// wrong way by more than `margin` radians (in [0, pi/2)); an empty list removes the limit.
+    /// Needs a root with at least three children (the left-to-right axis comes from them).
+    pub fn set_knee_limit(&mut self, knees: &[usize], margin: f64) -> Result<(), CoreError> {
+        if !(margin.is_finite() && (0.0..std::f64::consts::FRAC_PI_2).contains(&margin)) {
+            return Err(CoreError::InvalidParameter { what: "knee limit margin must be in [0, pi/2) radians" });
+        }
+        let root_kids = self.kid_start[self.root + 1] - self.kid_start[self.root];
+        for &k in knees {
+            if k >= self.n || self.parents[k].is_none() || self.kid_start[k + 1] - self.kid_start[k] != 1 {
+                return Err(CoreError::InvalidParameter { what: "a knee must be a joint with a parent and one child" });
+            }
+        }
+        if !knees.is_empty() && root_kids < 3 {
+            return Err(CoreError::InvalidParameter { what: "the knee limit needs a root with at least three children" });
+        }
+        self.knee.fill(false);
+        for &k in knees {
+            self.knee[k] = true;
+        }
+        self.knee_sin = margin.sin();
+        Ok(())
+    }
+
+    /// The knee limit applied to the aim `target` of knee `j`'s child (see the module docs).
+    fn limit_knee(&self, j: usize, target: Vec3) -> Vec3 {
+        let Some(p) = self.parents[j] else { return target };
+        let thigh = sub(load(&self.fitted, j), load(&self.fitted, p));
+        let r = self.rot[self.root];
+        let x = [r[0][0], r[1][0], r[2][0]];
+        let (lt, l) = (norm(thigh), norm(target));
+        if lt <= TINY || l <= TINY {
+            return target;
+        }
+        let u = scale(1.0 / lt, thigh);
+        let nx = sub(x, scale(dot(x, u), u));
+        let ln = norm(nx);
+        if ln <= 1e-6 {
+            return target; // thigh along the hip line: no hinge axis
+        }
+        let g = cross(scale(1.0 / ln, nx), u);
+        let d = scale(1.0 / l, target);
+        let s = dot(d, g);
+        if s <= self.knee_sin {
+            return target;
+        }
+        let rest = sub(d, scale(s, g));
+        let lr = norm(rest);
+        let c = (1.0 - self.knee_sin * self.knee_sin).sqrt();
+        let on_cap = if lr <= TINY { add(scale(self.knee_sin, g), scale(c, u)) } else { add(scale(self.knee_sin, g), scale(c / lr, rest)) };
+        scale(l, on_cap)
     }
 
     pub fn n_joints(&self) -> usize {
@@ -430,6 +497,9 @@ impl SkeletonFit {
                 let c = self.kids[ci];
                 self.targets[ci - ks] = (sub(load(x, c), pj), 1.0);
             }
+            if self.knee[j] {
+                self.targets[0].0 = self.limit_knee(j, self.targets[0].0);
+            }
             solve_joint(&mut self.rot[j], &self.rest, &self.kids[ks..ke], &self.targets[..ke - ks]);
             for ci in ks..ke {
                 let c = self.kids[ci];
@@ -465,6 +535,9 @@ impl SkeletonFit {
                     let w = self.sub_weight[c];
                     let bone = sub(load(&self.fitted, c), pj);
                     self.targets[ci - ks] = if w > 0.0 { (add(bone, scale(1.0 / w, s)), w) } else { (bone, 0.0) };
+                }
+                if self.knee[j] {
+                    self.targets[0].0 = self.limit_knee(j, self.targets[0].0);
                 }
                 solve_joint(&mut self.rot[j], &self.rest, &self.kids[ks..ke], &self.targets[..ke - ks]);
                 for ci in ks..ke {
@@ -798,6 +871,63 @@ mod tests {
 
     fn bone_lengths(p: &[f64]) -> Vec<f64> {
         (1..20).map(|c| norm(sub(load(p, c), load(p, V1[c] as usize)))).collect()
+    }
+
+    /// How far (sin) knee `k`'s shin points ahead of its thigh line, with the body's x from
+    /// HipLeft (12) to HipRight (16) (module docs).
+    fn knee_ahead(p: &[f64], k: usize) -> f64 {
+        let u = sub(load(p, k), load(p, V1[k] as usize));
+        let u = scale(1.0 / norm(u), u);
+        let x = sub(load(p, 16), load(p, 12));
+        let n = sub(x, scale(dot(x, u), u));
+        let g = cross(scale(1.0 / norm(n), n), u);
+        let d = sub(load(p, k + 1), load(p, k));
+        dot(scale(1.0 / norm(d), d), g)
+    }
+
+    #[test]
+    fn knee_limit_clamps_a_backward_knee_and_leaves_a_bent_one() {
+        let margin = 10f64.to_radians();
+        let mut pos = vec![0.0; 60];
+        let mut quat = vec![0.0; 80];
+        for mirror in [1.0, -1.0] {
+            // figure() has its knees about 13 degrees ahead of the thigh line; mirrored in z
+            // (a right-handed body) they bend the anatomical way.
+            let mut x = figure(0.3, [0.0, 0.0, 2.0], 0.0);
+            for j in 0..20 {
+                x[3 * j + 2] = 2.0 + mirror * (x[3 * j + 2] - 2.0);
+            }
+            let mut free = SkeletonFit::new(&V1, 1, 4).unwrap();
+            let mut lim = SkeletonFit::new(&V1, 1, 4).unwrap();
+            lim.set_knee_limit(&[13, 17], margin).unwrap();
+            free.calibrate(&x).unwrap();
+            lim.calibrate(&x).unwrap();
+            let mut pf = vec![0.0; 60];
+            free.step(&x, &mut pf, &mut quat).unwrap();
+            lim.step(&x, &mut pos, &mut quat).unwrap();
+            for k in [13, 17] {
+                if mirror > 0.0 {
+                    assert!(knee_ahead(&pf, k) > 0.2, "{}", knee_ahead(&pf, k));
+                    assert!(knee_ahead(&pos, k) <= margin.sin() + 1e-9, "{}", knee_ahead(&pos, k));
+                } else {
+                    assert!(knee_ahead(&pf, k) < 0.0);
+                }
+            }
+            if mirror < 0.0 {
+                for (a, b) in pos.iter().zip(&pf) {
+                    assert!((a - b).abs() < 1e-12);
+                }
+            }
+            // Constant bones either way.
+            for (a, b) in bone_lengths(&pos).iter().zip(bone_lengths(&pf)) {
+                assert!((a - b).abs() < 1e-9);
+            }
+        }
+        let mut fit = SkeletonFit::new(&V1, 1, 4).unwrap();
+        assert!(fit.set_knee_limit(&[20], margin).is_err()); // no such joint
+        assert!(fit.set_knee_limit(&[15], margin).is_err()); // a leaf
+        assert!(fit.set_knee_limit(&[13], 2.0).is_err());
+        assert!(fit.set_knee_limit(&[], 0.0).is_ok());
     }
 
     #[test]

@@ -11,7 +11,10 @@ in short:
 - per frame: world rotations warm-started at the previous frame's; a follow-the-leader pass,
   then ``sweeps`` exact block-coordinate-descent sweeps of the squared position error (root
   translation, then each joint's rotation with its subtrees moving rigidly: the minimal
-  rotation for one child, Horn's quaternion for a cluster).
+  rotation for one child, Horn's quaternion for a cluster);
+- knee limit (``set_knee_limit``): a knee's shin aim kept within ``margin`` ahead of the thigh
+  line (the nearest direction on the cap ``d . g <= sin(margin)``, ``g = (x perp u) x u``, ``u``
+  the thigh, ``x`` the root cluster's left-to-right axis).
 """
 
 from __future__ import annotations
@@ -121,7 +124,43 @@ class SkeletonFit:
                 k = skeleton.parents[k]
         self.subtree = [sorted(s, key=self.order.index) for s in self.subtree]
         self.weights = np.ones(n)
+        self.knees: set[int] = set()
+        self.knee_sin = 0.0
         self.reset()
+
+    def set_knee_limit(self, knees: list[int], margin: float) -> None:
+        sk = self.skeleton
+        if not (np.isfinite(margin) and 0.0 <= margin < np.pi / 2):
+            raise ValueError("knee limit margin must be in [0, pi/2) radians")
+        for k in knees:
+            if not (0 <= k < sk.n_joints) or sk.parents[k] == -1 or len(self.kids[k]) != 1:
+                raise ValueError("a knee must be a joint with a parent and one child")
+        if knees and len(self.kids[sk.root]) < 3:
+            raise ValueError("the knee limit needs a root with at least three children")
+        self.knees = set(int(k) for k in knees)
+        self.knee_sin = float(np.sin(margin))
+
+    def _limit_knee(self, j: int, target: np.ndarray, fitted: np.ndarray) -> np.ndarray:
+        thigh = fitted[j] - fitted[self.skeleton.parents[j]]
+        x = self.rot[self.skeleton.root][:, 0]
+        lt, lg = np.sqrt(thigh @ thigh), np.sqrt(target @ target)
+        if lt <= TINY or lg <= TINY:
+            return target
+        u = thigh / lt
+        nx = x - (x @ u) * u
+        ln = np.sqrt(nx @ nx)
+        if ln <= 1e-6:
+            return target
+        g = np.cross(nx / ln, u)
+        d = target / lg
+        sg = d @ g
+        if sg <= self.knee_sin:
+            return target
+        rest = d - sg * g
+        lr = np.sqrt(rest @ rest)
+        c = np.sqrt(1.0 - self.knee_sin * self.knee_sin)
+        on_cap = self.knee_sin * g + (c * u if lr <= TINY else (c / lr) * rest)
+        return lg * on_cap
 
     def set_weights(self, weights: np.ndarray) -> None:
         w = np.asarray(weights, dtype=np.float64)
@@ -234,7 +273,10 @@ class SkeletonFit:
             kids = self.kids[j]
             if not kids:
                 continue
-            self._solve(j, [(x[c] - fitted[j], 1.0) for c in kids])
+            targets = [(x[c] - fitted[j], 1.0) for c in kids]
+            if j in self.knees:
+                targets[0] = (self._limit_knee(j, targets[0][0], fitted), 1.0)
+            self._solve(j, targets)
             for c in kids:
                 fitted[c] = fitted[j] + self.rot[j] @ self.rest[c]
         for _ in range(self.sweeps):
@@ -253,6 +295,8 @@ class SkeletonFit:
                     bone = fitted[c] - fitted[j]
                     s = (self.weights[sub, None] * resid[sub]).sum(axis=0)
                     targets.append((bone + s / w, w) if w > 0 else (bone, 0.0))
+                if j in self.knees:
+                    targets[0] = (self._limit_knee(j, targets[0][0], fitted), targets[0][1])
                 self._solve(j, targets)
                 for c in kids:
                     delta = fitted[j] + self.rot[j] @ self.rest[c] - fitted[c]
