@@ -19,11 +19,24 @@ def test_reconstruct_to_bvh_and_fitted_csv(tmp_path: Path, capsys) -> None:
     kr.write_sequence(kr.read_sequence(SAMPLE).slice(0, 90), src)
     assert main(["reconstruct", str(src), "-o", str(tmp_path / "take.bvh")]) == 0
     assert main(["reconstruct", str(src), "-o", str(tmp_path / "fit.csv"), "--skeleton-fit"]) == 0
-    assert main(["reconstruct", str(src), "-o", str(tmp_path / "gp.csv")]) == 0
+    # The bundled model without its output stage: the free positions.
+    from dataclasses import replace
+
+    from kinect_recon.default import load_default_model
+    from kinect_recon.model import save_model
+    bundled = load_default_model("kinect_v1")
+    save_model(replace(bundled, energy=bundled.energy.replace(skeleton_fit=False)), tmp_path / "free.npz")
+    assert main(["reconstruct", str(src), "-o", str(tmp_path / "gp.csv"), "--model", str(tmp_path / "free.npz")]) == 0
     fit, gp = kr.read_sequence(tmp_path / "fit.csv"), kr.read_sequence(tmp_path / "gp.csv")
     sk = fit.skeleton
     assert bone_lengths(sk, fit.positions).std(axis=0).max() < 1e-5       # CSV rounding only
     assert bone_lengths(sk, gp.positions).std(axis=0).max() > 1e-3
+    # A model whose output stage is the fit gives constant bones from plain `reconstruct`.
+    save_model(replace(bundled, energy=bundled.energy.replace(skeleton_fit=True)), tmp_path / "fitted.npz")
+    assert main(["reconstruct", str(src), "-o", str(tmp_path / "own.csv"), "--model", str(tmp_path / "fitted.npz")]) == 0
+    own = kr.read_sequence(tmp_path / "own.csv")
+    assert bone_lengths(sk, own.positions).std(axis=0).max() < 1e-5
+    np.testing.assert_allclose(own.positions, fit.positions, atol=2e-5)   # the same offline fit
     assert np.linalg.norm(fit.positions - gp.positions, axis=-1).mean() < 0.03
     bvh = kr.read_bvh(tmp_path / "take.bvh")
     # The SIMULATED sample drops frames: those BVH frames hold the previous one.

@@ -354,29 +354,35 @@ def add_skeleton_fit(col: Collection, methods: dict[str, MethodFn], model: Model
     (:func:`kinect_recon.skeleton_fit.fit_sequence`: the rest skeleton from the whole clip; a
     model's output weighs the joints the model reconstructs, raw's all joints alike): error and
     bone-length sd with and without the fit, into ``col.fit`` (and the shown clip's fitted
-    skeletons into ``col.fit_outputs``, for the GIF)."""
+    skeletons into ``col.fit_outputs``, for the GIF). Where the model's own output stage is the
+    fit (``EnergyConfig.skeleton_fit``), gp's "without" is its free output (``skeleton_fit=False``)."""
+    from .methods import make_method
     from .skeleton_fit import fit_sequence, model_weights
 
     weights = model_weights(model)
     skeleton = col.clips[0].kinect.skeleton
-    errors = {m: ErrorStats(skeleton.joints) for m in col.methods}
-    smooth = {m: SmoothnessStats(skeleton) for m in col.methods}
+    free_fn = dict(methods)
+    if "gp" in free_fn and model.energy.skeleton_fit:
+        free_fn["gp"] = make_method("gp", model, skeleton_fit=False)
+    errors = {m: (ErrorStats(skeleton.joints), ErrorStats(skeleton.joints)) for m in col.methods}
+    smooth = {m: (SmoothnessStats(skeleton), SmoothnessStats(skeleton)) for m in col.methods}
     for c in col.clips:
         seq = c.kinect
         for m in col.methods:
-            fitted = fit_sequence(seq.with_positions(methods[m](seq)), weights=None if m == "raw" else weights)
-            smooth[m].add(fitted.positions, seq.time, seq.states > NOT_TRACKED)
-            if c.truth is not None:
-                errors[m].add(joint_errors(fitted.positions, c.truth))
+            free = free_fn[m](seq)
+            fitted = fit_sequence(seq.with_positions(free), weights=None if m == "raw" else weights)
+            for k, pos in enumerate((free, fitted.positions)):
+                smooth[m][k].add(pos, seq.time, seq.states > NOT_TRACKED)
+                if c.truth is not None:
+                    errors[m][k].add(joint_errors(pos, c.truth))
             if c is col.shown:
                 col.fit_outputs[m] = fitted.positions
     col.fit = {}
     for m in col.methods:
-        run = col.runs[m]
-        row = {"bone_length_sd_cm": run.smooth.bone_sd_cm, "fit_bone_length_sd_cm": smooth[m].bone_sd_cm}
-        if run.errors is not None:
-            row.update({"mean_error_cm": run.errors.mean_cm, "fit_mean_error_cm": errors[m].mean_cm,
-                        "fit_change_cm": errors[m].mean_cm - run.errors.mean_cm})
+        row = {"bone_length_sd_cm": smooth[m][0].bone_sd_cm, "fit_bone_length_sd_cm": smooth[m][1].bone_sd_cm}
+        if col.runs[m].errors is not None:
+            row.update({"mean_error_cm": errors[m][0].mean_cm, "fit_mean_error_cm": errors[m][1].mean_cm,
+                        "fit_change_cm": errors[m][1].mean_cm - errors[m][0].mean_cm})
         col.fit[m] = row
 
 
@@ -627,7 +633,8 @@ def report_markdown(col: Collection, source: DataSource, meta: dict[str, Any], f
                "Each method's output with the user's constant-bone skeleton fitted (`--skeleton-fit`, "
                "`-o X.bvh`; docs/animation.md): the rest skeleton from the whole clip, then a rotation per "
                "joint per frame. A model's output weighs the joints the model reconstructs; raw's weighs "
-               "all joints alike. The fitted bone-length sd is zero up to rounding.", "", fit_table(col), ""]
+               "all joints alike. The fitted bone-length sd is zero up to rounding. Where the model's own "
+               "output stage is the fit, gp's columns without it are its free output.", "", fit_table(col), ""]
     if col.has_truth:
         md += ["## Mean error by the sensor's tracking state (cm)", "",
                "The error of each method on the joint-frames the sensor reported tracked, inferred or "

@@ -33,8 +33,11 @@ The method (the core's module documentation has the details):
   (each joint's children aimed at their targets from the fitted joint), then ``sweeps`` exact
   block-coordinate-descent sweeps of the summed squared position error (root translation; each
   joint's rotation with its subtrees moving rigidly: the minimal rotation aiming a single bone,
-  twist kept from the previous frame; Horn's closed form for a cluster). No joint limits: a knee
-  bends the way the reconstructed positions bend it.
+  twist kept from the previous frame; Horn's closed form for a cluster). A **knee limit**
+  (``knee_limit``, :data:`DEFAULT_KNEE_LIMIT` degrees): a knee's shin is kept from pointing more
+  than that ahead of the thigh line (towards the body's front for a hanging thigh), the aim moved
+  to the nearest allowed direction. Elbows get none: which way an elbow bends depends on the
+  upper arm's twist, which joint positions do not show.
 - **Output**: fitted positions ``(J, 3)`` and local rotations ``(J, 4)`` as unit quaternions
   ``(w, x, y, z)`` with ``w >= 0``: the root's relative to the camera axes, every other joint's
   relative to its parent's frame (end joints, which have no bone to turn, the identity).
