@@ -163,7 +163,9 @@ def test_model_is_optional_everywhere(tmp_path):
     out = tmp_path / "fixed.csv"
     assert main(["reconstruct", str(kinect), "-o", str(out)]) == 0
     seq = kr.read_sequence(kinect)
-    offline = kr.Reconstructor(load_default_model()).run(seq.positions, seq.states, seq.time)
+    # A whole recording: the bundled model's own output stage, offline (engine.reconstruct_recording).
+    from kinect_recon.engine import reconstruct_recording
+    offline = reconstruct_recording(load_default_model(), seq)
     np.testing.assert_array_equal(kr.read_sequence(out).positions, offline)
     assert main(["evaluate", str(kinect.parent), "--methods", "raw,gp", "-q",
                  "--json", str(tmp_path / "e.json")]) == 0
