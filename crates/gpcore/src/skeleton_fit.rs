@@ -424,7 +424,7 @@ impl SkeletonFit {
     /// Whether the rest skeleton is re-estimated when the `count`-th frame has been collected.
     /// Doubling from the first frame: counts 1, 2, 4, ... up to `calib_frames`, `calib_frames`
     /// itself, then `calib_frames * 2^k` and `refine_frames`, so that the bones move about
-    /// log2(refine_frames) times in all, each time towards the median of twice the frames.
+    /// `log2(refine_frames)` times in all, each time towards the median of twice the frames.
     fn estimate_due(&self, count: usize) -> bool {
         (count <= self.calib_frames && count.is_power_of_two())
             || count == self.calib_frames
@@ -874,7 +874,7 @@ mod tests {
     }
 
     /// How far (sin) knee `k`'s shin points ahead of its thigh line, with the body's x from
-    /// HipLeft (12) to HipRight (16) (module docs).
+    /// `HipLeft` (12) to `HipRight` (16) (module docs).
     fn knee_ahead(p: &[f64], k: usize) -> f64 {
         let u = sub(load(p, k), load(p, V1[k] as usize));
         let u = scale(1.0 / norm(u), u);
