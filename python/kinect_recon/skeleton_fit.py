@@ -266,8 +266,9 @@ class OutputFit:
             self.fit.reset()
         if not np.all(np.isfinite(M)) or (status == STATUS_HELD and self.fit.collected == 0):
             return M
-        p, _ = self.fit.step(M, out=self._buf, out_quats=self.rotations,
-                             tracked=bool(self.tracked(states)) and status != STATUS_HELD)
+        tracked = status != STATUS_HELD and \
+            np.count_nonzero(states[self._watched] == 2) / self._watched.size >= TRACKED_SHARE
+        p, _ = self.fit.step(M, out=self._buf, out_quats=self.rotations, tracked=bool(tracked))
         M[...] = p
         return M
 
