@@ -83,25 +83,33 @@ def time_fit(model: Model, seq: Sequence, frames: int) -> dict[str, dict[str, fl
     from kinect_recon.skeleton_fit import SkeletonFit
 
     J = model.skeleton.n_joints
-    rec, fit = Reconstructor(model), SkeletonFit(model.skeleton)
+    # The free step (whatever the model's own output stage), the fit on its output, and the
+    # reconstructor with the fit as its output stage (skeleton_fit=True: OutputFit, online).
+    rec, fit = Reconstructor(model, skeleton_fit=False), SkeletonFit(model.skeleton)
+    staged = Reconstructor(model, skeleton_fit=True)
     out, fpos, fq = np.empty((J, 3)), np.empty((J, 3)), np.empty((J, 4))
     pos, st, tm = seq.positions, seq.states, seq.time
     clock = time.perf_counter_ns
-    step_ns, fit_ns, both_ns = [], [], []
+    step_ns, fit_ns, both_ns, staged_ns = [], [], [], []
     for rounds in (min(50, frames), frames):                       # warm-up, then timed
         rec.reset()
         fit.reset()
-        step_ns, fit_ns, both_ns = [], [], []
+        staged.reset()
+        step_ns, fit_ns, both_ns, staged_ns = [], [], [], []
         for t in range(rounds):
             t0 = clock()
             rec.step(pos[t], st[t], tm[t], out=out)
             t1 = clock()
             fit.step(out, out=fpos, out_quats=fq)
             t2 = clock()
+            staged.step(pos[t], st[t], tm[t], out=out)
+            t3 = clock()
             step_ns.append(t1 - t0)
             fit_ns.append(t2 - t1)
             both_ns.append(t2 - t0)
-    return {"fit_step": stats_us(step_ns), "fit_only": stats_us(fit_ns), "fit_step_plus_fit": stats_us(both_ns)}
+            staged_ns.append(t3 - t2)
+    return {"fit_step": stats_us(step_ns), "fit_only": stats_us(fit_ns), "fit_step_plus_fit": stats_us(both_ns),
+            "fit_stage": stats_us(staged_ns)}
 
 
 def frame_features(model: Model, seq: Sequence, frames: int) -> list[np.ndarray]:
@@ -323,9 +331,10 @@ def main(argv: list[str] | None = None) -> int:
 
     results.update(time_fit(model, seq, args.frames))
     print(f"\n{'per frame, from Python (the same frames)':<50}{'p50 us':>10}{'p99 us':>10}")
-    for key, label in (("fit_step", "Reconstructor.step (closed form)"),
+    for key, label in (("fit_step", "Reconstructor.step (closed form, free output)"),
                        ("fit_only", "SkeletonFit.step on its output"),
-                       ("fit_step_plus_fit", "both, one after the other")):
+                       ("fit_step_plus_fit", "both, one after the other"),
+                       ("fit_stage", "Reconstructor(skeleton_fit=True).step")):
         print(f"{label:<50}{results[key]['median_us']:>10.1f}{results[key]['p99_us']:>10.1f}")
     if args.fit_only:
         if args.json:

@@ -249,6 +249,7 @@ class OutputFit:
         self.fit = SkeletonFit(sk, calib_frames=config.fit_calib_frames, refine_frames=config.fit_refine_frames,
                                weights=w, engine=engine)
         self._watched = np.arange(sk.n_joints) if w is None else np.flatnonzero(w > 0)
+        self._all = self._watched.size == sk.n_joints
         self.rotations = np.zeros((sk.n_joints, 4))
         self.rotations[:, 0] = 1.0
         self._buf = np.zeros((sk.n_joints, 3))
@@ -264,11 +265,15 @@ class OutputFit:
         """Fit one reconstructed frame ``M`` ``(J, 3)`` in place (and return it)."""
         if status == STATUS_RESET:
             self.fit.reset()
-        if not np.all(np.isfinite(M)) or (status == STATUS_HELD and self.fit.collected == 0):
+        if status == STATUS_HELD and self.fit.collected == 0:
             return M
-        tracked = status != STATUS_HELD and \
-            np.count_nonzero(states[self._watched] == 2) / self._watched.size >= TRACKED_SHARE
-        p, _ = self.fit.step(M, out=self._buf, out_quats=self.rotations, tracked=bool(tracked))
+        watched = states if self._all else states[self._watched]
+        tracked = status != STATUS_HELD and np.count_nonzero(watched == 2) / watched.size >= TRACKED_SHARE
+        try:
+            # The core checks finiteness before it touches its state (hot path: no scan here).
+            p, _ = self.fit.step(M, out=self._buf, out_quats=self.rotations, tracked=bool(tracked))
+        except FormatError:
+            return M                        # non-finite positions: passed through unchanged
         M[...] = p
         return M
 
