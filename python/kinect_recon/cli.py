@@ -7,7 +7,6 @@ stderr, naming the file and what is wrong, and exits 2 (no traceback).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from pathlib import Path
 from typing import Callable, Sequence as Seq
@@ -148,9 +147,9 @@ def _load_model(arg: str | None, skeleton: str | None):
     return load_default_model(skeleton)
 
 
-def _reconstruct_fn(model, method: str, engine: str):
+def _reconstruct_fn(model, method: str, engine: str, **options):
     from .methods import make_method
-    return make_method(method, model, engine=engine)
+    return make_method(method, model, engine=engine, **options)
 
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
@@ -164,9 +163,8 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     if Path(args.output).suffix.lower() == ".bvh" or args.skeleton_fit:
         # The offline fit (rest skeleton from the whole recording) of the unconstrained output,
         # also where the model's own output stage would fit online.
-        free = model if args.method != "gp" else dataclasses.replace(
-            model, energy=model.energy.replace(skeleton_fit=False))
-        out = _reconstruct_fn(free, args.method, args.engine)(seq)
+        free = {"skeleton_fit": False} if args.method == "gp" else {}
+        out = _reconstruct_fn(model, args.method, args.engine, **free)(seq)
         return _write_fitted(seq.with_positions(out), model, args)
     out = _reconstruct_fn(model, args.method, args.engine)(seq)
     write_sequence(seq.with_positions(out), args.output, comments=[output_comment(args.method, args.inputs[0])])

@@ -188,18 +188,23 @@ class Reconstructor:
         return (out, status) if return_status and status is not None else out
 
 
-def reconstruct_recording(model: Model, seq: Sequence, **options: Any) -> np.ndarray:
+def reconstruct_recording(model: Model, seq: Sequence, engine: str = "rust", **options: Any) -> np.ndarray:
     """A whole recording from a fresh state: ``Reconstructor(model, **options).run``, except that
     with the skeleton fit (``skeleton_fit``, the model's or an option) the fit is offline, the
     rest skeleton from all of the user's frames (:func:`kinect_recon.skeleton_fit.fit_reconstruction`),
     so every frame has the same bones; streaming (:meth:`Reconstructor.step`, ``live``) fits
-    online. What ``reconstruct``, ``evaluate`` and the batch commands give."""
-    rec = Reconstructor(model, **{**options, "skeleton_fit": False})
+    online. What ``reconstruct``, ``evaluate`` and the batch commands give. ``engine``:
+    ``"rust"`` or ``"reference"`` (the NumPy reconstructor and fit)."""
+    if engine == "rust":
+        rec: Any = Reconstructor(model, **{**options, "skeleton_fit": False})
+    else:
+        from .reference.reconstructor import Reconstructor as Reference
+        rec = Reference(model, **{**options, "skeleton_fit": False})
     if not model.energy_with(**options).skeleton_fit:
         return np.asarray(rec.run(seq.positions, seq.states, seq.time))
     from .skeleton_fit import fit_reconstruction
     free, status = rec.run(seq.positions, seq.states, seq.time, return_status=True)
-    return fit_reconstruction(model, free, status)
+    return fit_reconstruction(model, free, status, engine=engine)
 
 
 def run_many(model: Model, sequences: Seq[Sequence], threads: int = 0,
@@ -207,14 +212,13 @@ def run_many(model: Model, sequences: Seq[Sequence], threads: int = 0,
     """Reconstruct many sequences in parallel (``threads`` workers; 0: one per core), each from
     a fresh state, with the GIL released: :func:`reconstruct_recording` of each, in order
     (``Reconstructor(model, **options).run`` of each, without the skeleton fit)."""
-    rec = Reconstructor(model, **options)
-    if rec.config.skeleton_fit:
+    if model.energy_with(**options).skeleton_fit:
         # The fit is a per-user stage: each sequence on its own (the Rust parts release the GIL,
         # so the threads still run in parallel).
         from concurrent.futures import ThreadPoolExecutor
         with ThreadPoolExecutor(max_workers=threads or os.cpu_count() or 1) as pool:
             return list(pool.map(lambda s: reconstruct_recording(model, s, **options), sequences))
-    core = rec.core
+    core = Reconstructor(model, **options).core
     try:
         return _gpcore.run_many(core, [s.positions for s in sequences],
                                 [_states(s.states) for s in sequences],

@@ -61,17 +61,6 @@ def make_method(name: str, model: Model, engine: str = "rust", **options) -> Met
     if name == "gp":
         if engine not in ENGINES:
             raise KinectReconError(f"unknown engine {engine!r} (available: {', '.join(ENGINES)})")
-        if engine == "rust":
-            from .engine import reconstruct_recording
-            return lambda seq: reconstruct_recording(model, seq, **options)
-        from .reference.reconstructor import Reconstructor
-        from .skeleton_fit import fit_reconstruction
-        fit = model.energy_with(**options).skeleton_fit
-
-        def run(seq: Sequence) -> np.ndarray:
-            # As engine.reconstruct_recording: the skeleton fit offline, over the whole recording.
-            rec = Reconstructor(model, **{**options, "skeleton_fit": False})
-            free, status = rec.run(seq.positions, seq.states, seq.time, return_status=True)
-            return fit_reconstruction(model, free, status, engine="reference") if fit else free
-        return run
+        from .engine import reconstruct_recording
+        return lambda seq: reconstruct_recording(model, seq, engine=engine, **options)
     raise KinectReconError(f"unknown method {name!r} (available: {', '.join(METHODS)})")

@@ -55,6 +55,7 @@ from .io import Pair
 from .model import Model
 from .options import EnergyConfig
 from .train import TrainConfig, train_model
+from .tune import ENERGY_RULE
 
 #: (inputs, kernel) candidates that need a fold model each, simplest first.
 TRAINED: tuple[tuple[str, str], ...] = (("neighbours", "iso"), ("neighbours", "ard"), ("extended", "ard"),
@@ -200,7 +201,7 @@ class Selection:
                 "group_by": self.group_by, "groups": self.groups, "folds": self.folds,
                 "floor_joints": {j: {"chosen_cm": a, "floor_cm": b} for j, (a, b) in self.floor_joints.items()},
                 "energy": {"chosen": self.energy, "table": self.energy_table,
-                           "rule": "the least jitter within 1% of the lowest error (kinect_recon.tune)"},
+                           "rule": ENERGY_RULE + " (kinect_recon.tune.choose)"},
                 "output": {"skeleton_fit": bool(self.energy.get("skeleton_fit", False)), "table": self.output_table,
                            "rule": f"the skeleton fit (constant bones) unless it is more than {TOLERANCE:.1%} "
                                    f"less accurate than the free output"},
@@ -238,8 +239,7 @@ class Selection:
             lines.append("energy weights, on the same folds: " + ", ".join(f"{k} {v:g}" for k, v in weights.items())
                          + f" ({row['heldout_error_cm']:.2f} cm, jitter {row['heldout_jitter']:.1f} m/s^2, at most "
                          f"the input's on {row.get('jitter_not_worse', float('nan')):.0%} of held-out recordings: "
-                         f"among the settings that do no harm to the jitter of 95% of them, the "
-                         f"least jitter within 1% of their lowest error)")
+                         f"{ENERGY_RULE})")
         if len(self.output_table) == 2:
             free, fit = self.output_table
             lines.append(f"output, on the same folds: {'skeleton fit (constant bones)' if self.energy.get('skeleton_fit') else 'free'}"

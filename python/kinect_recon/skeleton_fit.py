@@ -54,6 +54,7 @@ import numpy.typing as npt
 from . import _gpcore
 from .errors import FormatError
 from .reference import skeleton_fit as ref
+from .reference.reconstructor import STATUS_NAMES
 from .sequence import Sequence, real_array
 from .skeletons import Skeleton
 
@@ -230,7 +231,16 @@ class SkeletonFit:
                 np.array([o[1] for o in outs]).reshape(-1, J, 4))
 
 
-STATUS_HELD, STATUS_RESET = 1, 2     # kinect_recon.engine's status codes
+# The reconstructors' per-frame status codes (FrameInfo.status: "ok", "held", "reset").
+STATUS_HELD, STATUS_RESET = STATUS_NAMES.index("held"), STATUS_NAMES.index("reset")
+
+
+def user_segments(status: npt.ArrayLike | None, frames: int) -> list[tuple[int, int]]:
+    """``(start, end)`` of each user's frames in a reconstruction of ``frames`` frames: a frame
+    with the reset status (another person) starts the next user; no status, one user."""
+    resets = [] if status is None else [int(t) for t in np.flatnonzero(np.asarray(status) == STATUS_RESET) if t > 0]
+    cuts = [0] + resets + [frames]
+    return [(a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
 
 
 class OutputFit:
@@ -259,7 +269,8 @@ class OutputFit:
 
     def tracked(self, states: np.ndarray) -> np.ndarray | bool:
         """Whether each frame of ``states`` (``(J,)`` or ``(T, J)``) may refine the skeleton."""
-        return np.mean(np.asarray(states)[..., self._watched] == 2, axis=-1) >= TRACKED_SHARE
+        watched = states if self._all else np.asarray(states)[..., self._watched]
+        return np.count_nonzero(watched == 2, axis=-1) / self._watched.size >= TRACKED_SHARE
 
     def step(self, M: np.ndarray, states: np.ndarray, status: int) -> np.ndarray:
         """Fit one reconstructed frame ``M`` ``(J, 3)`` in place (and return it)."""
@@ -267,8 +278,7 @@ class OutputFit:
             self.fit.reset()
         if status == STATUS_HELD and self.fit.collected == 0:
             return M
-        watched = states if self._all else states[self._watched]
-        tracked = status != STATUS_HELD and np.count_nonzero(watched == 2) / watched.size >= TRACKED_SHARE
+        tracked = status != STATUS_HELD and self.tracked(states)
         try:
             # The core checks finiteness before it touches its state (hot path: no scan here).
             p, _ = self.fit.step(M, out=self._buf, out_quats=self.rotations, tracked=bool(tracked))
@@ -280,12 +290,8 @@ class OutputFit:
     def run(self, M: np.ndarray, states: np.ndarray, status: np.ndarray) -> np.ndarray:
         """Fit a reconstructed sequence ``M`` ``(T, J, 3)`` in place (and return it), each frame
         as :meth:`step` with its status (resets split it into users)."""
-        T = M.shape[0]
         tracked = self.tracked(states) & (status != STATUS_HELD)
-        cuts = [0] + [int(t) for t in np.flatnonzero(status == STATUS_RESET) if t > 0] + [T]
-        for a, b in zip(cuts[:-1], cuts[1:]):
-            if a == b:
-                continue
+        for a, b in user_segments(status, M.shape[0]):
             if status[a] == STATUS_RESET:
                 self.fit.reset()
             seg = M[a:b]
@@ -369,16 +375,12 @@ def fit_reconstruction(model: Any, positions: npt.ArrayLike, status: npt.ArrayLi
     user, each from all of that user's frames (a reset ``status``, 2, starts the next user), so
     the bones are constant in every frame of a user. Returns the fitted positions."""
     X = np.array(positions, dtype=np.float64)
-    T = X.shape[0]
-    st = np.zeros(T, dtype=np.uint8) if status is None else np.asarray(status)
     w = model_weights(model)
-    cuts = [0] + [int(t) for t in np.flatnonzero(st == STATUS_RESET) if t > 0] + [T]
-    for a, b in zip(cuts[:-1], cuts[1:]):
-        if b > a:
-            seg = fill_missing(X[a:b])
-            fit = SkeletonFit(model.skeleton, calib_frames=b - a, weights=w, engine=engine)
-            fit.calibrate(seg)
-            X[a:b] = fit.run(seg)[0]
+    for a, b in user_segments(status, X.shape[0]):
+        seg = fill_missing(X[a:b])
+        fit = SkeletonFit(model.skeleton, calib_frames=b - a, weights=w, engine=engine)
+        fit.calibrate(seg)
+        X[a:b] = fit.run(seg)[0]
     return X
 
 

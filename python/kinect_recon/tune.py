@@ -44,7 +44,7 @@ from .engine import reconstruct_recording
 from .errors import KinectReconError
 from .evaluate import ErrorStats, joint_errors
 from .io import Pair
-from .metrics import SmoothnessStats
+from .metrics import SmoothnessStats, jitter
 from .model import Model
 from .options import EnergyConfig
 from .train import TrainConfig, build_training_set, rescaled_model, train_model
@@ -57,6 +57,9 @@ SMOOTHNESS_TOLERANCE = 0.01   # relative error within which the smoothest settin
 #: Share of held-out recordings whose jitter a chosen energy setting must leave at most the
 #: input's (issue 15's "do no harm" target, asked of the training folds).
 DO_NO_HARM_SHARE = 0.95
+#: :func:`choose`'s rule, as the model summaries record it.
+ENERGY_RULE = (f"among the settings leaving >= {DO_NO_HARM_SHARE:.0%} of held-out recordings no more jittery "
+               f"than their input, the least jitter within {SMOOTHNESS_TOLERANCE:.0%} of their lowest error")
 #: Multipliers of the fitted inverse squared length scale and noise variance (stage 1), around
 #: the marginal-likelihood fit (1): longer (0.25, 0.5) or shorter (2, 4) length scales, more noise.
 HYPER_GRID: dict[str, tuple[float, ...]] = {
@@ -102,20 +105,21 @@ def _score(models: list[Model], held: list[list[Pair]], cands: list[dict[str, An
     for model, pairs in zip(models, held):
         for pair in pairs:
             k = pair.kinect
-            j_in = _jitter(skeleton, k.positions, k)
+            j_in = _jitter(k.positions, k)
             n += 1
             for c, ((errors, smooth), cand) in enumerate(zip(out, cands)):
                 rec = reconstruct_recording(model, k, **cand)
                 errors.add(joint_errors(rec, pair.mocap), k.states)
                 smooth.add(rec, k.time, k.states > 0)
-                not_worse[c] += not (_jitter(skeleton, rec, k) > j_in)
+                not_worse[c] += not (_jitter(rec, k) > j_in)
     return [(e, s, float(w / max(n, 1))) for (e, s), w in zip(out, not_worse)]
 
 
-def _jitter(skeleton: Any, positions: np.ndarray, seq: Any) -> float:
-    s = SmoothnessStats(skeleton)
-    s.add(positions, seq.time, seq.states > 0)
-    return s.jitter
+def _jitter(positions: np.ndarray, seq: Any) -> float:
+    """One recording's jitter on the input's present joints (as :attr:`SmoothnessStats.jitter`)."""
+    mean_acc, m = jitter(positions, seq.time, seq.states > 0)
+    n = m.sum()
+    return float(np.where(m > 0, mean_acc * m, 0.0).sum() / n) if n else float("nan")
 
 
 def _check_pairs(pairs: list[Pair]) -> None:
@@ -217,7 +221,7 @@ def tune_and_train(pairs: list[Pair], config: TrainConfig, progress: bool = True
     model = train_model(pairs, chosen, energy=energy, progress=progress)
     model.summary["tuning"] = {
         "chosen": best, "table": table, "grid": GRID,
-        "rule": f"least jitter within {SMOOTHNESS_TOLERANCE:.0%} of the lowest error",
+        "rule": ENERGY_RULE,
         "gp": {"chosen": {"inputs": chosen.inputs, "t1_scale": chosen.t1_scale,
                           "noise_scale": chosen.noise_scale},
                "table": gp_table, "grid": {"inputs": list(modes or (config.inputs,)), **hyper_grid},
