@@ -47,6 +47,8 @@ OPTIONS = [
     pytest.param({"combine": "min"}, id="closed-min"),
     pytest.param({"scale_offsets": False}, id="closed-noscale"),
     pytest.param({"form": "paper"}, id="closed-paper"),
+    pytest.param({"w_continuity": 2.0}, id="closed-continuity"),
+    pytest.param({"w_continuity": 1.0, "form": "paper"}, id="closed-paper-continuity"),
     pytest.param({"solver": "gauss-newton"}, id="gn-coupled"),
     pytest.param({"solver": "gauss-newton", "coupled_inputs": False}, id="gn-uncoupled"),
     pytest.param({"solver": "gauss-newton", "w_bone": 1.0}, id="gn-coupled-bone"),
@@ -54,6 +56,7 @@ OPTIONS = [
                  id="gn-uncoupled-bone"),
     pytest.param({"solver": "gauss-newton", "form": "paper", "w_bone": 0.5, "inferred": 0.5},
                  id="gn-paper-bone"),
+    pytest.param({"solver": "gauss-newton", "w_bone": 1.0, "w_continuity": 2.0}, id="gn-coupled-bone-continuity"),
 ]
 
 
@@ -206,7 +209,7 @@ def test_up_auto_on_a_tilted_sensor(well_conditioned, options) -> None:
 
 
 @pytest.mark.parametrize("inputs", ["extended", "posture"])
-@pytest.mark.parametrize("options", [OPTIONS[0], OPTIONS[4], OPTIONS[6]])
+@pytest.mark.parametrize("options", [OPTIONS[0], OPTIONS[6], OPTIONS[8]])
 def test_wider_gp_inputs(options, inputs) -> None:
     """GP inputs two bones away or the whole posture (``TrainConfig(inputs=...)``): wider (for
     the posture, full) Jacobian blocks in the coupled solve."""
@@ -240,7 +243,7 @@ def test_frame_diagnostics_match_step_by_step(well_conditioned) -> None:
     assert ref.info.iterations > 1
 
 
-@pytest.mark.parametrize("options", [OPTIONS[0], OPTIONS[4], OPTIONS[6], OPTIONS[3]])
+@pytest.mark.parametrize("options", [OPTIONS[0], OPTIONS[6], OPTIONS[8], OPTIONS[3], OPTIONS[4]])
 def test_trained_model_matches_reference_to_1e_9_m(trained, options,
                                                                   monkeypatch) -> None:
     pos, st, tm = hard_sequence()

@@ -111,15 +111,31 @@ def test_closed_form_equals_gauss_newton_on_the_quadratic_case() -> None:
     X = rng.normal(size=(J, 3))
     pb = FrameProblem(X=X, mu=rng.normal(scale=0.05, size=(J, 3)), var=rng.uniform(1e-4, 1e-3, J),
                       P=X + rng.normal(scale=0.02, size=(J, 3)), a=0.3, b=rng.uniform(0, 50, J),
-                      c=rng.uniform(0, 100, J), r=rng.uniform(0, 1, J))
+                      c=rng.uniform(0, 100, J), r=rng.uniform(0, 1, J), e=rng.uniform(0, 80, J),
+                      D=rng.normal(scale=0.05, size=(J, 3)))
     closed = X + solve_closed(pb)
     gn = solve_gauss_newton(pb, X + 0.3, KINECT_V1, None, None, iterations=5, tol=1e-12)
     np.testing.assert_allclose(gn.M, closed, atol=1e-9)
     # the closed form is the minimiser: its gradient vanishes
     Y = closed - X
     grad = 2 * pb.a / pb.var[:, None] * (Y - pb.mu) + 2 * pb.b[:, None] * (closed - pb.P) \
-        + 2 * (pb.c * pb.r ** 2)[:, None] * Y
+        + 2 * (pb.c * pb.r ** 2)[:, None] * Y + 2 * pb.e[:, None] * (Y - pb.D)
     np.testing.assert_allclose(grad, 0, atol=1e-9)
+
+
+@pytest.mark.parametrize("engine", ["reference", "rust"])
+def test_continuity_keeps_the_camera_space_correction_slow(model, engine) -> None:
+    """E_C pulls each frame's correction (output minus observation, camera space) towards the
+    previous frame's: the larger w_continuity, the less it changes from frame to frame, and far
+    more than the observation's own jitter is not added back."""
+    from kinect_recon.engine import reconstruct_recording
+    test = synthetic_pair("t", 78, frames=120).kinect
+    change = []
+    for w in (0.0, 3.0, 100.0):
+        out = reconstruct_recording(model, test, engine=engine, w_continuity=w, w_temporal=0.0)
+        corr = out - test.positions
+        change.append(float(np.nanmean(np.linalg.norm(np.diff(corr[5:], axis=0), axis=-1))))
+    assert change[0] > change[1] > change[2] and change[2] < 0.5 * change[0], change
 
 
 def test_model_file_round_trip_and_refusals(model, tmp_path: Path) -> None:

@@ -298,8 +298,9 @@ def test_train_cli_selects_by_default_and_none_keeps_the_paper(tmp_path, capsys)
             assert gp.shrink == (np.inf if name in sel["floor_joints"] else chosen)
     assert model.energy.solver == sel["chosen"]["solver"]
     energy = sel["energy"]["chosen"]
-    assert set(energy) == {"w_temporal", "w_reliability", "skeleton_fit"}
-    assert (model.energy.w_temporal, model.energy.w_reliability) == (energy["w_temporal"], energy["w_reliability"])
+    assert set(energy) == {"w_temporal", "w_reliability", "w_continuity", "skeleton_fit"}
+    assert (model.energy.w_temporal, model.energy.w_reliability, model.energy.w_continuity) == (
+        energy["w_temporal"], energy["w_reliability"], energy["w_continuity"])
     assert "energy weights, on the same folds" in text
     # The output stage: both rows scored on the folds, the rule applied, the choice in the model.
     free, fit = sel["output"]["table"]

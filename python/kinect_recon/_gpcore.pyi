@@ -66,6 +66,7 @@ class RustReconstructor:
         w_spatial: float = 0.6,
         w_temporal: float = 0.2,
         w_reliability: float = 0.2,
+        w_continuity: float = 0.0,
         w_bone: float = 0.0,
         form: str = "calibrated",
         paper_unit: float = 0.01,

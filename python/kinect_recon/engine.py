@@ -66,7 +66,7 @@ def build_core(model: Model, config: EnergyConfig) -> _gpcore.RustReconstructor:
         var_temporal=np.ascontiguousarray(model.var_temporal, dtype=f64),
         var_offset=np.ascontiguousarray(model.var_offset, dtype=f64),
         up=model.up, w_spatial=config.w_spatial, w_temporal=config.w_temporal,
-        w_reliability=config.w_reliability, w_bone=config.w_bone, form=config.form,
+        w_reliability=config.w_reliability, w_continuity=config.w_continuity, w_bone=config.w_bone, form=config.form,
         paper_unit=config.paper_unit, solver=config.solver, coupled_inputs=config.coupled_inputs,
         gn_iterations=config.gn_iterations, gn_tol=config.gn_tol, bone_sd=config.bone_sd,
         max_gap=config.max_gap, teleport_speed=config.teleport_speed,

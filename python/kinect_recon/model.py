@@ -98,7 +98,7 @@ class Model:
                  f"  trained on {len(pairs)} pairs, {self.summary.get('frames', '?')} frames"
                  + (f" ({', '.join(pairs[:3])}{', ...' if len(pairs) > 3 else ''})" if pairs else ""),
                  f"  energy: {e.form} form, w_spatial {e.w_spatial:g}, w_temporal {e.w_temporal:g}, "
-                 f"w_reliability {e.w_reliability:g}, w_bone {e.w_bone:g}; output "
+                 f"w_reliability {e.w_reliability:g}, w_continuity {e.w_continuity:g}, w_bone {e.w_bone:g}; output "
                  + (f"skeleton fit (constant bones; rest skeleton from {e.fit_calib_frames} frames, refined "
                     f"up to {e.fit_refine_frames} tracked)" if e.skeleton_fit else "free positions")]
         if isinstance(sel, dict) and "chosen" in sel:

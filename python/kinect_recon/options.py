@@ -7,9 +7,13 @@ Units. Lengths are metres. In the ``calibrated`` form (default) every term is a 
 log-Gaussian and the weights are unit-free: ``E_S = |Y - mu|^2 / (2 var_GP)``,
 ``E_T = g^2 |M - P|^2 / (2 var_T[j])`` with ``var_T`` the per-axis variance of mocap's second
 difference of joint j in training, ``E_R = r^2 |Y|^2 / (2 var_R[j])`` with ``var_R`` the per-axis
-variance of the training offsets, and ``E_B = (|M_c - M_p| - L)^2 / (2 bone_sd^2)``.
+variance of the training offsets, ``E_C = q^2 |Y - D|^2 / (2 var_R[j])`` (the continuity of the
+correction: ``D`` is the previous frame's correction, its output minus its imputed observation,
+rotated into this frame's body frame, and ``q`` rescales a longer step to the nominal one; the
+sensor's error is slow, so the correction that undoes it should be too) and
+``E_B = (|M_c - M_p| - L)^2 / (2 bone_sd^2)``.
 In the ``paper`` form the terms are the paper's, ``E_S = |Y - mu|^2 / (2 var_GP)``,
-``E_T = g^2 |M - P|^2``, ``E_R = r^2 |Y|^2``, with lengths measured in ``paper_unit`` metres (the
+``E_T = g^2 |M - P|^2``, ``E_R = r^2 |Y|^2`` (and ``E_C = q^2 |Y - D|^2``), with lengths measured in ``paper_unit`` metres (the
 weights only mean something for a stated unit; ``paper_unit = 0.01`` measures in centimetres).
 ``P`` is the constant-velocity prediction from the last two reconstructions and ``g`` rescales
 the second difference to the nominal frame step when frames were dropped.
@@ -44,11 +48,12 @@ class ReliabilityConfig:
 
 @dataclass(frozen=True)
 class EnergyConfig:
-    """The per-frame energy ``wS*E_S + wT*E_T + wR*E_R (+ wB*E_B)`` and its solver."""
+    """The per-frame energy ``wS*E_S + wT*E_T + wR*E_R + wC*E_C (+ wB*E_B)`` and its solver."""
 
     w_spatial: float = 0.6
     w_temporal: float = 0.2
     w_reliability: float = 0.2
+    w_continuity: float = 0.0     # continuity of the correction (not in the paper; 0: off)
     w_bone: float = 0.0           # bone-length term (Gauss-Newton only)
     form: str = "calibrated"
     paper_unit: float = 0.01      # metres per length unit in the paper form
@@ -75,7 +80,7 @@ class EnergyConfig:
             raise ValueError(f"energy form must be one of {FORMS}, got {self.form!r}")
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
-        for name in ("w_spatial", "w_temporal", "w_reliability", "w_bone"):
+        for name in ("w_spatial", "w_temporal", "w_reliability", "w_continuity", "w_bone"):
             v = getattr(self, name)
             if not (v >= 0 and v < float("inf")):
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")

@@ -52,6 +52,7 @@ from .train import TrainConfig, build_training_set, rescaled_model, train_model
 GRID: dict[str, tuple[float, ...]] = {
     "w_temporal": (0.0, 0.1, 0.2, 0.5, 1.0, 2.0, 3.0, 5.0),
     "w_reliability": (0.0, 0.05, 0.2),
+    "w_continuity": (0.0, 1.0, 3.0),
 }
 SMOOTHNESS_TOLERANCE = 0.01   # relative error within which the smoothest setting wins
 #: Share of held-out recordings whose jitter a chosen energy setting must leave at most the

@@ -37,6 +37,9 @@ pub struct EnergyConfig {
     pub w_spatial: f64,
     pub w_temporal: f64,
     pub w_reliability: f64,
+    /// Continuity of the correction: `E_C = |Y - D|^2 / (2 var_offset)` (calibrated form), `D`
+    /// the previous frame's correction in this frame's body frame.
+    pub w_continuity: f64,
     pub w_bone: f64,
     pub form: Form,
     pub paper_unit: f64,
@@ -62,6 +65,7 @@ impl Default for EnergyConfig {
             w_spatial: 0.6,
             w_temporal: 0.2,
             w_reliability: 0.2,
+            w_continuity: 0.0,
             w_bone: 0.0,
             form: Form::Calibrated,
             paper_unit: 0.01,
@@ -83,8 +87,8 @@ impl Default for EnergyConfig {
 impl EnergyConfig {
     pub fn validate(&self) -> Result<(), CoreError> {
         let weight = |v: f64| v >= 0.0 && v.is_finite();
-        if ![self.w_spatial, self.w_temporal, self.w_reliability, self.w_bone].into_iter().all(weight) {
-            return Err(CoreError::InvalidParameter { what: "weights w_spatial, w_temporal, w_reliability, w_bone must be finite and >= 0" });
+        if ![self.w_spatial, self.w_temporal, self.w_reliability, self.w_continuity, self.w_bone].into_iter().all(weight) {
+            return Err(CoreError::InvalidParameter { what: "weights w_spatial, w_temporal, w_reliability, w_continuity, w_bone must be finite and >= 0" });
         }
         if self.w_spatial + self.w_temporal + self.w_reliability <= 0.0 {
             return Err(CoreError::InvalidParameter { what: "at least one of w_spatial, w_temporal, w_reliability must be > 0" });

@@ -16,6 +16,9 @@ use crate::{CoreError, RunError};
 
 /// Variance of `2 M1 - M2` per unit variance of each estimate: `1^2 + 2^2`.
 pub const PREDICTION_VARIANCE_FACTOR: f64 = 5.0;
+/// s: the shortest frame step the temporal weights see (a shorter one, a clock glitch, weighs
+/// as this), so that they stay finite.
+pub const MIN_STEP: f64 = 1e-9;
 /// Frames of tracked bone lengths kept for the user's length estimate.
 pub const BONE_WINDOW: usize = 90;
 /// Tracked frames averaged for the vertical in [`UpMode::Auto`].
@@ -223,6 +226,9 @@ struct Scratch {
     b: Vec<f64>,
     c: Vec<f64>,
     r: Vec<f64>,
+    /// Continuity weights and the previous correction `D` (body frame).
+    e: Vec<f64>,
+    d: Vec<Vec3>,
     rel: Vec<f64>,
     user_len: Vec<f64>,
     ratios: Vec<f64>,
@@ -278,6 +284,8 @@ impl Reconstructor {
             b: vec![0.0; n],
             c: vec![0.0; n],
             r: vec![0.0; n],
+            e: vec![0.0; n],
+            d: v3(),
             rel: vec![0.0; n],
             user_len: vec![0.0; n],
             ratios: vec![0.0; n],
@@ -569,10 +577,19 @@ impl Reconstructor {
         }
         let has_p = hist.len > 0;
         self.s.b.fill(0.0);
+        self.s.e.fill(0.0);
         if has_p {
-            let dt = time - hist.times[newest];
+            // Steps far below a frame (a clock glitch) weigh as MIN_STEP, so every weight is finite.
+            let dt = (time - hist.times[newest]).max(MIN_STEP);
+            // The previous correction, camera space rotated into this body frame; a correction
+            // that drifts changes in proportion to the time since, so its weight scales as (dt0/dt)^2.
+            for j in 0..n {
+                self.s.d[j] = sub(self.s.prev[0][j], frame.to_local(hist.raw[newest][j]));
+            }
+            let q = cfg.frame_dt / dt;
+            self.s.e.fill(cfg.w_continuity * q * q);
             let g = if hist.len == 2 {
-                let dt1 = hist.times[newest] - hist.times[older];
+                let dt1 = (hist.times[newest] - hist.times[older]).max(MIN_STEP);
                 let ratio = dt / dt1;
                 for j in 0..n {
                     let (p1, p2) = (self.s.prev[0][j], self.s.prev[1][j]);
@@ -592,6 +609,7 @@ impl Reconstructor {
         reliability(&s.xc, &s.st, history, model.skeleton(), &s.user_len, &cfg.reliability, &mut s.rel, &mut s.r);
         let pu2 = cfg.paper_unit * cfg.paper_unit;
         for j in 0..n {
+            // E_R and E_C measure the offset on one scale: the training offsets' spread.
             let kr = match cfg.form {
                 Form::Calibrated => {
                     s.b[j] /= 2.0 * (model.var_temporal()[j] + PREDICTION_VARIANCE_FACTOR * s.var[j]);
@@ -603,8 +621,9 @@ impl Reconstructor {
                 }
             };
             s.c[j] = cfg.w_reliability * kr;
+            s.e[j] *= kr;
         }
-        let pb = FrameProblem { x: &s.xl, mu: &s.mu, var: &s.var, p: has_p.then_some(&s.p[..]), a: cfg.w_spatial / 2.0, b: &s.b, c: &s.c, r: &s.r };
+        let pb = FrameProblem { x: &s.xl, mu: &s.mu, var: &s.var, p: has_p.then_some(&s.p[..]), a: cfg.w_spatial / 2.0, b: &s.b, c: &s.c, r: &s.r, e: &s.e, d: &s.d };
         match cfg.solver {
             SolverKind::Closed => {
                 solve_closed(&pb, &mut s.y);

@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! E = a/var_j |M_j - X_j - mu_j|^2 + b_j |M_j - P_j|^2 + c_j r_j^2 |M_j - X_j|^2
-//!     (+ w_B sum_bones (|M_c - M_p| - L_c)^2)
+//!     + e_j |M_j - X_j - D_j|^2 (+ w_B sum_bones (|M_c - M_p| - L_c)^2)
 //! ```
 //!
 //! [`solve_closed`] is the separable quadratic's minimiser; [`GaussNewton`] the
@@ -51,6 +51,11 @@ pub struct FrameProblem<'a> {
     pub c: &'a [f64],
     /// Reliability in [0, 1].
     pub r: &'a [f64],
+    /// Continuity weights (zeros without history).
+    pub e: &'a [f64],
+    /// The previous frame's correction (its output minus its imputed observation), in this
+    /// frame's body frame; unused where `e` is zero.
+    pub d: &'a [Vec3],
 }
 
 /// The offset `Y` minimising the separable quadratic energy, into `y`.
@@ -58,7 +63,10 @@ pub fn solve_closed(pb: &FrameProblem<'_>, y: &mut [Vec3]) {
     for (j, yj) in y.iter_mut().enumerate() {
         let ws = pb.a / pb.var[j];
         let mut num = [ws * pb.mu[j][0], ws * pb.mu[j][1], ws * pb.mu[j][2]];
-        let mut den = ws + pb.c[j] * (pb.r[j] * pb.r[j]);
+        let mut den = ws + pb.c[j] * (pb.r[j] * pb.r[j]) + pb.e[j];
+        for k in 0..3 {
+            num[k] += pb.e[j] * pb.d[j][k];
+        }
         if let Some(p) = pb.p {
             let d = sub(p[j], pb.x[j]);
             for k in 0..3 {
@@ -461,13 +469,15 @@ impl GaussNewton {
                 }
             }
             let sr = pb.c[j].sqrt() * pb.r[j];
+            let se = pb.e[j].sqrt();
             let sb = if pb.p.is_some() { pb.b[j].sqrt() } else { 0.0 };
             let dx = sub(m[j], pb.x[j]);
+            let dd = sub(dx, pb.d[j]);
             let dp = pb.p.map_or([0.0; 3], |p| sub(m[j], p[j]));
             for k in 0..3 {
                 let i = 3 * j + k;
-                g[i] += sr * (sr * dx[k]);
-                normal.add_diagonal(i, sr * sr);
+                g[i] += sr * (sr * dx[k]) + se * (se * dd[k]);
+                normal.add_diagonal(i, sr * sr + se * se);
                 if pb.p.is_some() {
                     g[i] += sb * (sb * dp[k]);
                     normal.add_diagonal(i, sb * sb);
@@ -548,6 +558,13 @@ pub fn energy(pb: &FrameProblem<'_>, m: &[Vec3], mu: &[Vec3], skeleton: &Skeleto
             e += r * r;
         }
     }
+    for j in 0..m.len() {
+        let se = pb.e[j].sqrt();
+        for v in sub(sub(m[j], pb.x[j]), pb.d[j]) {
+            let r = se * v;
+            e += r * r;
+        }
+    }
     if let Some(p) = pb.p {
         for j in 0..m.len() {
             let sb = pb.b[j].sqrt();
@@ -581,6 +598,8 @@ mod tests {
         b: Vec<f64>,
         c: Vec<f64>,
         r: Vec<f64>,
+        e: Vec<f64>,
+        d: Vec<Vec3>,
     }
 
     fn random_problem(rng: &mut ChaCha8Rng, j: usize) -> Problem {
@@ -588,11 +607,14 @@ mod tests {
         let x = v3(1.0);
         let mu = v3(0.05);
         let dp = v3(0.02);
+        let d = v3(0.05);
         let p = x.iter().zip(&dp).map(|(a, b)| add(*a, *b)).collect();
         Problem {
             x,
             mu,
             p,
+            d,
+            e: (0..j).map(|_| rng.random_range(0.0..80.0)).collect(),
             var: (0..j).map(|_| rng.random_range(1e-4..1e-3)).collect(),
             b: (0..j).map(|_| rng.random_range(0.0..50.0)).collect(),
             c: (0..j).map(|_| rng.random_range(0.0..100.0)).collect(),
@@ -608,7 +630,7 @@ mod tests {
         for _ in 0..10 {
             let pr = random_problem(&mut rng, 20);
             for with_p in [true, false] {
-                let pb = FrameProblem { x: &pr.x, mu: &pr.mu, var: &pr.var, p: with_p.then_some(&pr.p[..]), a: 0.3, b: &pr.b, c: &pr.c, r: &pr.r };
+                let pb = FrameProblem { x: &pr.x, mu: &pr.mu, var: &pr.var, p: with_p.then_some(&pr.p[..]), a: 0.3, b: &pr.b, c: &pr.c, r: &pr.r, e: &pr.e, d: &pr.d };
                 let mut y = vec![[0.0; 3]; 20];
                 solve_closed(&pb, &mut y);
                 let m0: Vec<Vec3> = pr.x.iter().map(|v| add(*v, [0.3; 3])).collect();
@@ -623,7 +645,7 @@ mod tests {
                 // The closed form is the minimiser: its gradient vanishes.
                 for j in 0..20 {
                     for k in 0..3 {
-                        let mut grad = 2.0 * pb.a / pb.var[j] * (y[j][k] - pb.mu[j][k]) + 2.0 * pb.c[j] * pb.r[j] * pb.r[j] * y[j][k];
+                        let mut grad = 2.0 * pb.a / pb.var[j] * (y[j][k] - pb.mu[j][k]) + 2.0 * pb.c[j] * pb.r[j] * pb.r[j] * y[j][k] + 2.0 * pb.e[j] * (y[j][k] - pb.d[j][k]);
                         if with_p {
                             grad += 2.0 * pb.b[j] * (pr.x[j][k] + y[j][k] - pr.p[j][k]);
                         }
@@ -640,7 +662,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(8);
         let pr = random_problem(&mut rng, 20);
         let lengths: Vec<f64> = (0..20).map(|j| sk.parent(j).map_or(0.0, |p| norm(sub(pr.x[j], pr.x[p])) * 0.9)).collect();
-        let pb = FrameProblem { x: &pr.x, mu: &pr.mu, var: &pr.var, p: Some(&pr.p), a: 0.3, b: &pr.b, c: &pr.c, r: &pr.r };
+        let pb = FrameProblem { x: &pr.x, mu: &pr.mu, var: &pr.var, p: Some(&pr.p), a: 0.3, b: &pr.b, c: &pr.c, r: &pr.r, e: &pr.e, d: &pr.d };
         let bone = BoneTerm { weight: 5000.0, lengths: &lengths };
         let mut gn = GaussNewton::new(Coupling::diagonal(20), sk.bones()).unwrap();
         let e0 = energy(&pb, &pr.x, &pr.mu, &sk, Some(bone));

@@ -145,6 +145,7 @@ fn random_config(g: &mut Gen, hostile: bool) -> EnergyConfig {
         w_spatial: pick(g, d.w_spatial),
         w_temporal: pick(g, d.w_temporal),
         w_reliability: pick(g, d.w_reliability),
+        w_continuity: if g.chance(0.5) { g.0.uniform(0.0, 3.0) } else { pick(g, d.w_continuity) },
         w_bone: if g.chance(0.5) { g.0.uniform(0.0, 2.0) } else { pick(g, 0.0) },
         form: if g.chance(0.5) { Form::Calibrated } else { Form::Paper },
         paper_unit: pick(g, d.paper_unit),

@@ -48,6 +48,7 @@ def mean_gradient(gp: SparseGPModel, x: np.ndarray, gate: float = 1.0) -> np.nda
 
 
 PREDICTION_VARIANCE_FACTOR = 5.0   # 1^2 + 2^2: variance of 2 M1 - M2 per unit estimate variance
+MIN_STEP = 1e-9   # s: the shortest frame step the temporal weights see (finite weights)
 BONE_WINDOW = 90       # frames of tracked bone lengths kept for the user's length estimate
 UP_FRAMES = 30         # tracked frames averaged for the vertical when up == "auto"
 
@@ -280,11 +281,15 @@ class Reconstructor:
 
         Xl = nz.to_local(X, R, o)
         prev = [nz.to_local(m, R, o) for m in self._rec]
-        P, b = None, np.zeros(J)
+        P, b, D, e = None, np.zeros(J), None, None
         if prev:
-            dt = time - self._times[-1]
+            dt = max(time - self._times[-1], MIN_STEP)
+            # The previous correction, camera space rotated into this body frame; a drifting
+            # correction changes in proportion to the time since, so its weight goes as (dt0/dt)^2.
+            D = prev[-1] - nz.to_local(self._raw[-1], R, o)
+            e = np.full(J, cfg.w_continuity * (cfg.frame_dt / dt) ** 2)
             if len(prev) == 2:
-                dt1 = self._times[-1] - self._times[-2]
+                dt1 = max(self._times[-1] - self._times[-2], MIN_STEP)
                 P = prev[-1] + (dt / dt1) * (prev[-1] - prev[-2])
                 g = 2.0 * cfg.frame_dt ** 2 / (dt * (dt + dt1))
             else:
@@ -314,8 +319,9 @@ class Reconstructor:
         else:
             b = b / cfg.paper_unit ** 2
             kR = np.full(J, 1.0 / cfg.paper_unit ** 2)
+        # E_R and E_C measure the offset on one scale: the training offsets' spread.
         pb = FrameProblem(X=Xl, mu=mu, var=var, P=P, a=cfg.w_spatial / 2.0, b=b,
-                          c=cfg.w_reliability * kR, r=r)
+                          c=cfg.w_reliability * kR, r=r, e=None if e is None else e * kR, D=D)
         if cfg.solver == "closed":
             Ml = Xl + solve_closed(pb)
             info.iterations = 1

@@ -3,13 +3,16 @@
 Unknowns: the reconstructed posture ``M`` (J,3), or equivalently the offset ``Y = M - X``.
 Per joint ``j`` (see :mod:`kinect_recon.options` for the two forms and their units)::
 
-    E = a/var_j |Y_j - mu_j|^2  +  b_j |X_j + Y_j - P_j|^2  +  c_j r_j^2 |Y_j|^2  (+ bone terms)
+    E = a/var_j |Y_j - mu_j|^2  +  b_j |X_j + Y_j - P_j|^2  +  c_j r_j^2 |Y_j|^2
+        +  e_j |Y_j - D_j|^2  (+ bone terms)
 
-with ``a = wS/2``, ``b_j = wT g^2 kT_j``, ``c_j = wR kR_j``. Every term is a squared residual, so
+with ``a = wS/2``, ``b_j = wT g^2 kT_j``, ``c_j = wR kR_j``, ``e_j = wC q^2 kR_j`` (``D`` the
+previous frame's correction). Every term is a squared residual, so
 ``E = sum(residual^2)`` and the Gauss-Newton normal equations are exact for the quadratic part.
 
 - :func:`solve_closed`: GP inputs fixed at the observed posture; the energy is quadratic and
-  separable per joint, ``Y_j = (a mu_j/var_j + b_j (P_j - X_j)) / (a/var_j + b_j + c_j r_j^2)``.
+  separable per joint,
+  ``Y_j = (a mu_j/var_j + b_j (P_j - X_j) + e_j D_j) / (a/var_j + b_j + c_j r_j^2 + e_j)``.
 - :func:`solve_gauss_newton`: the coupled variant. GP inputs are built from the current estimate
   (``coupled_inputs``) and a bone-length term ``wB * kB * (|M_c - M_p| - L_c)^2`` keeps limbs at the
   user's lengths. Levenberg-Marquardt damped Gauss-Newton, started at the warm start, accepting a
@@ -42,6 +45,8 @@ class FrameProblem:
     b: np.ndarray          # (J,) temporal weights wT g^2 kT_j (zeros without history)
     c: np.ndarray          # (J,) reliability weights wR kR_j
     r: np.ndarray          # (J,) reliability in [0, 1]
+    e: np.ndarray | None = None   # (J,) continuity weights wC q^2 kR_j (None: no term)
+    D: np.ndarray | None = None   # (J,3) the previous frame's correction, this body frame
 
 
 def solve_closed(pb: FrameProblem) -> np.ndarray:
@@ -49,6 +54,9 @@ def solve_closed(pb: FrameProblem) -> np.ndarray:
     ws = pb.a / pb.var
     num = ws[:, None] * pb.mu
     den = ws + pb.c * pb.r ** 2
+    if pb.e is not None and pb.D is not None:
+        num = num + pb.e[:, None] * pb.D
+        den = den + pb.e
     if pb.P is not None:
         num = num + pb.b[:, None] * (pb.P - pb.X)
         den = den + pb.b
@@ -69,6 +77,8 @@ def residuals(pb: FrameProblem, M: np.ndarray, mu: np.ndarray, skeleton: Skeleto
               bone: BoneTerm | None) -> np.ndarray:
     parts = [np.sqrt(pb.a / pb.var)[:, None] * (M - pb.X - mu),
              np.sqrt(pb.c)[:, None] * pb.r[:, None] * (M - pb.X)]
+    if pb.e is not None and pb.D is not None:
+        parts.append(np.sqrt(pb.e)[:, None] * (M - pb.X - pb.D))
     if pb.P is not None:
         parts.append(np.sqrt(pb.b)[:, None] * (M - pb.P))
     out = [p.ravel() for p in parts]
@@ -86,6 +96,8 @@ def jacobian(pb: FrameProblem, M: np.ndarray, dmu: np.ndarray | None, skeleton: 
     ws = np.repeat(np.sqrt(pb.a / pb.var), 3)
     blocks = [ws[:, None] * (eye - (dmu.reshape(3 * J, 3 * J) if dmu is not None else 0.0)),
               np.repeat(np.sqrt(pb.c) * pb.r, 3)[:, None] * eye]
+    if pb.e is not None and pb.D is not None:
+        blocks.append(np.repeat(np.sqrt(pb.e), 3)[:, None] * eye)
     if pb.P is not None:
         blocks.append(np.repeat(np.sqrt(pb.b), 3)[:, None] * eye)
     if bone is not None and bone.weight > 0:
