@@ -13,7 +13,10 @@ in the input, as ``kinect-recon evaluate --no-truth`` does):
 
 and prints the distribution over recordings of the ratio output / input (5th, 50th, 95th
 percentile, the fraction of recordings at most 1, i.e. not made worse) and the means. The target
-of issue 15: ratio <= 1 on at least 95% of recordings and on average. About 1-2 min on 2 cores.
+of issue 15: ratio <= 1 on at least 95% of recordings and on average. Where the kinect_v1 model's
+energy choice saw some MSR recordings (``train --sensor-recordings``: the odd subjects, no ground
+truth, see ``scripts/train_default_model.py``), the subjects it never saw are reported first,
+then the seen ones, then all. About 1-2 min on 2 cores.
 """
 
 from __future__ import annotations
@@ -42,11 +45,15 @@ def smoothness(positions: np.ndarray, seq: Sequence) -> tuple[float, float]:
     return s.bone_sd_cm, s.jitter
 
 
-def measure(seqs: list[tuple[str, Sequence]], method: str, skeleton: str, options: dict | None = None) -> dict:
+def measure(seqs: list[tuple[str, Sequence]], method: str, skeleton: str, options: dict | None = None,
+            subset: set[str] | None = None) -> dict:
+    """The per-recording statistics and their distribution, over ``subset`` (names) if given."""
     model = load_default_model(skeleton)
     run = make_method(method, model, **(options or {}))
     rows = []
     for name, seq in seqs:
+        if subset is not None and name not in subset:
+            continue
         out = run(seq)
         b_in, j_in = smoothness(seq.positions, seq)
         b_out, j_out = smoothness(out, seq)
@@ -68,6 +75,13 @@ def measure(seqs: list[tuple[str, Sequence]], method: str, skeleton: str, option
                             "ratio": dist(rj)},
             "per_recording": [dict(zip(("name", "bone_sd_in", "bone_sd_out", "jitter_in", "jitter_out"), r))
                               for r in rows]}
+
+
+def seen_by_model(skeleton: str) -> set[str]:
+    """The recordings the bundled model's energy choice saw (``train --sensor-recordings``, no
+    ground truth): they are reported apart from the unseen ones."""
+    sel = load_default_model(skeleton).summary.get("selection") or {}
+    return set((sel.get("energy") or {}).get("sensor_recordings") or [])
 
 
 def table(name: str, res: dict) -> str:
@@ -107,10 +121,19 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     msr = [(p.name, read_msr_action3d(p)) for p in find_msr_files(args.data / "msr_action3d")]
     keraal = [(r.name, k) for k, _, r in convert_recordings(find_keraal_pairs(args.data / "keraal"))]
+    seen = seen_by_model("kinect_v1")
     result = {"msr_action3d": measure(msr, args.method, "kinect_v1", options),
               "keraal": measure(keraal, args.method, "kinect_v2", options)}
     print("## Do no harm: REAL recordings through the bundled default models\n")
-    print(table("MSR Action3D (Kinect v1, 15 fps)", result["msr_action3d"]) + "\n")
+    if seen:
+        unseen = {name for name, _ in msr} - seen
+        result["msr_action3d_unseen"] = measure(msr, args.method, "kinect_v1", options, subset=unseen)
+        result["msr_action3d_seen"] = measure(msr, args.method, "kinect_v1", options, subset=seen)
+        print(table("MSR Action3D (Kinect v1, 15 fps), subjects the model never saw",
+                    result["msr_action3d_unseen"]) + "\n")
+        print(table("MSR Action3D, the subjects whose recordings (no ground truth) the model's energy "
+                    "choice saw", result["msr_action3d_seen"]) + "\n")
+    print(table("MSR Action3D (Kinect v1, 15 fps), all", result["msr_action3d"]) + "\n")
     print(table("KERAAL Kinect v2 streams (30 fps)", result["keraal"]) + "\n")
     print(f"ratio = output / input per recording, on the input's present joints. "
           f"{time.perf_counter() - t0:.0f} s.")

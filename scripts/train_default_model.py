@@ -21,6 +21,13 @@ Per joint set (``kinect_recon.default.MODEL_FILES``):
    inputs, isotropic or ARD: the whole-posture inputs would make the bundled files several times
    larger), with the trainer's defaults except ``TRAIN_CONFIG`` (FITC, M = 64 inducing inputs per
    joint, keeping the bundled files small).
+   For kinect_v1 the energy's do-no-harm rule is also asked of REAL recordings of that sensor
+   without ground truth (``train --sensor-recordings``): MSR Action3D's odd subjects
+   (``MSR_SENSOR_SUBJECTS``, the training half of its cross-subject protocol); the even subjects
+   are never seen, and ``scripts/do_no_harm.py`` reports them apart. The simulated folds alone
+   do not show what a real Kinect v1 at 15 fps needs: on them every setting left the jitter of
+   100% of held-out clips at most the input's, while the chosen one left 8% of MSR's recordings
+   more jittery.
 3. Simulates the held-out clip ``SAMPLE_CLIP`` (style ``tired``, in no training pair) with the same
    sensor and seed and writes it as the joint set's bundled sample (``default.SAMPLE_FILES``): the
    demo's error table is measured on held-out data.
@@ -55,6 +62,24 @@ SKELETONS = ("kinect_v1", "kinect_v2", "nite2")
 #: The motion of a clip: Bandai ``dataset-1_bow_...`` -> ``bow``; CMU ``131_01`` -> ``131``.
 GROUP_BY = r"^dataset-\d_([a-z-]+)_|^(\d+)_"
 CANDIDATES = (("neighbours", "iso"), ("neighbours", "ard"))
+#: REAL MSR Action3D subjects whose recordings (no ground truth) the kinect_v1 energy choice must
+#: not make more jittery: the odd ones, the training half of the cross-subject protocol.
+MSR_SENSOR_SUBJECTS = (1, 3, 5, 7, 9)
+
+
+def sensor_recordings(skeleton: str, shared: Path = SHARED) -> list:
+    """``(name, sequence)`` of the REAL recordings without ground truth given to the energy
+    choice of ``skeleton``'s model: MSR Action3D's ``MSR_SENSOR_SUBJECTS`` for kinect_v1."""
+    if skeleton != "kinect_v1":
+        return []
+    from kinect_recon.msr import find_msr_files, parse_msr_name, read_msr_action3d
+
+    folder = shared / "msr_action3d"
+    if not folder.is_dir():
+        raise SystemExit(f"error: {folder}: no MSR Action3D recordings (the shared data is needed)")
+    files = [p for p in find_msr_files(folder)
+             if (n := parse_msr_name(p)) is not None and n.subject in MSR_SENSOR_SUBJECTS]
+    return [(p.name, read_msr_action3d(p)) for p in files]
 
 
 def training_clips(shared: Path = SHARED) -> tuple[list[Path], list[Path]]:
@@ -92,7 +117,9 @@ def train_one(skeleton: str, output: Path, inducing: int, shared: Path) -> None:
         from kinect_recon.options import EnergyConfig
         from kinect_recon.select import select_predictor, selected_config
         base = TrainConfig(**{**TRAIN_CONFIG, "inducing": inducing})
-        sel = select_predictor(pairs, base, group_by=GROUP_BY, trained=CANDIDATES, progress=False)
+        sensor = sensor_recordings(skeleton, shared)
+        sel = select_predictor(pairs, base, group_by=GROUP_BY, trained=CANDIDATES, progress=False,
+                               sensor_recordings=sensor)
         print(sel.format(top=6), file=sys.stderr)
         cfg, options = selected_config(base, sel)
         model = train_model(pairs, cfg, energy=EnergyConfig().replace(**options), progress=False)
@@ -100,7 +127,10 @@ def train_one(skeleton: str, output: Path, inducing: int, shared: Path) -> None:
         model.summary["default_model"] = {
             "script": "scripts/train_default_model.py", "seed": SEED, "skeleton": skeleton,
             "held_out_style": HELD_OUT_STYLE, "sample_clip": SAMPLE_CLIP, "pairs": len(pairs),
-            "frames": frames,
+            "frames": frames, "sensor_recordings": ("REAL MSR Action3D subjects "
+                                                    f"{', '.join(map(str, MSR_SENSOR_SUBJECTS))}, "
+                                                    f"{len(sensor)} recordings, no ground truth")
+            if sensor else None,
             "data": (f"SIMULATED {skeleton} (SimulatorConfig.for_sensor) from Bandai-Namco-Research-"
                      "Motiondataset datasets 1-2 (CC BY-NC 4.0) and CMU subject 131")}
         out = output / MODEL_FILES[skeleton]

@@ -22,7 +22,7 @@ from kinect_recon.cli import main  # noqa: E402
 from kinect_recon.engine import Reconstructor, _gp  # noqa: E402
 from kinect_recon.errors import KinectReconError  # noqa: E402
 from kinect_recon.evaluate import ErrorStats, evaluate_methods  # noqa: E402
-from kinect_recon.io import write_pair  # noqa: E402
+from kinect_recon.io import write_pair, write_sequence  # noqa: E402
 from kinect_recon.methods import make_method  # noqa: E402
 from kinect_recon.model import load_model, save_model  # noqa: E402
 from kinect_recon.reference.reconstructor import Reconstructor as Reference  # noqa: E402
@@ -284,13 +284,20 @@ def test_train_cli_selects_by_default_and_none_keeps_the_paper(tmp_path, capsys)
     d = tmp_path / "pairs"
     for i, p in enumerate(_pairs(3, frames=50)):
         write_pair(d, p.name, p.kinect, p.mocap, comments=["SIMULATED synthetic", f"motion: m{i % 2}"])
+    sensor = tmp_path / "sensor"
+    sensor.mkdir()
+    for i in range(2):      # recordings without ground truth, for the energy's do-no-harm rule
+        write_sequence(synthetic_pair(f"s{i}", 20 + i, frames=60).kinect, sensor / f"s{i}.csv")
     out = tmp_path / "m.npz"
     common = ["--inducing", "12", "--fit-frames", "100", "--max-iter", "5", "-o", str(out)]
-    assert main(["train", str(d), *common, "--group-by", "motion"]) == 0
+    assert main(["train", str(d), *common, "--group-by", "motion", "--sensor-recordings", str(sensor)]) == 0
     text = capsys.readouterr().out
     assert "predictor selection: 2-fold cross-validation over 2 groups (motion)" in text and "chosen:" in text
+    assert "of the 2 sensor recordings" in text
     model = load_model(out)
     sel = model.summary["selection"]
+    assert sel["energy"]["sensor_recordings"] == ["s0", "s1"]
+    assert all(0.0 <= row["sensor_not_worse"] <= 1.0 for row in sel["energy"]["table"])
     assert sel["group_by"] == "motion" and len(sel["table"]) == len(TRAINED) * len(SHRINKS) * len(SOLVERS)
     chosen = float(sel["chosen"]["shrink"])
     for name, gp in zip(model.skeleton.joints, model.gps):
@@ -379,3 +386,21 @@ def test_per_joint_floor_is_what_the_cross_validation_preferred() -> None:
     x = np.random.default_rng(0).normal(size=(3, gp.input_dim))
     np.testing.assert_array_equal(gp.predict(x)[0], np.broadcast_to(gp.prior, (3, 3)))
     np.testing.assert_array_equal(_gp(gp).predict(x)[0], np.broadcast_to(gp.prior, (3, 3)))
+
+
+def test_train_refuses_sensor_recordings_it_cannot_use(tmp_path, capsys) -> None:
+    d = tmp_path / "pairs"
+    for i, p in enumerate(_pairs(3, frames=50)):
+        write_pair(d, p.name, p.kinect, p.mocap)
+    sensor = tmp_path / "sensor"
+    sensor.mkdir()
+    write_sequence(synthetic_pair("s", 30, frames=40).kinect, sensor / "s.csv")
+    common = ["-o", str(tmp_path / "m.npz"), "--sensor-recordings", str(sensor)]
+    assert main(["train", str(d), *common, "--select", "none"]) == 2
+    assert "--sensor-recordings is used by --select auto" in capsys.readouterr().err
+    with pytest.raises(KinectReconError, match="joint set"):
+        from kinect_recon.sequence import Sequence
+        from kinect_recon.skeletons import NITE2
+        T, J = 5, NITE2.n_joints
+        wrong = Sequence(np.arange(T) / 30.0, np.zeros((T, J, 3)), np.full((T, J), 2, np.uint8), NITE2)
+        select_predictor(_pairs(3, frames=50), SMALL, sensor_recordings=[("w", wrong)])

@@ -43,6 +43,21 @@ def test_choose_does_no_harm_to_the_jitter_first() -> None:
     assert DO_NO_HARM_SHARE == 0.95
 
 
+def test_choose_asks_the_sensor_recordings_too() -> None:
+    """With sensor recordings (no ground truth), a setting must leave 95% of them no more jittery
+    as well; where none does, the closest on the smaller of the two shares."""
+    table = [{"heldout_error_cm": 8.00, "heldout_jitter": 12.0, "jitter_not_worse": 1.0, "sensor_not_worse": 0.92},
+             {"heldout_error_cm": 8.05, "heldout_jitter": 13.0, "jitter_not_worse": 1.0, "sensor_not_worse": 0.99},
+             {"heldout_error_cm": 8.06, "heldout_jitter": 14.0, "jitter_not_worse": 0.96, "sensor_not_worse": 0.97},
+             {"heldout_error_cm": 8.10, "heldout_jitter": 9.0, "jitter_not_worse": 0.90, "sensor_not_worse": 1.0}]
+    assert choose(table) == 1          # row 0 harms the sensor's recordings, row 3 the held-out pairs
+    for row in table:
+        row["sensor_not_worse"] = min(row["sensor_not_worse"], 0.93)
+    assert choose(table) == 1          # all below 95%: the closest (0.93: rows 1 and 2), then the 1% rule
+    without = [{k: v for k, v in row.items() if k != "sensor_not_worse"} for row in table]
+    assert choose(without) == 0        # without them rows 0-2 are eligible, and row 0 is the smoothest
+
+
 def test_cross_validation_scores_every_setting_and_the_model_keeps_the_choice() -> None:
     pairs = [synthetic_pair(f"p{i}", i, frames=120) for i in range(4)]
     config = TrainConfig(inducing=12, fit_frames=150, max_iter=0)
@@ -62,3 +77,16 @@ def test_cross_validation_scores_every_setting_and_the_model_keeps_the_choice() 
 def test_tune_needs_two_pairs() -> None:
     with pytest.raises(KinectReconError, match="at least 2"):
         tune_and_train([synthetic_pair("only", 0, frames=60)], TrainConfig(inducing=8), progress=False)
+
+
+def test_cross_validation_scores_the_sensor_recordings() -> None:
+    """``sensor_recordings``: every setting's share of them (reconstructed by every fold model)
+    left no more jittery than the sensor gave them, in the table."""
+    pairs = [synthetic_pair(f"p{i}", i, frames=120) for i in range(4)]
+    sensor = [synthetic_pair(f"s{i}", 10 + i, frames=90).kinect for i in range(3)]
+    config = TrainConfig(inducing=12, fit_frames=150, max_iter=0)
+    grid = {"w_temporal": (0.0, 3.0), "w_continuity": (0.0,)}
+    _, table = cross_validate(pairs, config, grid=grid, folds=2, progress=False, sensor_recordings=sensor)
+    shares = [row["sensor_not_worse"] for row in table]
+    assert all(abs(6 * s - round(6 * s)) < 1e-9 for s in shares)   # of 2 fold models x 3 recordings
+    assert shares[1] >= shares[0] and shares[1] == 1.0     # the strong temporal term smooths them all

@@ -76,13 +76,20 @@ def _cmd_train(args: argparse.Namespace) -> int:
         from .io import find_pairs
         from .select import select_predictor, selected_config
         paths = {name: kp for d in args.pairs_dirs for name, kp, _ in find_pairs(d)}
+        sensor = []
+        if args.sensor_recordings:
+            from .report import load_clips
+            sensor = [(c.name, c.kinect) for d in args.sensor_recordings for c in load_clips(d, truth=False)]
         selection = select_predictor(pairs, config, group_by=args.group_by, paths=paths,
-                                     progress=not args.quiet)
+                                     progress=not args.quiet, sensor_recordings=sensor)
         config, energy_options = selected_config(config, selection)
         if not args.quiet:
             print(selection.format())
     elif args.group_by is not None:
         raise KinectReconError("--group-by groups the folds of --select auto; it has no effect with --select none")
+    elif args.sensor_recordings:
+        raise KinectReconError("--sensor-recordings is used by --select auto's energy choice; it has no effect "
+                               "with --select none")
     # --select auto already chooses the energy weights on its folds (--tune is implied);
     # --tune-gp adds the GP scales (with their own folds), --tune alone is the old stage 2.
     if args.tune_gp or (args.tune and selection is None):
@@ -438,6 +445,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --select auto: hold out whole groups instead of whole recordings: "
                         "'motion' reads each sensor file's '# motion: NAME' comment, anything else is "
                         "a regular expression whose first group (or match) in the pair name is the group")
+    p.add_argument("--sensor-recordings", action="append", default=None, metavar="DIR",
+                   help="with --select auto: a folder of recordings from the sensor the model is for, "
+                        "without ground truth (repeatable); the energy weights must also leave 95%% of "
+                        "them no more jittery than the sensor gave them (docs/method.md)")
     p.add_argument("--inputs", choices=["neighbours", "extended", "posture"], default=None,
                    help="with --select none: GP input joints: the joint and its neighbours (paper, "
                         "default), two bones away, or the whole posture")

@@ -27,7 +27,8 @@ candidates within :data:`TOLERANCE` of it, the first in the order of :func:`cand
 (simplest first). Then, per joint (the closed form is separable by joint), the floor (``shrink``
 inf) where its pooled error is lower by more than the tolerance; then the energy weights on the
 same folds and fold models (``train --tune``'s grid and rule, :func:`kinect_recon.tune.
-cross_validate`); then the output stage on the same folds: the free positions or the
+cross_validate`; with ``sensor_recordings``, recordings of the target sensor without ground
+truth, the do-no-harm rule asks of them too); then the output stage on the same folds: the free positions or the
 constant-bone skeleton fit (as ``reconstruct`` gives it: offline over each held-out recording,
 :func:`kinect_recon.skeleton_fit.fit_reconstruction`; a streaming ``Reconstructor`` fits the same
 online, :class:`kinect_recon.skeleton_fit.OutputFit`), the fit unless it is more than :data:`TOLERANCE` less accurate
@@ -54,6 +55,7 @@ from .evaluate import ErrorStats, joint_errors
 from .io import Pair
 from .model import Model
 from .options import EnergyConfig
+from .sequence import Sequence
 from .train import TrainConfig, train_model
 from .tune import ENERGY_RULE
 
@@ -189,6 +191,7 @@ class Selection:
     energy: dict[str, Any] = dataclasses.field(default_factory=dict)
     energy_table: list[dict[str, Any]] = dataclasses.field(default_factory=list)
     output_table: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    sensor_recordings: list[str] = dataclasses.field(default_factory=list)
 
     @property
     def fallback(self) -> tuple[str, ...]:
@@ -201,7 +204,8 @@ class Selection:
                 "group_by": self.group_by, "groups": self.groups, "folds": self.folds,
                 "floor_joints": {j: {"chosen_cm": a, "floor_cm": b} for j, (a, b) in self.floor_joints.items()},
                 "energy": {"chosen": self.energy, "table": self.energy_table,
-                           "rule": ENERGY_RULE + " (kinect_recon.tune.choose)"},
+                           "rule": ENERGY_RULE + " (kinect_recon.tune.choose)",
+                           "sensor_recordings": self.sensor_recordings},
                 "output": {"skeleton_fit": bool(self.energy.get("skeleton_fit", False)), "table": self.output_table,
                            "rule": f"the skeleton fit (constant bones) unless it is more than {TOLERANCE:.1%} "
                                    f"less accurate than the free output"},
@@ -238,8 +242,10 @@ class Selection:
             row = next(r for r in self.energy_table if all(r[k] == v for k, v in weights.items()))
             lines.append("energy weights, on the same folds: " + ", ".join(f"{k} {v:g}" for k, v in weights.items())
                          + f" ({row['heldout_error_cm']:.2f} cm, jitter {row['heldout_jitter']:.1f} m/s^2, at most "
-                         f"the input's on {row.get('jitter_not_worse', float('nan')):.0%} of held-out recordings: "
-                         f"{ENERGY_RULE})")
+                         f"the input's on {row.get('jitter_not_worse', float('nan')):.0%} of held-out recordings"
+                         + (f" and {row['sensor_not_worse']:.0%} of the {len(self.sensor_recordings)} sensor "
+                            f"recordings" if "sensor_not_worse" in row else "")
+                         + f": {ENERGY_RULE})")
         if len(self.output_table) == 2:
             free, fit = self.output_table
             lines.append(f"output, on the same folds: {'skeleton fit (constant bones)' if self.energy.get('skeleton_fit') else 'free'}"
@@ -254,13 +260,25 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
                      folds: int = FOLDS, trained: tuple[tuple[str, str], ...] = TRAINED,
                      shrinks: tuple[float, ...] = SHRINKS, solvers: tuple[str, ...] = SOLVERS,
                      fold_fit_frames: int = FOLD_FIT_FRAMES, tune_energy: bool = True,
-                     choose_output: bool = True, progress: bool = True) -> Selection:
-    """Cross-validate every candidate on the training ``pairs`` (module docstring)."""
+                     choose_output: bool = True, progress: bool = True,
+                     sensor_recordings: list[tuple[str, Sequence]] | None = None) -> Selection:
+    """Cross-validate every candidate on the training ``pairs`` (module docstring);
+    ``sensor_recordings``: ``(name, sequence)`` of recordings without ground truth from the sensor
+    the model is for, of the pairs' joint set, for the energy's do-no-harm rule."""
     from .baselines.mean_offset import make_mean_offset
     from .engine import Reconstructor
 
     t_start = _time.perf_counter()
     energy = energy or EnergyConfig()
+    sensor = list(sensor_recordings or [])
+    skeleton_name = pairs[0].kinect.skeleton.name if pairs else None
+    wrong = [name for name, seq in sensor if seq.skeleton.name != skeleton_name]
+    if wrong:
+        raise KinectReconError(f"sensor recordings must have the training pairs' joint set ({skeleton_name}); "
+                               f"{wrong[0]} has {dict(sensor)[wrong[0]].skeleton.name}"
+                               + (f" (and {len(wrong) - 1} more)" if len(wrong) > 1 else ""))
+    if sensor and not tune_energy:
+        raise KinectReconError("sensor recordings are used by the energy choice; it is off (tune_energy=False)")
     keys = group_keys(pairs, group_by, paths)
     if len(set(keys)) < 2:
         raise KinectReconError(f"predictor selection needs at least 2 groups of training recordings to "
@@ -331,7 +349,8 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     if tune_energy:
         from .tune import cross_validate
         energy_choice, energy_table = cross_validate(pairs, config, base=energy, progress=False,
-                                                     models=fold_models, split=split)
+                                                     models=fold_models, split=split,
+                                                     sensor_recordings=[seq for _, seq in sensor])
     output_table: list[dict[str, Any]] = []
     if choose_output:
         # The output stage, on the same folds: free positions, or the constant-bone skeleton fit
@@ -348,6 +367,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
                          bool(fit["heldout_error_cm"] <= free["heldout_error_cm"] * (1 + TOLERANCE))}
     return Selection(chosen=chosen, table=table, floors=floors, groups=len(set(keys)), floor_joints=floor_joints,
                      energy=energy_choice, energy_table=energy_table, output_table=output_table,
+                     sensor_recordings=[name for name, _ in sensor],
                      folds=[sorted({k for p, k in zip(pairs, keys) if any(p is h for h in held)}) for _, held in split],
                      group_by=group_by or "recording", seconds=_time.perf_counter() - t_start,
                      fold_models=fold_models, split=split)

@@ -47,20 +47,22 @@ from .io import Pair
 from .metrics import SmoothnessStats, jitter
 from .model import Model
 from .options import EnergyConfig
+from .sequence import Sequence
 from .train import TrainConfig, build_training_set, rescaled_model, train_model
 
 GRID: dict[str, tuple[float, ...]] = {
     "w_temporal": (0.0, 0.1, 0.2, 0.5, 1.0, 2.0, 3.0, 5.0),
     "w_reliability": (0.0, 0.05, 0.2),
-    "w_continuity": (0.0, 1.0, 3.0),
+    "w_continuity": (0.0, 0.3, 1.0, 3.0),
 }
 SMOOTHNESS_TOLERANCE = 0.01   # relative error within which the smoothest setting wins
 #: Share of held-out recordings whose jitter a chosen energy setting must leave at most the
 #: input's (issue 15's "do no harm" target, asked of the training folds).
 DO_NO_HARM_SHARE = 0.95
 #: :func:`choose`'s rule, as the model summaries record it.
-ENERGY_RULE = (f"among the settings leaving >= {DO_NO_HARM_SHARE:.0%} of held-out recordings no more jittery "
-               f"than their input, the least jitter within {SMOOTHNESS_TOLERANCE:.0%} of their lowest error")
+ENERGY_RULE = (f"among the settings leaving >= {DO_NO_HARM_SHARE:.0%} of held-out recordings (and of the "
+               f"sensor recordings without ground truth, if given) no more jittery than their input, the least "
+               f"jitter within {SMOOTHNESS_TOLERANCE:.0%} of their lowest error")
 #: Multipliers of the fitted inverse squared length scale and noise variance (stage 1), around
 #: the marginal-likelihood fit (1): longer (0.25, 0.5) or shorter (2, 4) length scales, more noise.
 HYPER_GRID: dict[str, tuple[float, ...]] = {
@@ -71,16 +73,22 @@ HYPER_GRID: dict[str, tuple[float, ...]] = {
 NO_SCALES: dict[str, tuple[float, ...]] = {"t1_scale": (1.0,), "noise_scale": (1.0,)}
 
 
+def _harm_share(row: dict[str, Any]) -> float:
+    """The smaller of a row's shares of recordings left no more jittery (held-out pairs, and the
+    sensor recordings without ground truth where there are any)."""
+    return min(row["jitter_not_worse"], row.get("sensor_not_worse", 1.0))
+
+
 def choose(table: list[dict[str, Any]], tolerance: float = SMOOTHNESS_TOLERANCE) -> int:
     """Index of the chosen row of ``table`` (rows with ``heldout_error_cm``, ``heldout_jitter``
-    and optionally ``jitter_not_worse``): first, do no harm, the rows that leave the held-out
-    recordings' jitter at most the input's on :data:`DO_NO_HARM_SHARE` of them (or, where none
-    does, the rows that come closest); among those, the least jitter within ``tolerance`` of their
-    lowest error (ties: lower error)."""
+    and optionally ``jitter_not_worse`` and ``sensor_not_worse``): first, do no harm, the rows
+    that leave the jitter at most the input's on :data:`DO_NO_HARM_SHARE` of the held-out
+    recordings and of the sensor recordings (or, where none does, the rows that come closest);
+    among those, the least jitter within ``tolerance`` of their lowest error (ties: lower error)."""
     rows = list(range(len(table)))
     if rows and all("jitter_not_worse" in row for row in table):
-        top = max(row["jitter_not_worse"] for row in table)
-        rows = [i for i in rows if table[i]["jitter_not_worse"] >= min(DO_NO_HARM_SHARE, top) - 1e-12]
+        top = max(_harm_share(row) for row in table)
+        rows = [i for i in rows if _harm_share(table[i]) >= min(DO_NO_HARM_SHARE, top) - 1e-12]
     best = min(table[i]["heldout_error_cm"] for i in rows)
     near = [i for i in rows if table[i]["heldout_error_cm"] <= best * (1 + tolerance)]
     return min(near, key=lambda i: (table[i]["heldout_jitter"], table[i]["heldout_error_cm"]))
@@ -116,6 +124,26 @@ def _score(models: list[Model], held: list[list[Pair]], cands: list[dict[str, An
     return [(e, s, float(w / max(n, 1))) for (e, s), w in zip(out, not_worse)]
 
 
+def _sensor_not_worse(models: list[Model], recordings: list[Sequence], cands: list[dict[str, Any]]
+                      ) -> list[float]:
+    """Per energy candidate, the share of (fold model, recording) whose output jitter is at most
+    the recording's own: sensor recordings without ground truth, reconstructed whole by every
+    fold model (the check needs no mocap, only the sensor the model is meant for)."""
+    from .engine import run_many
+
+    j_in = [_jitter(seq.positions, seq) for seq in recordings]
+    shares = []
+    for cand in cands:
+        ok = n = 0
+        for model in models:
+            for seq, ji, out in zip(recordings, j_in, run_many(model, recordings, **cand)):
+                if math.isfinite(ji) and ji > 0:
+                    n += 1
+                    ok += not (_jitter(out, seq) > ji)
+        shares.append(ok / max(n, 1))
+    return shares
+
+
 def _jitter(positions: np.ndarray, seq: Any) -> float:
     """One recording's jitter on the input's present joints (as :attr:`SmoothnessStats.jitter`)."""
     mean_acc, m = jitter(positions, seq.time, seq.states > 0)
@@ -131,13 +159,16 @@ def _check_pairs(pairs: list[Pair]) -> None:
 def cross_validate(pairs: list[Pair], config: TrainConfig, grid: dict[str, tuple[float, ...]] | None = None,
                    folds: int = 3, base: EnergyConfig | None = None, progress: bool = True,
                    models: list[Model] | None = None,
-                   split: list[tuple[list[Pair], list[Pair]]] | None = None
+                   split: list[tuple[list[Pair], list[Pair]]] | None = None,
+                   sensor_recordings: list[Sequence] | None = None
                    ) -> tuple[dict[str, float], list[dict[str, Any]]]:
     """(chosen energy setting, table of every setting's held-out error and jitter).
 
     ``models``: the folds' models if already trained (one per fold of :func:`_folds`, trained
     with ``config`` and the energy ``base``), so stage 1's models are reused; ``split``: other
-    folds (``(training, held-out)`` pairs), as the predictor selection's, with their models."""
+    folds (``(training, held-out)`` pairs), as the predictor selection's, with their models;
+    ``sensor_recordings``: recordings of the target sensor without ground truth, which the
+    do-no-harm rule also asks of (``sensor_not_worse`` in the table)."""
     _check_pairs(pairs)
     base = base or EnergyConfig()
     cands = candidates(grid or GRID)
@@ -151,6 +182,9 @@ def cross_validate(pairs: list[Pair], config: TrainConfig, grid: dict[str, tuple
     scores = _score(models, [held for _, held in split], cands)
     table = [{**cand, "heldout_error_cm": e.mean_cm, "heldout_jitter": s.jitter, "jitter_not_worse": w}
              for cand, (e, s, w) in zip(cands, scores)]
+    if sensor_recordings:
+        for row, share in zip(table, _sensor_not_worse(models, sensor_recordings, cands)):
+            row["sensor_not_worse"] = share
     return cands[choose(table)], table
 
 
