@@ -42,7 +42,7 @@ from kinect_recon.reference.reconstructor import Reconstructor as Reference  # n
 from kinect_recon.sequence import Sequence  # noqa: E402
 from kinect_recon.train import TrainConfig, train_model  # noqa: E402
 
-GN5 = {"solver": "gauss-newton", "gn_iterations": 5, "gn_tol": 0.0}
+GN5 = {"solver": "gauss-newton", "coupled_inputs": True, "gn_iterations": 5, "gn_tol": 0.0}
 
 
 def synthetic_model(inducing: int) -> Model:

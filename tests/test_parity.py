@@ -49,14 +49,15 @@ OPTIONS = [
     pytest.param({"form": "paper"}, id="closed-paper"),
     pytest.param({"w_continuity": 2.0}, id="closed-continuity"),
     pytest.param({"w_continuity": 1.0, "form": "paper"}, id="closed-paper-continuity"),
-    pytest.param({"solver": "gauss-newton"}, id="gn-coupled"),
+    pytest.param({"solver": "gauss-newton", "coupled_inputs": True}, id="gn-coupled"),
     pytest.param({"solver": "gauss-newton", "coupled_inputs": False}, id="gn-uncoupled"),
-    pytest.param({"solver": "gauss-newton", "w_bone": 1.0}, id="gn-coupled-bone"),
+    pytest.param({"solver": "gauss-newton", "coupled_inputs": True, "w_bone": 1.0}, id="gn-coupled-bone"),
     pytest.param({"solver": "gauss-newton", "coupled_inputs": False, "w_bone": 1.0},
                  id="gn-uncoupled-bone"),
-    pytest.param({"solver": "gauss-newton", "form": "paper", "w_bone": 0.5, "inferred": 0.5},
+    pytest.param({"solver": "gauss-newton", "coupled_inputs": True, "form": "paper", "w_bone": 0.5, "inferred": 0.5},
                  id="gn-paper-bone"),
-    pytest.param({"solver": "gauss-newton", "w_bone": 1.0, "w_continuity": 2.0}, id="gn-coupled-bone-continuity"),
+    pytest.param({"solver": "gauss-newton", "coupled_inputs": True, "w_bone": 1.0, "w_continuity": 2.0},
+                 id="gn-coupled-bone-continuity"),
 ]
 
 
@@ -197,7 +198,7 @@ def rec_frozen_at(model, opts, pos, st, tm, t: int) -> bool:
 
 
 @pytest.mark.parametrize("options", [pytest.param({}, id="closed"),
-                                     pytest.param({"solver": "gauss-newton", "w_bone": 1.0},
+                                     pytest.param({"solver": "gauss-newton", "coupled_inputs": True, "w_bone": 1.0},
                                                   id="gn-coupled-bone")])
 def test_up_auto_on_a_tilted_sensor(well_conditioned, options) -> None:
     model = dataclasses.replace(well_conditioned, up="auto")
@@ -225,8 +226,8 @@ def test_wider_gp_inputs(options, inputs) -> None:
 
 def test_frame_diagnostics_match_step_by_step(well_conditioned) -> None:
     pos, st, tm = hard_sequence()
-    ref = Reference(well_conditioned, solver="gauss-newton", w_bone=1.0)
-    fast = Reconstructor(well_conditioned, solver="gauss-newton", w_bone=1.0)
+    ref = Reference(well_conditioned, solver="gauss-newton", coupled_inputs=True, w_bone=1.0)
+    fast = Reconstructor(well_conditioned, solver="gauss-newton", coupled_inputs=True, w_bone=1.0)
     out = np.empty((20, 3))
     for t in range(len(tm)):
         want = ref.step(pos[t], st[t], tm[t])
@@ -310,7 +311,7 @@ def test_real_keraal_coupled_gauss_newton_within_the_references_round_off(monkey
                         progress=False)
     k = pairs[-1].kinect
     n = min(k.n_frames, 150)
-    options = {"solver": "gauss-newton"}
+    options = {"solver": "gauss-newton", "coupled_inputs": True}
     want = Reference(model, **options).run(k.positions[:n], k.states[:n], k.time[:n])
     got = Reconstructor(model, **options).run(k.positions[:n], k.states[:n], k.time[:n])
     monkeypatch.setattr(SparseGPModel, "predict_one", alternative_order_predict_one)
@@ -380,10 +381,10 @@ def test_run_many_equals_one_by_one(well_conditioned) -> None:
     for seed in (11, 12, 13):
         p = synthetic_pair(f"s{seed}", seed, frames=60 + seed)
         seqs.append(p.kinect)
-    one = [Reconstructor(well_conditioned, solver="gauss-newton").run(s.positions, s.states, s.time)
+    one = [Reconstructor(well_conditioned, solver="gauss-newton", coupled_inputs=True).run(s.positions, s.states, s.time)
            for s in seqs]
     for threads in (0, 2):
-        many = run_many(well_conditioned, seqs, threads=threads, solver="gauss-newton")
+        many = run_many(well_conditioned, seqs, threads=threads, solver="gauss-newton", coupled_inputs=True)
         assert len(many) == 3
         for a, b in zip(one, many):
             np.testing.assert_array_equal(a, b)
@@ -530,7 +531,7 @@ def _long_sequence(frames: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def test_one_object_from_two_threads_is_refused_clearly(well_conditioned) -> None:
-    fast = Reconstructor(well_conditioned, solver="gauss-newton")
+    fast = Reconstructor(well_conditioned, solver="gauss-newton", coupled_inputs=True)
     pos, st, tm = _long_sequence(3000)
     errors: list[BaseException] = []
     started = threading.Event()
@@ -564,11 +565,11 @@ def test_one_object_from_two_threads_is_refused_clearly(well_conditioned) -> Non
 
 def test_separate_objects_run_concurrently_with_the_gil_released(well_conditioned) -> None:
     pos, st, tm = _long_sequence(1500)
-    want = Reconstructor(well_conditioned, solver="gauss-newton").run(pos, st, tm)
+    want = Reconstructor(well_conditioned, solver="gauss-newton", coupled_inputs=True).run(pos, st, tm)
     results: dict[int, np.ndarray] = {}
 
     def worker(i: int) -> None:
-        results[i] = Reconstructor(well_conditioned, solver="gauss-newton").run(pos, st, tm)
+        results[i] = Reconstructor(well_conditioned, solver="gauss-newton", coupled_inputs=True).run(pos, st, tm)
 
     threads = [threading.Thread(target=worker, args=(i,)) for i in range(2)]
     for th in threads:
@@ -582,3 +583,14 @@ def test_separate_objects_run_concurrently_with_the_gil_released(well_conditione
     assert ticks > 20
     for i in range(2):
         np.testing.assert_array_equal(results[i], want)
+
+
+def test_default_gauss_newton_is_the_closed_form_unless_coupled(well_conditioned) -> None:
+    """The GP inputs stay the observation by default (what the GP was trained on), so without the
+    bone term the Gauss-Newton solve is the closed form; the paper's coupling changes it."""
+    pos, st, tm = hard_sequence()
+    closed = Reconstructor(well_conditioned).run(pos, st, tm)
+    gn = Reconstructor(well_conditioned, solver="gauss-newton").run(pos, st, tm)
+    np.testing.assert_allclose(gn, closed, atol=1e-9, rtol=0)
+    coupled = Reconstructor(well_conditioned, solver="gauss-newton", coupled_inputs=True).run(pos, st, tm)
+    assert np.nanmax(np.abs(coupled - closed)) > 1e-4

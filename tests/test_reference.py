@@ -177,7 +177,8 @@ def test_gp_reduces_error_on_held_out_synthetic_data(model) -> None:
 
 
 @pytest.mark.parametrize("options", [
-    {}, {"form": "paper"}, {"solver": "gauss-newton"}, {"solver": "gauss-newton", "w_bone": 0.5},
+    {}, {"form": "paper"}, {"solver": "gauss-newton"}, {"solver": "gauss-newton", "coupled_inputs": True},
+    {"solver": "gauss-newton", "w_bone": 0.5},
     {"combine": "min"}, {"scale_offsets": False},
 ])
 def test_every_mode_gives_finite_output_with_gaps_and_missing_joints(model, options) -> None:

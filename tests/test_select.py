@@ -209,7 +209,7 @@ def test_rust_and_reference_agree_with_ard_shrink_and_lost_joints(ard_model) -> 
     st = pair.kinect.states.copy()
     st[10:30, [7, 6]] = 0              # a lost forearm and hand
     st[40:45, 0] = 0                   # and the root
-    for options in ({}, {"solver": "gauss-newton"}):
+    for options in ({}, {"solver": "gauss-newton", "coupled_inputs": True}):
         want = Reference(ard_model, **options).run(pair.kinect.positions, st, pair.kinect.time)
         got = Reconstructor(ard_model, **options).run(pair.kinect.positions, st, pair.kinect.time)
         np.testing.assert_allclose(got, want, atol=1e-9, rtol=0)

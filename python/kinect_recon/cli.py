@@ -96,8 +96,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         from .tune import HYPER_GRID, tune_and_train
         model = tune_and_train(pairs, config, progress=not args.quiet,
                                hyper_grid=HYPER_GRID if args.tune_gp else None)
-        if "solver" in energy_options:
-            model.energy = model.energy.replace(solver=energy_options["solver"])
+        solver = {k: energy_options[k] for k in ("solver", "coupled_inputs") if k in energy_options}
+        if solver:
+            model.energy = model.energy.replace(**solver)
     else:
         from .options import EnergyConfig
         model = train_model(pairs, config, energy=EnergyConfig().replace(**energy_options),

@@ -58,7 +58,9 @@ class EnergyConfig:
     form: str = "calibrated"
     paper_unit: float = 0.01      # metres per length unit in the paper form
     solver: str = "closed"
-    coupled_inputs: bool = True   # Gauss-Newton: GP inputs from the current estimate
+    # Gauss-Newton: the GP inputs from the current estimate (the paper's coupling) instead of the
+    # observation the GP was trained on; off by default (docs/method.md: it shrinks the correction).
+    coupled_inputs: bool = False
     gn_iterations: int = 5
     gn_tol: float = 1e-6          # m: stop when the largest update is below this
     bone_sd: float = 0.01         # m: bone-length deviation scale of E_B (calibrated form)
@@ -126,6 +128,6 @@ ABLATION: dict[str, dict[str, Any]] = {
     "E_S+E_T": {"w_reliability": 0.0},
     "E_S+E_R": {"w_temporal": 0.0},
     "all": {},
-    "all (gauss-newton)": {"solver": "gauss-newton"},
-    "all+E_B (gauss-newton)": {"solver": "gauss-newton", "w_bone": 0.1},
+    "all (gauss-newton)": {"solver": "gauss-newton", "coupled_inputs": True},
+    "all+E_B (gauss-newton)": {"solver": "gauss-newton", "coupled_inputs": True, "w_bone": 0.1},
 }

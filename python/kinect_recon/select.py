@@ -66,6 +66,10 @@ TRAINED: tuple[tuple[str, str], ...] = (("neighbours", "iso"), ("neighbours", "a
 #: ``inf`` is the floor itself (the gate is 0: the mean training offset under the energy).
 SHRINKS: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, math.inf)
 SOLVERS: tuple[str, ...] = ("closed", "gauss-newton")
+#: The energy options of each solver candidate: the Gauss-Newton one is the paper's coupled
+#: variant (GP inputs from the estimate); uncoupled, it is the closed form exactly.
+SOLVER_OPTIONS: dict[str, dict[str, Any]] = {"closed": {"solver": "closed"},
+                                            "gauss-newton": {"solver": "gauss-newton", "coupled_inputs": True}}
 TOLERANCE = 0.005        # relative score difference within which the simpler candidate wins
 #: Frames per joint for the fold models' hyper-parameters (the final model uses the config's):
 #: a quarter of the default 2000 makes a fold model 2-3x cheaper (REAL KERAAL, one fold model on
@@ -307,7 +311,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
                 for solver in solvers:
                     def run(pair: Pair, m: Model = shrunk, s: str = solver) -> np.ndarray:
                         k = pair.kinect
-                        return Reconstructor(m, solver=s).run(k.positions, k.states, k.time)
+                        return Reconstructor(m, **SOLVER_OPTIONS[s]).run(k.positions, k.states, k.time)
                     cand = Candidate(inputs, kernel, shrink, solver)
                     pool = pooled_stats.setdefault(cand, ErrorStats(joints))
                     scores.setdefault(cand, []).append(_errors(run, held, joints, pool).mean_cm)
@@ -343,7 +347,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
                         if j in has_gp and j in mine and j in floor and floor[j] < mine[j] * (1 - TOLERANCE)}
     fold_models = [with_floor(with_shrink(m, chosen.shrink), tuple(floor_joints)) for m in
                    chosen_models[(chosen.inputs, chosen.kernel)]]
-    fold_models = [dataclasses.replace(m, energy=m.energy.replace(solver=chosen.solver)) for m in fold_models]
+    fold_models = [dataclasses.replace(m, energy=m.energy.replace(**SOLVER_OPTIONS[chosen.solver])) for m in fold_models]
     energy_choice: dict[str, Any] = {}
     energy_table: list[dict[str, Any]] = []
     if tune_energy:
@@ -377,4 +381,4 @@ def selected_config(config: TrainConfig, selection: Selection) -> tuple[TrainCon
     """The training config and the energy options of the chosen candidate."""
     c = selection.chosen
     return (dataclasses.replace(config, inputs=c.inputs, kernel=c.kernel, shrink=c.shrink,
-                                floor_joints=selection.fallback), {"solver": c.solver, **selection.energy})
+                                floor_joints=selection.fallback), {**SOLVER_OPTIONS[c.solver], **selection.energy})

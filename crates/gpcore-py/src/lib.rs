@@ -268,7 +268,7 @@ impl PyReconstructor {
     #[pyo3(signature = (
         *, parents, inputs, root, hip_left, hip_right, spine_top, shoulders, ref_lengths, ref_pose, gps,
         var_temporal, var_offset, up = "camera", w_spatial = 0.6, w_temporal = 0.2, w_reliability = 0.2,
-        w_continuity = 0.0, w_bone = 0.0, form = "calibrated", paper_unit = 0.01, solver = "closed", coupled_inputs = true,
+        w_continuity = 0.0, w_bone = 0.0, form = "calibrated", paper_unit = 0.01, solver = "closed", coupled_inputs = false,
         gn_iterations = 5, gn_tol = 1e-6, bone_sd = 0.01, max_gap = 0.5, teleport_speed = 5.0,
         teleport_min = 0.3, frame_dt = 1.0 / 30.0,
         scale_offsets = true, dead_zone = 0.005, length_tol = 0.15, inferred = 0.3, combine = "product"

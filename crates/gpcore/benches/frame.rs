@@ -57,7 +57,7 @@ fn frame_closed(c: &mut Criterion) {
 }
 
 fn frame_gauss_newton(c: &mut Criterion) {
-    let config = EnergyConfig { solver: SolverKind::GaussNewton, gn_iterations: 5, gn_tol: 0.0, ..EnergyConfig::default() };
+    let config = EnergyConfig { solver: SolverKind::GaussNewton, coupled_inputs: true, gn_iterations: 5, gn_tol: 0.0, ..EnergyConfig::default() };
     bench_frames(c, "frame_gauss_newton_5", config);
 }
 

@@ -9,7 +9,7 @@ fn main() {
     let m: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(128);
     let frames: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(3000);
     let cfg = if gn {
-        EnergyConfig { solver: SolverKind::GaussNewton, gn_tol: 0.0, ..EnergyConfig::default() }
+        EnergyConfig { solver: SolverKind::GaussNewton, coupled_inputs: true, gn_tol: 0.0, ..EnergyConfig::default() }
     } else {
         EnergyConfig::default()
     };

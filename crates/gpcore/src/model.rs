@@ -70,7 +70,7 @@ impl Default for EnergyConfig {
             form: Form::Calibrated,
             paper_unit: 0.01,
             solver: SolverKind::Closed,
-            coupled_inputs: true,
+            coupled_inputs: false,
             gn_iterations: 5,
             gn_tol: 1e-6,
             bone_sd: 0.01,

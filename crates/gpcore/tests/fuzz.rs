@@ -337,7 +337,7 @@ fn run_and_run_many_give_finite_output_or_a_typed_error() {
                 _ => times[t] = g.wild_of(false),
             }
         }
-        let config = EnergyConfig { solver: if g.chance(0.5) { SolverKind::Closed } else { SolverKind::GaussNewton }, ..EnergyConfig::default() };
+        let config = EnergyConfig { solver: if g.chance(0.5) { SolverKind::Closed } else { SolverKind::GaussNewton }, coupled_inputs: g.chance(0.5), ..EnergyConfig::default() };
         let mut out = vec![0.0; pos.len()];
         let mut status = vec![0u8; frames];
         let mut rec = Reconstructor::new(Arc::clone(&model), config).unwrap_or_else(|e| panic!("seed {seed}: {e}"));

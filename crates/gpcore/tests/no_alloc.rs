@@ -63,9 +63,9 @@ fn step_does_not_allocate_in_any_mode() {
     pos[3 * 20 * 11 + 3 * 5 + 1] = f64::INFINITY;
     let configs = [
         EnergyConfig::default(),
-        EnergyConfig { solver: SolverKind::GaussNewton, ..EnergyConfig::default() },
+        EnergyConfig { solver: SolverKind::GaussNewton, coupled_inputs: true, ..EnergyConfig::default() },
         EnergyConfig { solver: SolverKind::GaussNewton, coupled_inputs: false, w_bone: 1.0, ..EnergyConfig::default() },
-        EnergyConfig { solver: SolverKind::GaussNewton, w_bone: 0.5, form: Form::Paper, ..EnergyConfig::default() },
+        EnergyConfig { solver: SolverKind::GaussNewton, coupled_inputs: true, w_bone: 0.5, form: Form::Paper, ..EnergyConfig::default() },
     ];
     for up in [UpMode::Camera, UpMode::Auto] {
         let model = kinect_v1_model(32, 1, up);
