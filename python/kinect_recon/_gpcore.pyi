@@ -71,7 +71,7 @@ class RustReconstructor:
         form: str = "calibrated",
         paper_unit: float = 0.01,
         solver: str = "closed",
-        coupled_inputs: bool = True,
+        coupled_inputs: bool = False,
         gn_iterations: int = 5,
         gn_tol: float = 1e-6,
         bone_sd: float = 0.01,
