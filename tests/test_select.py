@@ -317,6 +317,10 @@ def test_train_cli_selects_by_default_and_none_keeps_the_paper(tmp_path, capsys)
     assert "output, on the same folds:" in text
     assert main(["info", str(out)]) == 0
     assert "selected by 2-fold cross-validation" in capsys.readouterr().out
+    assert main(["info", str(out), "--selection"]) == 0
+    info = capsys.readouterr().out
+    assert "and 2 sensor recordings without ground truth" in info and "sensor ok" in info
+    assert info.count("%") >= 2 * len(sel["energy"]["table"])     # each setting's two shares
     assert main(["train", str(d), *common, "--select", "none"]) == 0
     paper = load_model(out)
     assert "selection" not in paper.summary and paper.inputs == "neighbours"

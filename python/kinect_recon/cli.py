@@ -141,6 +141,22 @@ def _cmd_info(args: argparse.Namespace) -> int:
             print(f"  floor {name:<40}{row['mean_cm']:>8.2f} cm")
         for row in rows:
             print(f"  {row['label']:<46}{row['mean_cm']:>8.2f} cm")
+        energy = sel.get("energy") or {}
+        table = energy.get("table") or []
+        if table:
+            keys = [k for k in table[0] if k.startswith("w_")]
+            sensor = energy.get("sensor_recordings") or []
+            chosen = ", ".join(f"{k} {(energy.get('chosen') or {}).get(k, 0):g}" for k in keys)
+            print(f"  energy weights, {len(table)} settings on the same folds"
+                  + (f" and {len(sensor)} sensor recordings without ground truth" if sensor else "")
+                  + f"; chosen {chosen}; rule: {energy.get('rule', '?')}")
+            head = "".join(f"{k:>15}" for k in keys) + f"{'error cm':>10}{'jitter':>8}{'not worse':>10}" \
+                + (f"{'sensor ok':>10}" if sensor else "")
+            print("  " + head)
+            for row in sorted(table, key=lambda r: r["heldout_error_cm"]):
+                print("  " + "".join(f"{row[k]:>15g}" for k in keys) + f"{row['heldout_error_cm']:>10.2f}"
+                      f"{row['heldout_jitter']:>8.1f}{row.get('jitter_not_worse', float('nan')):>10.0%}"
+                      + (f"{row.get('sensor_not_worse', float('nan')):>10.0%}" if sensor else ""))
     return 0
 
 
