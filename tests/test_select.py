@@ -408,3 +408,18 @@ def test_train_refuses_sensor_recordings_it_cannot_use(tmp_path, capsys) -> None
         T, J = 5, NITE2.n_joints
         wrong = Sequence(np.arange(T) / 30.0, np.zeros((T, J, 3)), np.full((T, J), 2, np.uint8), NITE2)
         select_predictor(_pairs(3, frames=50), SMALL, sensor_recordings=[("w", wrong)])
+
+
+def test_sensor_sample_caps_the_frames_and_keeps_the_order() -> None:
+    from kinect_recon.select import sensor_sample
+    recs = [(f"r{i}", synthetic_pair(f"r{i}", 40 + i, frames=n).kinect) for i, n in enumerate((50, 2, 120, 80, 60))]
+    everything = sensor_sample(recs, 0)
+    assert [n for n, _ in everything] == ["r0", "r2", "r3", "r4"]        # r1 has no acceleration
+    assert all(s is dict(recs)[n] for n, s in everything)               # uncut ones are not copied
+    capped = sensor_sample(recs, 3, max_frames=150, clip_frames=70)
+    names = [n for n, _ in capped]
+    assert sum(s.n_frames for _, s in capped) == 150 and max(s.n_frames for _, s in capped) <= 70
+    assert names == sorted(names, key=lambda n: int(n[1:]))              # the given order
+    assert [n for n, _ in sensor_sample(recs, 3, max_frames=150, clip_frames=70)] == names   # seeded
+    for n, s in capped:
+        np.testing.assert_array_equal(s.positions, dict(recs)[n].positions[:s.n_frames])

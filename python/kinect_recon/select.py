@@ -71,6 +71,12 @@ SOLVERS: tuple[str, ...] = ("closed", "gauss-newton")
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {"closed": {"solver": "closed"},
                                             "gauss-newton": {"solver": "gauss-newton", "coupled_inputs": True}}
 TOLERANCE = 0.005        # relative score difference within which the simpler candidate wins
+#: The sensor recordings the energy choice reconstructs, at most (each one by every fold model,
+#: for every energy setting): SENSOR_FRAMES frames in all, each recording's first
+#: SENSOR_CLIP_FRAMES (30 s at 30 fps), the recordings drawn in a seeded order. The bundled
+#: kinect_v1 model's 232 MSR recordings (9.0k frames) are all used.
+SENSOR_FRAMES = 30_000
+SENSOR_CLIP_FRAMES = 900
 #: Frames per joint for the fold models' hyper-parameters (the final model uses the config's):
 #: a quarter of the default 2000 makes a fold model 2-3x cheaper (REAL KERAAL, one fold model on
 #: the shared machine: posture/ARD 104 -> 36 s, neighbours/iso 9.8 -> 5.4 s); the folds only rank.
@@ -259,6 +265,26 @@ class Selection:
         return "\n".join(lines)
 
 
+def sensor_sample(recordings: list[tuple[str, Sequence]], seed: int, max_frames: int = SENSOR_FRAMES,
+                  clip_frames: int = SENSOR_CLIP_FRAMES) -> list[tuple[str, Sequence]]:
+    """The sensor recordings the energy choice uses: in a seeded order, each cut to its first
+    ``clip_frames``, until ``max_frames`` in all; recordings under 3 frames (no acceleration) are
+    left out. Returned in the given order."""
+    order = np.random.default_rng(seed).permutation(len(recordings))
+    chosen: dict[int, tuple[str, Sequence]] = {}
+    total = 0
+    for i in order:
+        name, seq = recordings[i]
+        n = min(seq.n_frames, clip_frames, max_frames - total)
+        if n < 3:
+            continue
+        chosen[int(i)] = (name, seq if n == seq.n_frames else seq.slice(0, n))
+        total += n
+        if total >= max_frames:
+            break
+    return [chosen[i] for i in sorted(chosen)]
+
+
 def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfig | None = None,
                      group_by: str | None = None, paths: dict[str, Any] | None = None,
                      folds: int = FOLDS, trained: tuple[tuple[str, str], ...] = TRAINED,
@@ -268,7 +294,8 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
                      sensor_recordings: list[tuple[str, Sequence]] | None = None) -> Selection:
     """Cross-validate every candidate on the training ``pairs`` (module docstring);
     ``sensor_recordings``: ``(name, sequence)`` of recordings without ground truth from the sensor
-    the model is for, of the pairs' joint set, for the energy's do-no-harm rule."""
+    the model is for, of the pairs' joint set, for the energy's do-no-harm rule (at most
+    :data:`SENSOR_FRAMES` of them, :func:`sensor_sample`; the summary names those used)."""
     from .baselines.mean_offset import make_mean_offset
     from .engine import Reconstructor
 
@@ -283,6 +310,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
                                + (f" (and {len(wrong) - 1} more)" if len(wrong) > 1 else ""))
     if sensor and not tune_energy:
         raise KinectReconError("sensor recordings are used by the energy choice; it is off (tune_energy=False)")
+    sensor = sensor_sample(sensor, config.seed)
     keys = group_keys(pairs, group_by, paths)
     if len(set(keys)) < 2:
         raise KinectReconError(f"predictor selection needs at least 2 groups of training recordings to "
