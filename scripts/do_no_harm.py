@@ -45,20 +45,24 @@ def smoothness(positions: np.ndarray, seq: Sequence) -> tuple[float, float]:
     return s.bone_sd_cm, s.jitter
 
 
-def measure(seqs: list[tuple[str, Sequence]], method: str, skeleton: str, options: dict | None = None,
-            subset: set[str] | None = None) -> dict:
-    """The per-recording statistics and their distribution, over ``subset`` (names) if given."""
-    model = load_default_model(skeleton)
-    run = make_method(method, model, **(options or {}))
+def per_recording(seqs: list[tuple[str, Sequence]], method: str, skeleton: str,
+                  options: dict | None = None) -> list[dict]:
+    """Each recording through the bundled ``skeleton`` model: bone-length sd and jitter, input and output."""
+    run = make_method(method, load_default_model(skeleton), **(options or {}))
     rows = []
     for name, seq in seqs:
-        if subset is not None and name not in subset:
-            continue
-        out = run(seq)
         b_in, j_in = smoothness(seq.positions, seq)
-        b_out, j_out = smoothness(out, seq)
-        rows.append((name, b_in, b_out, j_in, j_out))
-    b_in, b_out, j_in, j_out = (np.array([r[k] for r in rows]) for k in (1, 2, 3, 4))
+        b_out, j_out = smoothness(run(seq), seq)
+        rows.append({"name": name, "bone_sd_in": b_in, "bone_sd_out": b_out, "jitter_in": j_in, "jitter_out": j_out})
+    return rows
+
+
+def summarise(rows: list[dict], method: str, skeleton: str, options: dict | None = None,
+              subset: set[str] | None = None) -> dict:
+    """The distribution over recordings (``subset`` of names, if given) of the ratios output / input."""
+    rows = [r for r in rows if subset is None or r["name"] in subset]
+    b_in, b_out, j_in, j_out = (np.array([r[k] for r in rows])
+                                for k in ("bone_sd_in", "bone_sd_out", "jitter_in", "jitter_out"))
     ok = np.isfinite(b_in) & np.isfinite(b_out) & (b_in > 0) & np.isfinite(j_in) & (j_in > 0)
     rb, rj = b_out[ok] / b_in[ok], j_out[ok] / j_in[ok]
 
@@ -73,8 +77,7 @@ def measure(seqs: list[tuple[str, Sequence]], method: str, skeleton: str, option
                            "ratio": dist(rb)},
             "jitter_m_s2": {"input_mean": float(j_in[ok].mean()), "output_mean": float(j_out[ok].mean()),
                             "ratio": dist(rj)},
-            "per_recording": [dict(zip(("name", "bone_sd_in", "bone_sd_out", "jitter_in", "jitter_out"), r))
-                              for r in rows]}
+            "per_recording": rows}
 
 
 def seen_by_model(skeleton: str) -> set[str]:
@@ -122,13 +125,15 @@ def main(argv: list[str] | None = None) -> int:
     msr = [(p.name, read_msr_action3d(p)) for p in find_msr_files(args.data / "msr_action3d")]
     keraal = [(r.name, k) for k, _, r in convert_recordings(find_keraal_pairs(args.data / "keraal"))]
     seen = seen_by_model("kinect_v1")
-    result = {"msr_action3d": measure(msr, args.method, "kinect_v1", options),
-              "keraal": measure(keraal, args.method, "kinect_v2", options)}
+    msr_rows = per_recording(msr, args.method, "kinect_v1", options)
+    result = {"msr_action3d": summarise(msr_rows, args.method, "kinect_v1", options),
+              "keraal": summarise(per_recording(keraal, args.method, "kinect_v2", options),
+                                  args.method, "kinect_v2", options)}
     print("## Do no harm: REAL recordings through the bundled default models\n")
     if seen:
         unseen = {name for name, _ in msr} - seen
-        result["msr_action3d_unseen"] = measure(msr, args.method, "kinect_v1", options, subset=unseen)
-        result["msr_action3d_seen"] = measure(msr, args.method, "kinect_v1", options, subset=seen)
+        result["msr_action3d_unseen"] = summarise(msr_rows, args.method, "kinect_v1", options, subset=unseen)
+        result["msr_action3d_seen"] = summarise(msr_rows, args.method, "kinect_v1", options, subset=seen)
         print(table("MSR Action3D (Kinect v1, 15 fps), subjects the model never saw",
                     result["msr_action3d_unseen"]) + "\n")
         print(table("MSR Action3D, the subjects whose recordings (no ground truth) the model's energy "
