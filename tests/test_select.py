@@ -411,7 +411,7 @@ def test_train_refuses_sensor_recordings_it_cannot_use(tmp_path, capsys) -> None
 
 
 def test_sensor_sample_caps_the_frames_and_keeps_the_order() -> None:
-    from kinect_recon.select import sensor_sample
+    from kinect_recon.tune import sensor_sample
     recs = [(f"r{i}", synthetic_pair(f"r{i}", 40 + i, frames=n).kinect) for i, n in enumerate((50, 2, 120, 80, 60))]
     everything = sensor_sample(recs, 0)
     assert [n for n, _ in everything] == ["r0", "r2", "r3", "r4"]        # r1 has no acceleration

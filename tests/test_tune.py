@@ -90,3 +90,15 @@ def test_cross_validation_scores_the_sensor_recordings() -> None:
     shares = [row["sensor_not_worse"] for row in table]
     assert all(abs(6 * s - round(6 * s)) < 1e-9 for s in shares)   # of 2 fold models x 3 recordings
     assert shares[1] >= shares[0] and shares[1] == 1.0     # the strong temporal term smooths them all
+
+
+def test_tune_and_train_asks_the_sensor_recordings_too() -> None:
+    """``train --tune-gp`` chooses the energy again (``tune_and_train``): the sensor recordings
+    reach that choice as well, and the summary names them."""
+    pairs = [synthetic_pair(f"p{i}", i, frames=100) for i in range(3)]
+    sensor = [(f"s{i}", synthetic_pair(f"s{i}", 10 + i, frames=60).kinect) for i in range(2)]
+    model = tune_and_train(pairs, TrainConfig(inducing=8, fit_frames=100, max_iter=0), progress=False,
+                           sensor_recordings=sensor)
+    tuning = model.summary["tuning"]
+    assert tuning["sensor_recordings"] == ["s0", "s1"]
+    assert all(0.0 <= row["sensor_not_worse"] <= 1.0 for row in tuning["table"])

@@ -68,6 +68,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     selection = None
     energy_options: dict = {}
+    sensor: list = []
     if args.select == "auto":
         fixed = [f"--{n}" for n in ("inputs", "kernel", "shrink") if getattr(args, n) is not None]
         if fixed:
@@ -76,7 +77,6 @@ def _cmd_train(args: argparse.Namespace) -> int:
         from .io import find_pairs
         from .select import select_predictor, selected_config
         paths = {name: kp for d in args.pairs_dirs for name, kp, _ in find_pairs(d)}
-        sensor = []
         if args.sensor_recordings:
             from .report import load_clips
             sensor = [(c.name, c.kinect) for d in args.sensor_recordings for c in load_clips(d, truth=False)]
@@ -95,7 +95,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.tune_gp or (args.tune and selection is None):
         from .tune import HYPER_GRID, tune_and_train
         model = tune_and_train(pairs, config, progress=not args.quiet,
-                               hyper_grid=HYPER_GRID if args.tune_gp else None)
+                               hyper_grid=HYPER_GRID if args.tune_gp else None, sensor_recordings=sensor)
         solver = {k: energy_options[k] for k in ("solver", "coupled_inputs") if k in energy_options}
         if solver:
             model.energy = model.energy.replace(**solver)

@@ -57,7 +57,7 @@ from .model import Model
 from .options import EnergyConfig
 from .sequence import Sequence
 from .train import TrainConfig, train_model
-from .tune import ENERGY_RULE
+from .tune import ENERGY_RULE, sensor_sample
 
 #: (inputs, kernel) candidates that need a fold model each, simplest first.
 TRAINED: tuple[tuple[str, str], ...] = (("neighbours", "iso"), ("neighbours", "ard"), ("extended", "ard"),
@@ -71,12 +71,6 @@ SOLVERS: tuple[str, ...] = ("closed", "gauss-newton")
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {"closed": {"solver": "closed"},
                                             "gauss-newton": {"solver": "gauss-newton", "coupled_inputs": True}}
 TOLERANCE = 0.005        # relative score difference within which the simpler candidate wins
-#: The sensor recordings the energy choice reconstructs, at most (each one by every fold model,
-#: for every energy setting): SENSOR_FRAMES frames in all, each recording's first
-#: SENSOR_CLIP_FRAMES (30 s at 30 fps), the recordings drawn in a seeded order. The bundled
-#: kinect_v1 model's 232 MSR recordings (9.0k frames) are all used.
-SENSOR_FRAMES = 30_000
-SENSOR_CLIP_FRAMES = 900
 #: Frames per joint for the fold models' hyper-parameters (the final model uses the config's):
 #: a quarter of the default 2000 makes a fold model 2-3x cheaper (REAL KERAAL, one fold model on
 #: the shared machine: posture/ARD 104 -> 36 s, neighbours/iso 9.8 -> 5.4 s); the folds only rank.
@@ -265,26 +259,6 @@ class Selection:
         return "\n".join(lines)
 
 
-def sensor_sample(recordings: list[tuple[str, Sequence]], seed: int, max_frames: int = SENSOR_FRAMES,
-                  clip_frames: int = SENSOR_CLIP_FRAMES) -> list[tuple[str, Sequence]]:
-    """The sensor recordings the energy choice uses: in a seeded order, each cut to its first
-    ``clip_frames``, until ``max_frames`` in all; recordings under 3 frames (no acceleration) are
-    left out. Returned in the given order."""
-    order = np.random.default_rng(seed).permutation(len(recordings))
-    chosen: dict[int, tuple[str, Sequence]] = {}
-    total = 0
-    for i in order:
-        name, seq = recordings[i]
-        n = min(seq.n_frames, clip_frames, max_frames - total)
-        if n < 3:
-            continue
-        chosen[int(i)] = (name, seq if n == seq.n_frames else seq.slice(0, n))
-        total += n
-        if total >= max_frames:
-            break
-    return [chosen[i] for i in sorted(chosen)]
-
-
 def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfig | None = None,
                      group_by: str | None = None, paths: dict[str, Any] | None = None,
                      folds: int = FOLDS, trained: tuple[tuple[str, str], ...] = TRAINED,
@@ -295,7 +269,8 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     """Cross-validate every candidate on the training ``pairs`` (module docstring);
     ``sensor_recordings``: ``(name, sequence)`` of recordings without ground truth from the sensor
     the model is for, of the pairs' joint set, for the energy's do-no-harm rule (at most
-    :data:`SENSOR_FRAMES` of them, :func:`sensor_sample`; the summary names those used)."""
+    :data:`kinect_recon.tune.SENSOR_FRAMES` frames of them, :func:`kinect_recon.tune.sensor_sample`;
+    the summary names those used)."""
     from .baselines.mean_offset import make_mean_offset
     from .engine import Reconstructor
 
@@ -303,10 +278,10 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     energy = energy or EnergyConfig()
     sensor = list(sensor_recordings or [])
     skeleton_name = pairs[0].kinect.skeleton.name if pairs else None
-    wrong = [name for name, seq in sensor if seq.skeleton.name != skeleton_name]
+    wrong = [(name, seq.skeleton.name) for name, seq in sensor if seq.skeleton.name != skeleton_name]
     if wrong:
         raise KinectReconError(f"sensor recordings must have the training pairs' joint set ({skeleton_name}); "
-                               f"{wrong[0]} has {dict(sensor)[wrong[0]].skeleton.name}"
+                               f"{wrong[0][0]} has {wrong[0][1]}"
                                + (f" (and {len(wrong) - 1} more)" if len(wrong) > 1 else ""))
     if sensor and not tune_energy:
         raise KinectReconError("sensor recordings are used by the energy choice; it is off (tune_energy=False)")

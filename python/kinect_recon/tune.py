@@ -63,6 +63,12 @@ DO_NO_HARM_SHARE = 0.95
 ENERGY_RULE = (f"among the settings leaving >= {DO_NO_HARM_SHARE:.0%} of held-out recordings (and of the "
                f"sensor recordings without ground truth, if given) no more jittery than their input, the least "
                f"jitter within {SMOOTHNESS_TOLERANCE:.0%} of their lowest error")
+#: The sensor recordings the energy choice reconstructs, at most (each one by every fold model,
+#: for every energy setting): SENSOR_FRAMES frames in all, each recording's first
+#: SENSOR_CLIP_FRAMES (30 s at 30 fps), the recordings drawn in a seeded order. The bundled
+#: kinect_v1 model's 232 MSR recordings (9.0k frames) are all used.
+SENSOR_FRAMES = 30_000
+SENSOR_CLIP_FRAMES = 900
 #: Multipliers of the fitted inverse squared length scale and noise variance (stage 1), around
 #: the marginal-likelihood fit (1): longer (0.25, 0.5) or shorter (2, 4) length scales, more noise.
 HYPER_GRID: dict[str, tuple[float, ...]] = {
@@ -149,6 +155,26 @@ def _jitter(positions: np.ndarray, seq: Any) -> float:
     mean_acc, m = jitter(positions, seq.time, seq.states > 0)
     n = m.sum()
     return float(np.where(m > 0, mean_acc * m, 0.0).sum() / n) if n else float("nan")
+
+
+def sensor_sample(recordings: list[tuple[str, Sequence]], seed: int, max_frames: int = SENSOR_FRAMES,
+                  clip_frames: int = SENSOR_CLIP_FRAMES) -> list[tuple[str, Sequence]]:
+    """The sensor recordings the energy choice uses: in a seeded order, each cut to its first
+    ``clip_frames``, until ``max_frames`` in all; recordings under 3 frames (no acceleration) are
+    left out. Returned in the given order."""
+    order = np.random.default_rng(seed).permutation(len(recordings))
+    chosen: dict[int, tuple[str, Sequence]] = {}
+    total = 0
+    for i in order:
+        name, seq = recordings[i]
+        n = min(seq.n_frames, clip_frames, max_frames - total)
+        if n < 3:
+            continue
+        chosen[int(i)] = (name, seq if n == seq.n_frames else seq.slice(0, n))
+        total += n
+        if total >= max_frames:
+            break
+    return [chosen[i] for i in sorted(chosen)]
 
 
 def _check_pairs(pairs: list[Pair]) -> None:
@@ -245,18 +271,22 @@ def cross_validate_training(pairs: list[Pair], config: TrainConfig,
 
 def tune_and_train(pairs: list[Pair], config: TrainConfig, progress: bool = True,
                    hyper_grid: dict[str, tuple[float, ...]] | None = None,
-                   modes: tuple[str, ...] | None = None) -> Model:
+                   modes: tuple[str, ...] | None = None,
+                   sensor_recordings: list[tuple[str, Sequence]] | None = None) -> Model:
     """Stage 1 (GP scales of ``hyper_grid``, default none; input mode if ``modes``), stage 2
-    (energy), then the final model on every pair; ``model.summary["tuning"]`` records both tables
-    and choices."""
+    (energy; its do-no-harm rule also asked of ``sensor_recordings``, ``(name, sequence)`` without
+    ground truth, as :func:`kinect_recon.select.select_predictor` does), then the final model on
+    every pair; ``model.summary["tuning"]`` records both tables and choices."""
     hyper_grid = hyper_grid or NO_SCALES
     chosen, gp_table, models = cross_validate_training(pairs, config, hyper_grid, modes, progress=progress)
-    best, table = cross_validate(pairs, chosen, progress=progress, models=models)
+    sensor = sensor_sample(list(sensor_recordings or []), config.seed)
+    best, table = cross_validate(pairs, chosen, progress=progress, models=models,
+                                 sensor_recordings=[seq for _, seq in sensor])
     energy = EnergyConfig().replace(**best)
     model = train_model(pairs, chosen, energy=energy, progress=progress)
     model.summary["tuning"] = {
         "chosen": best, "table": table, "grid": GRID,
-        "rule": ENERGY_RULE,
+        "rule": ENERGY_RULE, "sensor_recordings": [name for name, _ in sensor],
         "gp": {"chosen": {"inputs": chosen.inputs, "t1_scale": chosen.t1_scale,
                           "noise_scale": chosen.noise_scale},
                "table": gp_table, "grid": {"inputs": list(modes or (config.inputs,)), **hyper_grid},

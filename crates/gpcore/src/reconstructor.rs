@@ -582,12 +582,15 @@ impl Reconstructor {
             // Steps far below a frame (a clock glitch) weigh as MIN_STEP, so every weight is finite.
             let dt = (time - hist.times[newest]).max(MIN_STEP);
             // The previous correction, camera space rotated into this body frame; a correction
-            // that drifts changes in proportion to the time since, so its weight scales as (dt0/dt)^2.
-            for j in 0..n {
-                self.s.d[j] = sub(self.s.prev[0][j], frame.to_local(hist.raw[newest][j]));
+            // that drifts changes in proportion to the time since, so its weight scales as
+            // (dt0/dt)^2. Without the term `d` stays as it is (unused: its weight is zero).
+            if cfg.w_continuity > 0.0 {
+                for j in 0..n {
+                    self.s.d[j] = sub(self.s.prev[0][j], frame.to_local(hist.raw[newest][j]));
+                }
+                let q = cfg.frame_dt / dt;
+                self.s.e.fill(cfg.w_continuity * q * q);
             }
-            let q = cfg.frame_dt / dt;
-            self.s.e.fill(cfg.w_continuity * q * q);
             let g = if hist.len == 2 {
                 let dt1 = (hist.times[newest] - hist.times[older]).max(MIN_STEP);
                 let ratio = dt / dt1;

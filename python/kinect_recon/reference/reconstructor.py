@@ -286,8 +286,9 @@ class Reconstructor:
             dt = max(time - self._times[-1], MIN_STEP)
             # The previous correction, camera space rotated into this body frame; a drifting
             # correction changes in proportion to the time since, so its weight goes as (dt0/dt)^2.
-            D = prev[-1] - nz.to_local(self._raw[-1], R, o)
-            e = np.full(J, cfg.w_continuity * (cfg.frame_dt / dt) ** 2)
+            if cfg.w_continuity > 0:
+                D = prev[-1] - nz.to_local(self._raw[-1], R, o)
+                e = np.full(J, cfg.w_continuity * (cfg.frame_dt / dt) ** 2)
             if len(prev) == 2:
                 dt1 = max(self._times[-1] - self._times[-2], MIN_STEP)
                 P = prev[-1] + (dt / dt1) * (prev[-1] - prev[-2])
