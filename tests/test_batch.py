@@ -131,7 +131,7 @@ def test_bad_files_are_listed_and_the_rest_is_written(data, tmp_path: Path, caps
     assert str(bad) in errors["broken.csv"] and "not a number" in errors["broken.csv"]
     assert "kinect_v2" in errors["v2.npz"]
     assert sorted(tree_bytes(out)) == sorted(f.relative_to(inputs).as_posix() for f in files[:6])
-    for backend in ("processes", "rayon"):   # the parallel paths report the same failures
+    for backend in ("processes", "threads"):   # the parallel paths report the same failures
         out2 = tmp_path / backend
         assert reconstruct(src, "-o", out2, "--model", model, "-q", "-j", "2", "--backend", backend) == 2
         assert summary_of(out2)["failures"] == doc["failures"] and tree_bytes(out2) == tree_bytes(out)
@@ -147,13 +147,14 @@ def test_jobs_2_is_byte_identical_to_one_process_with_either_backend(data, tmp_p
     ref = tmp_path / "one"
     assert reconstruct(src, "-o", ref, "--model", model, "-q") == 0
     expected = tree_bytes(ref)
-    for backend in ("processes", "rayon"):
+    # "rayon" is the older name of "threads".
+    for backend, ran in (("processes", "processes"), ("threads", "threads"), ("rayon", "threads")):
         out = tmp_path / backend
         assert reconstruct(src, "-o", out, "--model", model, "-q", "--jobs", "2", "--backend", backend,
                            "--chunk-size", "5") == 0
         assert tree_bytes(out) == expected, backend
         doc = summary_of(out)
-        assert doc["backend"] == backend and doc["workers"] == 2 and doc["failed"] == 0
+        assert doc["backend"] == ran and doc["workers"] == 2 and doc["failed"] == 0
 
 
 def test_paired_folders_leave_ground_truth_out_and_inputs_are_never_overwritten(data, tmp_path: Path) -> None:
@@ -185,7 +186,7 @@ def test_a_write_that_dies_leaves_no_output_and_no_temporary_file(data, tmp_path
         Path(path).write_text("time,HipCenter.x\n0.0,")
         raise OSError(28, "No space left on device", str(path))
 
-    monkeypatch.setattr(batch, "write_sequence", half_write)
+    monkeypatch.setattr(batch, "write_sequence_to", half_write)
     from kinect_recon.model import load_model
     result = batch.reconstruct_file(batch.Runner(load_model(model), batch.BatchSettings()), job,
                                     batch.BatchSettings())

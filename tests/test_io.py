@@ -223,3 +223,51 @@ def test_written_floats_are_pythons_repr_exactly(tmp_path: Path) -> None:
     assert "211583342183822.62" in want and "9.999e-05" in want and "1e+16" in want
     back = read_sequence(path)
     assert back.positions.tobytes() == seq.positions.tobytes() and back.time.tobytes() == seq.time.tobytes()
+
+
+def test_what_the_csv_reader_gives_passes_every_check_of_sequence(tmp_path: Path) -> None:
+    """The reader builds its Sequence without checking it again (Sequence.checked): what it
+    gives must pass Sequence's own checks, NaN and infinite not-tracked cells included, and a
+    second file with the same header (the header cache) must read the same way."""
+    header = csv_header(KINECT_V1)
+    rows = []
+    for t in range(3):
+        cells = [str(0.1 * t)]
+        for j in range(20):
+            cells += (["", "inf", "nan", "0"] if j == 2 else [str(0.01 * j), "1.5", "2.25", "2" if j else "1"])
+        rows.append(",".join(cells))
+    for name in ("a.csv", "b.csv"):
+        (tmp_path / name).write_text("\n".join([header, *rows]) + "\n")
+        seq = read_sequence(tmp_path / name)
+        again = Sequence(seq.time, seq.positions, seq.states, seq.skeleton)   # raises if not
+        assert seq.time.flags.c_contiguous and seq.positions.flags.c_contiguous
+        assert (seq.time.dtype, seq.positions.dtype, seq.states.dtype) == (np.float64, np.float64, np.uint8)
+        assert seq.positions.shape == (3, 20, 3) and np.isnan(seq.positions[:, 2]).all()
+        assert again.states.tobytes() == seq.states.tobytes()
+
+
+def test_npz_members_read_directly_are_numpys_arrays_and_anything_odd_goes_to_numpy(tmp_path: Path) -> None:
+    """The NPZ fast path (model files hold hundreds of small arrays) gives numpy's arrays,
+    bit for bit and writeable, and hands anything it does not know (Fortran order, object
+    arrays) back to numpy, whose errors stay the readers' errors."""
+    from kinect_recon import io
+    arrays = {"f8": np.random.default_rng(0).normal(size=(7, 5)), "scalar": np.array(2.5),
+              "text": np.array("skeleton: kinect_v1"), "names": np.array(["a", "bc"]),
+              "u1": np.arange(6, dtype=np.uint8).reshape(2, 3), "empty": np.zeros((0, 3)),
+              "big": np.arange(4, dtype=">i4"), "b": np.array([True, False]),
+              "fortran": np.asfortranarray(np.arange(6.0).reshape(2, 3)),
+              "objects": np.array([{"a": 1}, None], dtype=object)}
+    path = tmp_path / "a.npz"
+    np.savez_compressed(path, **arrays)
+    with np.load(path, allow_pickle=False) as z:
+        for key, want in arrays.items():
+            got = io._plain_member(z, key)
+            if key in ("fortran", "objects"):
+                assert got is None, key
+                continue
+            assert got is not None and got.flags.writeable, key
+            assert got.dtype == want.dtype and got.shape == want.shape and got.tobytes() == want.tobytes(), key
+        np.testing.assert_array_equal(io.npz_member(path, z, "fortran"), arrays["fortran"])
+        with pytest.raises(FormatError, match="pickled object array"):
+            io.npz_member(path, z, "objects")
+        assert io._plain_member(z, "absent") is None

@@ -594,3 +594,35 @@ def test_default_gauss_newton_is_the_closed_form_unless_coupled(well_conditioned
     np.testing.assert_allclose(gn, closed, atol=1e-9, rtol=0)
     coupled = Reconstructor(well_conditioned, solver="gauss-newton", coupled_inputs=True).run(pos, st, tm)
     assert np.nanmax(np.abs(coupled - closed)) > 1e-4
+
+
+def test_novelty_of_the_core_matches_the_reference_and_step_matches_run(well_conditioned) -> None:
+    """The Rust reconstructor's per-frame novelty (a by-product of its GP predictions) against
+    the NumPy :func:`kinect_recon.novelty.novelty` on the hard recording (lost joints, no body
+    frame at first, a gap, held frames, a teleport), and ``step``'s against ``run``'s."""
+    from kinect_recon.novelty import novelty
+    from kinect_recon.sequence import Sequence
+    pos, st, tm = hard_sequence()
+    st[~np.isfinite(pos).all(axis=2)] = 0    # a Sequence's non-finite joints are not tracked
+    seq = Sequence(tm, pos, st, well_conditioned.skeleton)
+    fast = novelty(well_conditioned, seq, engine="rust")
+    slow = novelty(well_conditioned, seq, engine="reference")
+    # Frames with nothing tracked (held) are NaN in the core, which predicts nothing there; the
+    # reference normalises them from the previous body frame, all joints imputed.
+    held = (st == 0).all(axis=1)
+    assert held.sum() == 4
+    np.testing.assert_array_equal(np.isnan(fast), np.isnan(slow) | held)
+    ok = np.isfinite(fast)
+    assert ok.sum() > 80 and 0.0 <= fast[ok].min() and fast[ok].max() <= 1.0
+    # From frame 110 another person (a teleport): the core forgets the user, the NumPy
+    # normalisation does not model it.
+    before = ok & (np.arange(len(tm)) < 110)
+    np.testing.assert_allclose(fast[before], slow[before], atol=1e-9, rtol=0)
+    rec = Reconstructor(well_conditioned)
+    stepped = []
+    for t in range(len(tm)):
+        rec.step(pos[t], st[t], tm[t])
+        stepped.append(rec.novelty)
+    np.testing.assert_array_equal(np.array(stepped), fast)
+    with pytest.raises(ValueError, match="novelty must have shape"):
+        rec.run(pos, st, tm, novelty=np.zeros(3))

@@ -59,7 +59,8 @@ def run_dask(chunks: Seq[list[FileJob]], model: Model, settings: BatchSettings, 
     """Run the chunks as Dask tasks and pass each chunk's results to ``on_results`` as they come.
 
     ``client``: an existing ``distributed.Client``; otherwise ``address`` is a scheduler
-    address, or ``"local"`` for a LocalCluster of ``n_workers`` processes of one thread each.
+    address, or ``"local"`` for a LocalCluster of ``n_workers`` workers of one thread each in
+    this process.
     Returns the number of workers the cluster had at the start. ``_before_chunks(client,
     model_future)``: for the tests, called once the model task is submitted, before the chunks.
     """
@@ -80,8 +81,10 @@ def _run(distributed: Any, chunks: Seq[list[FileJob]], model: Model, settings: B
     with contextlib.ExitStack() as stack:
         if client is None:
             if address == "local":
+                # Workers in this process (threads): the model is not copied and nothing is
+                # spawned; the Rust reader, core and writer release the GIL (docs/batch.md).
                 cluster = stack.enter_context(distributed.LocalCluster(
-                    n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None))
+                    n_workers=n_workers, threads_per_worker=1, processes=False, dashboard_address=None))
                 client = stack.enter_context(distributed.Client(cluster))
             else:
                 try:

@@ -11,11 +11,12 @@ relative path. The batch is resumable and never stops on one bad file:
   ``OUTPUT_DIR/_summary.json``; it also records the model and method, so a re-run with another
   model refuses to mix its outputs with the old ones unless told to overwrite.
 
-Backends, all giving byte-identical CSV outputs: one process (``jobs=1``), local processes
-(``processes``: a :class:`~concurrent.futures.ProcessPoolExecutor`, the model sent once per
-worker), the Rust batch path (``rayon``: files read and written here, reconstructed in parallel
-by :func:`kinect_recon.engine.run_many`), and a Dask cluster (:mod:`kinect_recon._dask`).
-``docs/batch.md`` has the measurements behind :data:`DEFAULT_BACKEND`.
+Backends, all giving byte-identical outputs: one process (``jobs=1``), threads (``threads``:
+N threads of this process, each reading, reconstructing and writing whole files; the Rust
+reader, core and writer release the GIL), local processes (``processes``: a
+:class:`~concurrent.futures.ProcessPoolExecutor`, the model sent once per worker), and a Dask
+cluster (:mod:`kinect_recon._dask`). ``docs/batch.md`` has the measurements behind
+:data:`DEFAULT_BACKEND`.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import sys
 import threading
 import time
 import uuid
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence as Seq
@@ -37,18 +38,21 @@ from typing import Any, Callable, Iterable, Sequence as Seq
 import numpy as np
 
 from .errors import FormatError, KinectReconError, SkeletonError
-from .io import SUFFIXES, read_sequence, write_sequence
+from .io import SUFFIXES, read_sequence, write_sequence_to
 from .model import Model
 from .sequence import Sequence
 
 __all__ = ["BACKENDS", "DEFAULT_BACKEND", "BatchPlan", "BatchSettings", "BatchSummary", "FileJob",
            "FileResult", "is_batch_input", "plan_batch", "run_batch", "run_chunk", "write_summary"]
 
-BACKENDS = ("processes", "rayon")
+BACKENDS = ("threads", "processes")
+#: The older name of ``threads`` (a reader thread feeding ``run_many``'s rayon threads), kept
+#: so that ``--backend rayon`` still works; it now runs the threads backend.
+BACKEND_ALIASES = {"rayon": "threads"}
 #: The faster local backend on the measurements of ``benches/bench_batch.py`` (docs/batch.md):
-#: CSV is read and written in Rust with the GIL released (issue 17), so one process that reads
-#: ahead while the Rust threads reconstruct beats a pool that first spawns interpreters.
-DEFAULT_BACKEND = "rayon"
+#: reading, reconstructing and writing all run in Rust with the GIL released, so threads that
+#: each take whole files scale like processes without spawning interpreters or copying the model.
+DEFAULT_BACKEND = "threads"
 SUMMARY_NAME = "_summary.json"
 #: Ground-truth halves of paired folders (FORMATS.md) are not sensor recordings: left out.
 GROUND_TRUTH_TAILS = tuple(f".mocap{ext}" for ext in SUFFIXES)
@@ -230,13 +234,14 @@ class Runner:
 
     def __init__(self, model: Model, settings: BatchSettings) -> None:
         self.model = model
-        if settings.method == "gp" and settings.engine == "rust" and not model.energy.skeleton_fit:
-            from .engine import Reconstructor
-            rec = Reconstructor(model)
+        if settings.method == "gp" and settings.engine == "rust":
+            from .engine import Reconstructor, reconstruct_recording
+            # One Rust core for every file (building it copies the model's arrays).
+            rec = Reconstructor(model, skeleton_fit=False)
 
             def run(seq: Sequence) -> np.ndarray:
                 rec.reset()
-                return np.asarray(rec.run(seq.positions, seq.states, seq.time))
+                return reconstruct_recording(model, seq, reconstructor=rec)
             self._run: Callable[[Sequence], np.ndarray] = run
         else:
             from .methods import make_method
@@ -263,8 +268,8 @@ def write_output(seq: Sequence, positions: np.ndarray, job: FileJob, settings: B
     out.parent.mkdir(parents=True, exist_ok=True)
     part = out.with_name(f".{out.name}.{settings.token}-{uuid.uuid4().hex[:8]}.part{out.suffix}")
     try:
-        write_sequence(seq.with_positions(positions), part,
-                       comments=[output_comment(settings.method, job.input)])
+        write_sequence_to(seq.with_positions(positions), part,
+                          comments=[output_comment(settings.method, job.input)])
         os.replace(part, out)
     finally:
         if part.exists():
@@ -357,49 +362,21 @@ def _run_processes(chunks: Seq[list[FileJob]], model: Model, settings: BatchSett
             on_results(results)
 
 
-def _read_chunk(chunk: Seq[FileJob], model: Model) -> list[Sequence | FileResult]:
-    out: list[Sequence | FileResult] = []
-    for job in chunk:
-        try:
-            out.append(read_input(job, model))
-        except Exception as exc:  # noqa: BLE001
-            out.append(FileResult(job.input, job.output, 0, describe_error(exc, job.input)))
-    return out
+def _run_threads(chunks: Seq[list[FileJob]], model: Model, settings: BatchSettings, threads: int,
+                 on_results: ResultsCallback) -> None:
+    """Chunks of files over ``threads`` threads of this process, each with its own Rust core
+    (:func:`run_chunk`): the Rust reader, reconstruction and writer release the GIL, so the
+    threads run in parallel but for a little Python per file."""
+    from concurrent.futures import as_completed
 
-
-def _run_rayon(chunks: Seq[list[FileJob]], model: Model, settings: BatchSettings, threads: int,
-               on_results: ResultsCallback) -> None:
-    """Files read and written in this process (the next chunk is read while the Rust threads
-    work, the GIL released), reconstructed by :func:`kinect_recon.engine.run_many`."""
-    from .engine import run_many
-
-    fallback: Runner | None = None
-    with ThreadPoolExecutor(max_workers=1) as reader:
-        pending: Future | None = reader.submit(_read_chunk, chunks[0], model) if chunks else None
-        for k, chunk in enumerate(chunks):
-            assert pending is not None
-            loaded = pending.result()
-            pending = reader.submit(_read_chunk, chunks[k + 1], model) if k + 1 < len(chunks) else None
-            seqs = [s for s in loaded if isinstance(s, Sequence)]
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        futures = {pool.submit(run_chunk, model, settings, chunk): chunk for chunk in chunks}
+        for fut in as_completed(futures):
             try:
-                outs: list[np.ndarray | None] = list(run_many(model, seqs, threads=threads))
-            except KinectReconError:
-                outs = [None] * len(seqs)   # a bad sequence in the chunk: redo one at a time
-            results: list[FileResult] = []
-            it = iter(zip(seqs, outs))
-            for job, item in zip(chunk, loaded):
-                if isinstance(item, FileResult):
-                    results.append(item)
-                    continue
-                seq, positions = next(it)
-                try:
-                    if positions is None:
-                        fallback = fallback or Runner(model, settings)
-                        positions = fallback(seq)
-                    write_output(seq, positions, job, settings)
-                    results.append(FileResult(job.input, job.output, seq.n_frames))
-                except Exception as exc:  # noqa: BLE001
-                    results.append(FileResult(job.input, job.output, 0, describe_error(exc, job.input)))
+                results = fut.result()
+            except Exception as exc:  # noqa: BLE001 - run_chunk keeps errors per file; this is a bug's net
+                results = [FileResult(j.input, j.output, 0, describe_error(exc, j.input))
+                           for j in futures[fut]]
             on_results(results)
 
 
@@ -527,11 +504,13 @@ def run_batch(plan: BatchPlan, model: Model, settings: BatchSettings | None = No
 
     ``jobs``: local workers (0: one per core); with ``dask`` (a scheduler address, or ``"local"``
     for a LocalCluster of ``jobs`` workers) or an existing dask ``client`` the files go to the
-    cluster instead. ``backend`` picks the local parallel path (:data:`BACKENDS`); ``rayon``
-    applies to the ``gp`` method on the Rust engine, other methods use processes.
+    cluster instead. ``backend`` picks the local parallel path (:data:`BACKENDS`; ``"rayon"`` is
+    the older name of ``"threads"``); ``threads`` applies to the ``gp`` method on the Rust engine,
+    other methods (NumPy, holding the GIL) use processes.
     ``on_results`` is called with each finished chunk's results (after the progress bar).
     """
     settings = settings or BatchSettings()
+    backend = BACKEND_ALIASES.get(backend, backend)
     if backend not in BACKENDS:
         raise KinectReconError(f"unknown backend {backend!r} (available: {', '.join(BACKENDS)})")
     workers = jobs if jobs > 0 else (os.cpu_count() or 1)
@@ -540,8 +519,8 @@ def run_batch(plan: BatchPlan, model: Model, settings: BatchSettings | None = No
         name = "dask"
     elif workers == 1:
         name = "serial"
-    elif backend == "rayon" and settings.method == "gp" and settings.engine == "rust":
-        name = "rayon"
+    elif backend == "threads" and settings.method == "gp" and settings.engine == "rust":
+        name = "threads"
     else:
         name = "processes"
     summary = BatchSummary(output_dir=str(plan.output_dir), backend=name, workers=workers,
@@ -570,9 +549,8 @@ def run_batch(plan: BatchPlan, model: Model, settings: BatchSettings | None = No
                                            client=client, n_workers=workers, on_results=collect)
             elif name == "serial":
                 _run_serial(plan.todo, model, settings, collect)
-            elif name == "rayon":
-                _run_rayon(chunked(plan.todo, chunk_size or max(8 * workers, 32)), model, settings,
-                           workers, collect)
+            elif name == "threads":
+                _run_threads(chunked(plan.todo, size), model, settings, workers, collect)
             else:
                 _run_processes(chunked(plan.todo, size), model, settings, workers, collect)
     finally:

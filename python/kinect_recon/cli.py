@@ -514,11 +514,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", "-j", type=_count(0), metavar="N",
                    help="batch: parallel workers (default 1; 0: one per core; with --dask local: "
                         "the cluster's workers, default one per core)")
-    p.add_argument("--backend", choices=["processes", "rayon"],
-                   help="batch --jobs path: the Rust batch path (rayon threads; the default: faster on "
-                        "this project's measurements, docs/batch.md) or local processes")
+    p.add_argument("--backend", choices=["threads", "processes", "rayon"],
+                   help="batch --jobs path: threads of this process (the default: faster on this "
+                        "project's measurements, docs/batch.md) or local processes; rayon is the "
+                        "older name of threads")
     p.add_argument("--dask", metavar="ADDRESS",
-                   help="batch: run on a Dask cluster (scheduler address, or 'local' for a LocalCluster)")
+                   help="batch: run on a Dask cluster (scheduler address, or 'local' for a LocalCluster "
+                        "of --jobs workers in this process)")
     p.add_argument("--chunk-size", type=_count(1), metavar="FILES", help="batch: files per task (automatic)")
     p.add_argument("--overwrite", action="store_true", help="batch: redo outputs that already exist")
     p.add_argument("--summary", metavar="FILE", help="batch: summary JSON (default OUTPUT/_summary.json)")

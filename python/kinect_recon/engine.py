@@ -159,12 +159,21 @@ class Reconstructor:
             raise FormatError(str(exc)) from None
         return M if self._fit is None else self._fit.step(M, st, self._core.status)
 
+    @property
+    def novelty(self) -> float:
+        """How far the last frame lies from the model's training data, in [0, 1]: the mean over
+        the joints with a GP of its latent variance at the frame's input relative to far from
+        every inducing input (:mod:`kinect_recon.novelty`); NaN for a frame without a body frame."""
+        return self._core.novelty
+
     def run(self, positions: npt.ArrayLike, states: npt.ArrayLike, times: npt.ArrayLike,
-            return_status: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+            return_status: bool = False,
+            novelty: np.ndarray | None = None) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """Reconstruct a whole sequence (T,J,3) frame by frame, continuing the current state.
 
         With ``return_status`` also each frame's status code (T,) uint8: 0 ok, 1 held, 2 reset
-        (see :attr:`last_status`).
+        (see :attr:`last_status`). ``novelty``: a writeable C-contiguous (T,) float64 array that
+        receives each frame's :attr:`novelty`.
         """
         positions, states = real_array("positions", positions), _states(states)
         times = real_array("times", times)
@@ -179,7 +188,7 @@ class Reconstructor:
         status = np.zeros(T, dtype=np.uint8) if return_status or self._fit is not None else None
         try:
             # real_array / _states above already gave C-contiguous float64 and uint8.
-            out = self._core.run(positions, states, times, status)
+            out = self._core.run(positions, states, times, status, novelty)
         except _gpcore.CoreValueError as exc:
             raise FormatError(str(exc)) from None
         if self._fit is not None:
@@ -188,15 +197,22 @@ class Reconstructor:
         return (out, status) if return_status and status is not None else out
 
 
-def reconstruct_recording(model: Model, seq: Sequence, engine: str = "rust", **options: Any) -> np.ndarray:
+def reconstruct_recording(model: Model, seq: Sequence, engine: str = "rust",
+                          reconstructor: Reconstructor | None = None, **options: Any) -> np.ndarray:
     """A whole recording from a fresh state: ``Reconstructor(model, **options).run``, except that
     with the skeleton fit (``skeleton_fit``, the model's or an option) the fit is offline, the
     rest skeleton from all of the user's frames (:func:`kinect_recon.skeleton_fit.fit_reconstruction`),
     so every frame has the same bones; streaming (:meth:`Reconstructor.step`, ``live``) fits
     online. What ``reconstruct``, ``evaluate`` and the batch commands give. ``engine``:
-    ``"rust"`` or ``"reference"`` (the NumPy reconstructor and fit)."""
-    if engine == "rust":
-        rec: Any = Reconstructor(model, **{**options, "skeleton_fit": False})
+    ``"rust"`` or ``"reference"`` (the NumPy reconstructor and fit). ``reconstructor``: a Rust
+    ``Reconstructor(model, skeleton_fit=False, **options)`` to use instead of building one (a
+    batch reuses one per thread: building it copies the model); it must be freshly reset."""
+    if reconstructor is not None:
+        if reconstructor.model is not model or reconstructor.config.skeleton_fit:
+            raise ValueError("reconstructor must be Reconstructor(model, skeleton_fit=False) of this model")
+        rec: Any = reconstructor
+    elif engine == "rust":
+        rec = Reconstructor(model, **{**options, "skeleton_fit": False})
     else:
         from .reference.reconstructor import Reconstructor as Reference
         rec = Reference(model, **{**options, "skeleton_fit": False})

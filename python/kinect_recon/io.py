@@ -6,7 +6,9 @@ number and column, of the first thing that is wrong.
 
 from __future__ import annotations
 
+import math
 import os
+import re
 import struct
 import zipfile
 import zlib
@@ -46,15 +48,24 @@ def read_sequence(path: str | os.PathLike[str]) -> Sequence:
 def write_sequence(seq: Sequence, path: str | os.PathLike[str], comments: list[str] | None = None) -> None:
     """Write ``seq`` to ``path`` (format by extension). Writes to a temporary name, then renames."""
     path = Path(path)
-    suffix = _suffix(path)
+    _suffix(path)
     tmp = path.with_name(f".{path.name}.tmp")
+    write_sequence_to(seq, tmp, comments, fmt=path.suffix)
+    os.replace(tmp, path)
+
+
+def write_sequence_to(seq: Sequence, path: str | os.PathLike[str], comments: list[str] | None = None,
+                      fmt: str | None = None) -> None:
+    """Write ``seq`` to ``path`` in place, in the format of ``fmt`` (a suffix; default ``path``'s),
+    with no temporary name: for a caller that renames the file into place itself (the batch)."""
+    path = Path(path)
+    suffix = _suffix(Path(f"x{fmt}") if fmt is not None else path)
     if suffix == ".csv":
-        _write_csv(seq, tmp, comments or [])
+        _write_csv(seq, path, comments or [])
     else:
-        with open(tmp, "wb") as fh:
+        with open(path, "wb") as fh:
             np.savez(fh, time=seq.time, positions=seq.positions, states=seq.states,
                      joints=np.array(seq.skeleton.joints, dtype=str))
-    os.replace(tmp, path)
 
 
 # ---------------------------------------------------------------- CSV
@@ -124,6 +135,11 @@ def _skeleton_from_header(path: Path, cols: list[str], named: str | None, lineno
     return found
 
 
+#: Headers already matched to a joint set, by (header line, the ``# skeleton:`` name): every
+#: file of a dataset has the same header, and matching it costs more than parsing a short file.
+_HEADERS: dict[tuple[str, str | None], Skeleton] = {}
+
+
 def _read_csv(path: Path) -> Sequence:
     """The Rust reader (``_gpcore.csv_prefix`` / ``csv_rows``) does the bytes; the header, the
     skeleton and every message are here."""
@@ -142,14 +158,19 @@ def _read_csv(path: Path) -> Sequence:
                 named = text.split(":", 1)[1].strip()
         if header_line is None:
             raise FormatError(f"{path}: empty file (no header line)")
-        header = header_line.split(",")
-        skeleton = _skeleton_from_header(path, header, named, lineno)
+        skeleton = _HEADERS.get((header_line, named))
+        if skeleton is None:
+            skeleton = _skeleton_from_header(path, header_line.split(","), named, lineno)
+            if len(_HEADERS) < 64:
+                _HEADERS[(header_line, named)] = skeleton
         time, positions, states = _gpcore.csv_rows(raw, lineno, 1 + 4 * skeleton.n_joints)
     except _gpcore.CsvRowError as exc:
         raise FormatError(_row_error(path, raw, header_line, exc.args)) from None
     if time.shape[0] == 0:
         raise FormatError(f"{path}: no data rows after the header")
-    return Sequence(time, positions, states, skeleton)
+    # The Rust reader checked everything Sequence checks (finite, strictly increasing times;
+    # states 0-2; finite positions of tracked and inferred joints; shapes from the header).
+    return Sequence.checked(time, positions, states, skeleton)
 
 
 def _row_error(path: Path, raw: bytes, header_line: str | None, args: tuple) -> str:
@@ -252,10 +273,48 @@ def npz_problem(path: Path, exc: BaseException, what: str = ".npz file") -> str:
     return f"not a readable {what} ({exc or type(exc).__name__})"
 
 
+#: The header numpy writes for a C-ordered array of a plain dtype (``np.lib.format``'s dict
+#: literal, padded): parsed here without ``ast.literal_eval``, which cost most of loading a
+#: model of a few hundred small arrays.
+_NPY_HEADER = re.compile(rb"\{'descr': '([<>|=][a-zA-Z]\d+)', 'fortran_order': False, "
+                         rb"'shape': \(((?:\d+, ?)*\d*)\), \} *\n")
+
+
+def _plain_member(z: "np.lib.npyio.NpzFile", key: str) -> np.ndarray | None:
+    """Array ``key`` of an open NPZ read directly when it is a C-ordered array of a plain
+    (not object) dtype with a well-formed header and exactly its bytes; None otherwise (the
+    caller then asks numpy, which says what is wrong)."""
+    try:
+        raw = z.zip.read(f"{key}.npy")
+    except NPZ_ERRORS:
+        return None
+    if raw[:6] != b"\x93NUMPY" or len(raw) < 12:
+        return None
+    start, size = {1: (10, 2), 2: (12, 4), 3: (12, 4)}.get(raw[6], (0, 0))
+    if not start:
+        return None
+    end = start + int.from_bytes(raw[8:start], "little")
+    m = _NPY_HEADER.fullmatch(raw, start, end)
+    if m is None:
+        return None
+    try:
+        dtype = np.dtype(m[1].decode("ascii"))
+    except TypeError:
+        return None
+    shape = tuple(int(v) for v in m[2].split(b",") if v.strip())
+    count = math.prod(shape)
+    if dtype.hasobject or len(raw) - end != count * dtype.itemsize:
+        return None
+    return np.frombuffer(raw, dtype, count, offset=end).reshape(shape).copy()
+
+
 def npz_member(path: Path, z: "np.lib.npyio.NpzFile", key: str,
                error: type[KinectReconError] = FormatError) -> np.ndarray:
     """Array ``key`` of an open NPZ; an object (pickled) array or a corrupt member is an
     ``error`` (the reader's exception class) naming it."""
+    plain = _plain_member(z, key)
+    if plain is not None:
+        return plain
     try:
         return z[key]
     except ValueError as exc:

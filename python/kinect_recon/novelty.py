@@ -24,22 +24,31 @@ from .sequence import Sequence
 WARN_LEVEL = 0.5
 
 
-#: Frames the command-line warning looks at (evenly spread over a recording): the normalisation
-#: here is the NumPy reference's, about 0.6 ms a frame, and a median needs no more.
+#: Frames the command-line warning looks at (evenly spread over a recording): a median needs no
+#: more (the NumPy reference's normalisation costs about 0.6 ms a frame; the Rust core's, a few us).
 WARN_FRAMES = 60
 
 
-def novelty(model: Model, seq: Sequence, max_frames: int | None = None) -> np.ndarray:
+def novelty(model: Model, seq: Sequence, max_frames: int | None = None, engine: str = "rust") -> np.ndarray:
     """(T,) per-frame novelty of ``seq`` for ``model`` in [0, 1] (NaN without a body frame).
 
     ``max_frames``: look at every k-th frame only (at most that many; the result then has one
-    value per frame looked at), for a quick estimate such as the warning's."""
-    from .baselines.learned import normalise_sequence
-
+    value per frame looked at), for a quick estimate such as the warning's. ``engine``:
+    ``"rust"`` (the Rust reconstructor's per-frame novelty, :attr:`kinect_recon.engine.
+    Reconstructor.novelty`, a by-product of its GP predictions) or ``"reference"`` (NumPy)."""
     if max_frames is not None and seq.n_frames > max_frames:
         step = -(-seq.n_frames // max_frames)
         seq = Sequence(seq.time[::step].copy(), seq.positions[::step].copy(), seq.states[::step].copy(),
                        seq.skeleton)
+    if engine == "rust":
+        from .engine import Reconstructor
+        out = np.full(seq.n_frames, np.nan)
+        Reconstructor(model, skeleton_fit=False).run(seq.positions, seq.states, seq.time, novelty=out)
+        return out
+    if engine != "reference":
+        raise ValueError(f"unknown engine {engine!r} (rust or reference)")
+    from .baselines.learned import normalise_sequence
+
     n = normalise_sequence(seq, model)
     T = seq.n_frames
     rs = []
@@ -70,7 +79,11 @@ def warning(model: Model, values: np.ndarray, what: str, model_name: str = "the 
     ok = np.isfinite(values)
     if not ok.any():
         return None
-    med = float(np.median(values[ok]))
+    # The median by sorting: np.median's first call imports numpy.ma (about 10 ms of a
+    # single-file reconstruct).
+    v = np.sort(values[ok])
+    n = v.size
+    med = float(v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2]))
     if med <= WARN_LEVEL:
         return None
     return (f"warning: {what} lies mostly outside the training data of {model_name} (median novelty "

@@ -97,6 +97,16 @@ class Sequence:
                 k = int(np.argwhere(bad)[0][0])
                 raise FormatError(f"frame {k}: a tracked or inferred joint has a NaN or infinite position")
 
+    @classmethod
+    def checked(cls, time: np.ndarray, positions: np.ndarray, states: np.ndarray,
+                skeleton: Skeleton) -> "Sequence":
+        """A Sequence of arrays a reader has already checked as ``__init__`` does (C-contiguous
+        float64 ``time`` and ``positions``, uint8 ``states``, shapes, finite strictly increasing
+        times, finite tracked positions), without checking them again."""
+        seq = cls.__new__(cls)
+        seq.time, seq.positions, seq.states, seq.skeleton = time, positions, states, skeleton
+        return seq
+
     @property
     def n_frames(self) -> int:
         return int(self.time.shape[0])

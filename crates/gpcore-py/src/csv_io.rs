@@ -83,7 +83,7 @@ impl<'a> Iterator for Lines<'a> {
             return None;
         }
         let bytes = self.rest.as_bytes();
-        let end = bytes.iter().position(|&b| b == b'\n' || b == b'\r').unwrap_or(bytes.len());
+        let end = memchr::memchr2(b'\n', b'\r', bytes).unwrap_or(bytes.len());
         let line = &self.rest[..end];
         let skip = match bytes.get(end) {
             Some(b'\r') if bytes.get(end + 1) == Some(&b'\n') => 2,
@@ -98,7 +98,17 @@ impl<'a> Iterator for Lines<'a> {
 
 /// Python's `str.strip()` whitespace: Unicode White_Space plus the separators U+001C-U+001F.
 fn strip(s: &str) -> &str {
-    s.trim_matches(|c: char| c.is_whitespace() || ('\u{1c}'..='\u{1f}').contains(&c))
+    // Fast path: a cell that starts and ends with a printable ASCII character has nothing to
+    // strip (every character `str.strip` removes is a control, a space or not ASCII).
+    match s.as_bytes() {
+        [first, .., last] if is_graphic(*first) && is_graphic(*last) => s,
+        [only] if is_graphic(*only) => s,
+        _ => s.trim_matches(|c: char| c.is_whitespace() || ('\u{1c}'..='\u{1f}').contains(&c)),
+    }
+}
+
+fn is_graphic(b: u8) -> bool {
+    b.is_ascii_graphic()
 }
 
 fn is_blank(line: &str) -> bool {
@@ -173,7 +183,12 @@ fn parse_body(text: &str, header_line: usize, ncol: usize) -> Result<Parsed, Row
             continue;
         }
         cells.clear();
-        cells.extend(text.split(','));
+        let mut start = 0;
+        for comma in memchr::memchr_iter(b',', text.as_bytes()) {
+            cells.push(&text[start..comma]);
+            start = comma + 1;
+        }
+        cells.push(&text[start..]);
         if cells.len() != ncol {
             return Err(RowError::Columns { line, got: cells.len() });
         }
@@ -235,6 +250,23 @@ fn parse_body(text: &str, header_line: usize, ncol: usize) -> Result<Parsed, Row
 /// ryu's (shortest, round-half-even like Python's dtoa); only their layout is Python's. Rust's
 /// own `{:?}` rounds such ties up (`...822.63` for Python's `...822.62`), so it is not used.
 fn push_repr(out: &mut Vec<u8>, x: f64) {
+    // Fast path: ryu's own text is Python's wherever ryu writes fixed notation, except from
+    // 1e-5 up to 1e-4, which ryu writes `0.0000ddd` and Python `d.dde-05` (ryu writes fixed
+    // for a decimal point position of -4 to 16, Python for -3 to 16; `repr_fast_path_is_python`).
+    if x.is_finite() {
+        let mut buffer = ryu::Buffer::new();
+        let text = buffer.format_finite(x).as_bytes();
+        let digits = text.strip_prefix(b"-").unwrap_or(text);
+        if !digits.contains(&b'e') && !digits.starts_with(b"0.0000") {
+            out.extend_from_slice(text);
+            return;
+        }
+    }
+    push_repr_layout(out, x);
+}
+
+/// [`push_repr`] laid out from ryu's digits alone (any finite or infinite `x`, not NaN).
+fn push_repr_layout(out: &mut Vec<u8>, x: f64) {
     if x.is_infinite() {
         out.extend_from_slice(if x < 0.0 { b"-inf" } else { b"inf" });
         return;
@@ -479,6 +511,37 @@ mod tests {
     }
 
     #[test]
+    fn repr_fast_path_is_python() {
+        // The fast path against the layout from ryu's digits (Python's, `repr_matches_python`),
+        // over random bits and every decimal exponent from 1e-30 to 1e30 and the edges of the
+        // fixed range.
+        let mut state = 0x2545_f491_4f6c_dd1d_u64;
+        let mut check = |x: f64| {
+            let (mut fast, mut layout) = (Vec::new(), Vec::new());
+            push_repr(&mut fast, x);
+            push_repr_layout(&mut layout, x);
+            assert_eq!(fast, layout, "{x:e}");
+        };
+        for _ in 0..50_000 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let x = f64::from_bits(state);
+            if x.is_finite() {
+                check(x);
+            }
+            let mantissa = (state >> 11) as f64 / (1_u64 << 53) as f64 + 0.5;
+            let e = ((state >> 3) % 61) as i32 - 30;
+            check(mantissa * 10f64.powi(e));
+            check(-mantissa * 10f64.powi(e));
+        }
+        for x in [1e-5, 9.999_999_999_999_999e-5, 1e-4, 1.000_000_000_000_000_1e-4, 1e16, 9.999_999_999_999_998e15,
+                  1e15, 123.0, 0.0, -0.0, 5e-324, f64::MAX, 0.5, 1.5e-5, 0.000_15] {
+            check(x);
+        }
+    }
+
+    #[test]
     fn repr_reads_back_exactly() {
         let mut state = 0x9e37_79b9_7f4a_7c15_u64;
         for _ in 0..20_000 {
@@ -542,5 +605,88 @@ mod tests {
     fn rows_format_as_python_writes_them() {
         let text = format_rows(&[0.0, 1.0 / 30.0], &[1.0, f64::NAN, -2.5e-7, 0.1, 0.2, 0.3], &[0, 2], 1);
         assert_eq!(String::from_utf8(text).unwrap(), "0.0,1.0,,-2.5e-07,0\n0.03333333333333333,0.1,0.2,0.3,2\n");
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+    use std::time::Instant;
+
+    #[test]
+    #[ignore]
+    fn time_parts() {
+        let text = std::fs::read_to_string("/work/tmp/one/subject00/take0000.kinect.csv").unwrap();
+        let p = scan_prefix(&text);
+        let (hl, _) = p.header.unwrap();
+        let reps = 200;
+        let t = Instant::now();
+        let mut n = 0;
+        for _ in 0..reps {
+            n += parse_body(&text, hl, 81).unwrap().time.len();
+        }
+        let full = t.elapsed().as_secs_f64() / n as f64 * 1e6;
+        let t = Instant::now();
+        let mut cells = 0usize;
+        for _ in 0..reps {
+            for (_, l) in (Lines { rest: &text, line: 0 }) {
+                for c in l.split(',') {
+                    cells += strip(c).len();
+                }
+            }
+        }
+        let split = t.elapsed().as_secs_f64() / n as f64 * 1e6;
+        let t = Instant::now();
+        for _ in 0..reps {
+            for (_, l) in (Lines { rest: &text, line: 0 }) {
+                for c in l.split(',') {
+                    cells += c.len();
+                }
+            }
+        }
+        let split_only = t.elapsed().as_secs_f64() / n as f64 * 1e6;
+        let t = Instant::now();
+        for _ in 0..reps {
+            for (_, l) in (Lines { rest: &text, line: 0 }) {
+                let b = l.as_bytes();
+                let mut start = 0;
+                for (i, &c) in b.iter().enumerate() {
+                    if c == b',' {
+                        cells += strip(&l[start..i]).len();
+                        start = i + 1;
+                    }
+                }
+                cells += l[start..].len();
+            }
+        }
+        let manual = t.elapsed().as_secs_f64() / n as f64 * 1e6;
+        let t = Instant::now();
+        for _ in 0..reps {
+            for (_, l) in (Lines { rest: &text, line: 0 }) {
+                cells += l.len();
+            }
+        }
+        let lines_only = t.elapsed().as_secs_f64() / n as f64 * 1e6;
+        println!("split only {split_only:.2} manual+strip {manual:.2} lines {lines_only:.2}");
+        let t = Instant::now();
+        let mut acc = 0.0;
+        for _ in 0..reps {
+            for (_, l) in (Lines { rest: &text, line: 0 }).skip(hl) {
+                for c in l.split(',') {
+                    acc += c.parse::<f64>().unwrap_or(0.0);
+                }
+            }
+        }
+        let parse = t.elapsed().as_secs_f64() / n as f64 * 1e6;
+        let r = parse_body(&text, hl, 81).unwrap();
+        let pos: Vec<f64> = r.values.chunks_exact(4).flat_map(|g| g[..3].to_vec()).collect();
+        let st: Vec<u8> = r.values.chunks_exact(4).map(|g| g[3] as u8).collect();
+        let t = Instant::now();
+        let mut bytes = 0;
+        for _ in 0..reps {
+            bytes += format_rows(&r.time, &pos, &st, 20).len();
+        }
+        let fmt = t.elapsed().as_secs_f64() / n as f64 * 1e6;
+        println!("per frame us: parse_body {full:.2}  split+strip {split:.2}  split+parse {parse:.2}  format {fmt:.2}  ({cells} {acc} {bytes})");
     }
 }

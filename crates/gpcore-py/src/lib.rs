@@ -392,6 +392,14 @@ impl PyReconstructor {
         Ok(Self::borrow(slf)?.core.info().scale)
     }
 
+    /// The last frame's novelty: the mean over the joints with a GP of var_latent / var_far at
+    /// its GP inputs (0 on the training data, 1 where the GPs know nothing); NaN for a frame
+    /// without a body frame.
+    #[getter]
+    fn novelty(slf: &Bound<'_, Self>) -> PyResult<f64> {
+        Ok(Self::borrow(slf)?.core.novelty())
+    }
+
     /// Per-joint reliability (J,) of the last frame that was not passed through.
     #[getter]
     fn reliability<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyArray1<f64>>> {
@@ -452,18 +460,20 @@ impl PyReconstructor {
         Ok(out)
     }
 
-    /// run(positions, states, times, status=None) -> (T, J, 3)
+    /// run(positions, states, times, status=None, novelty=None) -> (T, J, 3)
     ///
     /// Reconstruct a whole sequence frame by frame, continuing the current state: `positions`
     /// (T, J, 3) float64, `states` (T, J) uint8, `times` (T,) float64, all C-contiguous. With
-    /// `status` (a writeable C-contiguous (T,) uint8 array) each frame's status code goes there.
-    #[pyo3(signature = (positions, states, times, status = None))]
+    /// `status` (a writeable C-contiguous (T,) uint8 array) each frame's status code goes there;
+    /// with `novelty` (a writeable C-contiguous (T,) float64 array) each frame's novelty.
+    #[pyo3(signature = (positions, states, times, status = None, novelty = None))]
     fn run<'py>(
         slf: &Bound<'py, Self>,
         positions: PyReadonlyArrayDyn<'py, f64>,
         states: PyReadonlyArrayDyn<'py, u8>,
         times: PyReadonlyArrayDyn<'py, f64>,
         status: Option<Bound<'py, PyArrayDyn<u8>>>,
+        novelty: Option<Bound<'py, PyArrayDyn<f64>>>,
     ) -> PyResult<Bound<'py, PyArray3<f64>>> {
         let py = slf.py();
         let mut this = Self::borrow_mut(slf)?;
@@ -485,8 +495,17 @@ impl PyReconstructor {
                 Some(rw) => return Err(PyValueError::new_err(format!("status must have shape ({t},), got {}", shape_str(rw.shape())))),
                 None => None,
             };
+            let mut novelty_rw = match &novelty {
+                Some(a) => Some(a.try_readwrite().map_err(|e| PyValueError::new_err(format!("novelty must be a writeable array ({e})")))?),
+                None => None,
+            };
+            let novelty_s = match novelty_rw.as_mut() {
+                Some(rw) if rw.shape() == [t] => Some(rw.as_slice_mut().map_err(|_| PyValueError::new_err("novelty must be a C-contiguous array"))?),
+                Some(rw) => return Err(PyValueError::new_err(format!("novelty must have shape ({t},), got {}", shape_str(rw.shape())))),
+                None => None,
+            };
             let core = &mut this.core;
-            py.detach(|| core.run_with_status(pos, st, tm, out_s, status_s)).map_err(map_run_err)?;
+            py.detach(|| core.run_with_outputs(pos, st, tm, out_s, status_s, novelty_s)).map_err(map_run_err)?;
         }
         Ok(out)
     }

@@ -11,6 +11,7 @@ use crate::model::{EnergyConfig, Form, Model, SolverKind, UpMode};
 use crate::normalize::{body_frame, median_of_sorted, retarget, subject_scale, usable, BodyFrame, CAMERA_UP, MIN_BONE, NOT_TRACKED, TRACKED};
 use crate::reliability::reliability;
 use crate::solver::{solve_closed, BoneTerm, FrameProblem, GaussNewton, MeanModel};
+use crate::sparse_gp::SparseGp;
 use crate::vec3::{add, load, norm, scale, store, sub, Mat3, Vec3, MAT3_ZERO, ZERO};
 use crate::{CoreError, RunError};
 
@@ -230,6 +231,8 @@ struct Scratch {
     e: Vec<f64>,
     d: Vec<Vec3>,
     rel: Vec<f64>,
+    /// Per joint the GP's relative latent variance `r` at this frame's input (NaN: no GP).
+    nov: Vec<f64>,
     user_len: Vec<f64>,
     ratios: Vec<f64>,
     feat: Vec<f64>,
@@ -258,6 +261,8 @@ pub struct Reconstructor {
     last_out: Vec<Vec3>,
     has_last_out: bool,
     info: FrameInfo,
+    /// The last frame's novelty (see [`Self::novelty`]).
+    novelty: f64,
     s: Scratch,
     coupled: CoupledScratch,
     gn: GaussNewton,
@@ -287,6 +292,7 @@ impl Reconstructor {
             e: vec![0.0; n],
             d: v3(),
             rel: vec![0.0; n],
+            nov: vec![f64::NAN; n],
             user_len: vec![0.0; n],
             ratios: vec![0.0; n],
             feat: vec![0.0; md],
@@ -307,6 +313,7 @@ impl Reconstructor {
             last_out: vec![ZERO; n],
             has_last_out: false,
             info: FrameInfo { scale: 1.0, ..FrameInfo::default() },
+            novelty: f64::NAN,
             s,
             coupled,
             gn,
@@ -332,6 +339,14 @@ impl Reconstructor {
         self.info
     }
 
+    /// How far the last frame lies from the training data: the mean over the joints with a GP
+    /// of `r = var_latent / var_far` at the frame's GP inputs (0 on the data, 1 where the GPs
+    /// know nothing; the reference's `kinect_recon.novelty`). NaN for a frame without a body
+    /// frame (held or passed through) or a model without GPs.
+    pub fn novelty(&self) -> f64 {
+        self.novelty
+    }
+
     /// The reliability of the last frame that was not passed through.
     pub fn reliability(&self) -> &[f64] {
         &self.s.r
@@ -343,6 +358,7 @@ impl Reconstructor {
         self.forget_user();
         self.has_last_out = false;
         self.info = FrameInfo { scale: 1.0, ..FrameInfo::default() };
+        self.novelty = f64::NAN;
     }
 
     /// The per-user state `prepare` owns (all but the history and the last output).
@@ -358,6 +374,7 @@ impl Reconstructor {
     /// The output of a frame with no body frame: the previous output where `info.held`, else
     /// the input; non-finite joints as zeros. It becomes the last output.
     fn unanchored_output(&mut self, info: &FrameInfo, positions: &[f64], out: &mut [f64]) {
+        self.novelty = f64::NAN;
         for j in 0..self.n_joints() {
             let p = load(positions, j);
             let v = if info.held && self.has_last_out {
@@ -412,6 +429,7 @@ impl Reconstructor {
             let (m, v) = gp.predict_into(feat, &mut s.k, true);
             s.mu[j] = scale(scale_, m);
             s.var[j] = v * scale_ * scale_;
+            s.nov[j] = gp.relative_variance(v - gp.noise_variance());
         }
     }
 
@@ -552,6 +570,7 @@ impl Reconstructor {
     /// the history. Returns the solver's iterations.
     fn finish(&mut self, frame: &BodyFrame, time: f64, scale_: f64, out: &mut [f64]) -> usize {
         let n = self.n_joints();
+        self.novelty = mean_finite(&self.s.nov);
         let iterations = self.solve_frame(frame, time, scale_);
         for j in 0..n {
             let m = frame.to_camera(self.s.m[j]);
@@ -669,6 +688,12 @@ impl Reconstructor {
 
     /// [`Self::run`], also writing each frame's [`FrameStatus`] code to `status` (T) if given.
     pub fn run_with_status(&mut self, positions: &[f64], states: &[u8], times: &[f64], out: &mut [f64], status: Option<&mut [u8]>) -> Result<(), RunError> {
+        self.run_with_outputs(positions, states, times, out, status, None)
+    }
+
+    /// [`Self::run_with_status`], also writing each frame's [`Self::novelty`] to `novelty` (T)
+    /// if given.
+    pub fn run_with_outputs(&mut self, positions: &[f64], states: &[u8], times: &[f64], out: &mut [f64], status: Option<&mut [u8]>, novelty: Option<&mut [f64]>) -> Result<(), RunError> {
         let n = self.n_joints();
         let t = times.len();
         check_len("positions (T x J x 3)", 3 * n * t, positions.len())?;
@@ -677,21 +702,27 @@ impl Reconstructor {
         if let Some(st) = status.as_deref() {
             check_len("status (T)", t, st.len())?;
         }
-        if self.config.solver == SolverKind::Closed || !self.config.coupled_inputs {
-            return self.run_blocked(positions, states, times, out, status);
+        if let Some(nv) = novelty.as_deref() {
+            check_len("novelty (T)", t, nv.len())?;
         }
-        self.run_frame_by_frame(positions, states, times, out, status)
+        let mut sink = FrameSink { status, novelty };
+        if self.config.solver == SolverKind::Closed || !self.config.coupled_inputs {
+            return self.run_blocked(positions, states, times, out, &mut sink);
+        }
+        self.run_frames(positions, states, times, out, &mut sink)
     }
 
     /// [`Self::run_with_status`] one [`Self::step`] at a time (shapes checked by the caller).
-    pub fn run_frame_by_frame(&mut self, positions: &[f64], states: &[u8], times: &[f64], out: &mut [f64], mut status: Option<&mut [u8]>) -> Result<(), RunError> {
+    pub fn run_frame_by_frame(&mut self, positions: &[f64], states: &[u8], times: &[f64], out: &mut [f64], status: Option<&mut [u8]>) -> Result<(), RunError> {
+        self.run_frames(positions, states, times, out, &mut FrameSink { status, novelty: None })
+    }
+
+    fn run_frames(&mut self, positions: &[f64], states: &[u8], times: &[f64], out: &mut [f64], sink: &mut FrameSink<'_>) -> Result<(), RunError> {
         let n = self.n_joints();
         for (i, &time) in times.iter().enumerate() {
             let (pos, st) = (&positions[3 * n * i..3 * n * (i + 1)], &states[n * i..n * (i + 1)]);
             let info = self.step(pos, st, time, &mut out[3 * n * i..3 * n * (i + 1)]).map_err(|e| RunError::new(e).at_frame(i))?;
-            if let Some(s) = status.as_deref_mut() {
-                s[i] = info.status() as u8;
-            }
+            sink.put(i, &info, self.novelty);
         }
         Ok(())
     }
@@ -716,8 +747,8 @@ impl Reconstructor {
             let d = gp.input_dim();
             let mut pending = [0usize; 4];
             let mut np = 0;
-            for (b, (_, frame)) in blk.frames.iter().enumerate() {
-                if frame.is_none() {
+            for b in 0..blk.frames.len() {
+                if blk.frames[b].1.is_none() {
                     continue;
                 }
                 model.features(&blk.f[b * n..(b + 1) * n], j, &mut self.s.feat4[np * md..np * md + d]);
@@ -727,14 +758,16 @@ impl Reconstructor {
                     let fe = &self.s.feat4;
                     let res = gp.predict4_into([&fe[..d], &fe[md..md + d], &fe[2 * md..2 * md + d], &fe[3 * md..3 * md + d]], &mut self.s.k, true);
                     for (&bb, r) in pending.iter().zip(res) {
-                        put_prediction(&mut blk.mu, &mut blk.var, bb * n + j, blk.frames[bb].0.scale, r);
+                        let sc = blk.frames[bb].0.scale;
+                        blk.put(gp, bb * n + j, sc, r);
                     }
                     np = 0;
                 }
             }
             for (f, &bb) in pending[..np].iter().enumerate() {
                 let r = gp.predict_into(&self.s.feat4[f * md..f * md + d], &mut self.s.k, true);
-                put_prediction(&mut blk.mu, &mut blk.var, bb * n + j, blk.frames[bb].0.scale, r);
+                let sc = blk.frames[bb].0.scale;
+                blk.put(gp, bb * n + j, sc, r);
             }
         }
     }
@@ -746,7 +779,7 @@ impl Reconstructor {
     /// joint by joint (one joint's arrays stay in cache across the block; the arithmetic per
     /// frame is that of [`Self::step`], so the bits are too); pass 3 runs the sequential
     /// rest (temporal prediction, reliability, solve).
-    fn run_blocked(&mut self, positions: &[f64], states: &[u8], times: &[f64], out: &mut [f64], mut status: Option<&mut [u8]>) -> Result<(), RunError> {
+    fn run_blocked(&mut self, positions: &[f64], states: &[u8], times: &[f64], out: &mut [f64], sink: &mut FrameSink<'_>) -> Result<(), RunError> {
         let n = self.n_joints();
         let total = times.len();
         let cap = total.min(RUN_BLOCK);
@@ -758,6 +791,7 @@ impl Reconstructor {
             user_len: vec![0.0; cap * n],
             mu: vec![ZERO; cap * n],
             var: vec![0.0; cap * n],
+            nov: vec![f64::NAN; cap * n],
             frames: Vec::with_capacity(cap),
         };
         // The history's newest time as pass 1 sees it (pass 3 pushes later).
@@ -805,9 +839,7 @@ impl Reconstructor {
                 let Some(frame) = frame else {
                     self.unanchored_output(&info, &positions[3 * n * i..3 * n * (i + 1)], o);
                     self.info = info;
-                    if let Some(st) = status.as_deref_mut() {
-                        st[i] = info.status() as u8;
-                    }
+                    sink.put(i, &info, self.novelty);
                     continue;
                 };
                 let r = b * n..(b + 1) * n;
@@ -816,12 +848,11 @@ impl Reconstructor {
                 self.s.st.copy_from_slice(&blk.st[r.clone()]);
                 self.s.user_len.copy_from_slice(&blk.user_len[r.clone()]);
                 self.s.mu.copy_from_slice(&blk.mu[r.clone()]);
-                self.s.var.copy_from_slice(&blk.var[r]);
+                self.s.var.copy_from_slice(&blk.var[r.clone()]);
+                self.s.nov.copy_from_slice(&blk.nov[r]);
                 info.iterations = self.finish(&frame, times[i], info.scale, o);
                 self.info = info;
-                if let Some(st) = status.as_deref_mut() {
-                    st[i] = info.status() as u8;
-                }
+                sink.put(i, &info, self.novelty);
             }
             if let Some(e) = failed {
                 // The last good frame's scratch is what `step` would have left.
@@ -846,14 +877,42 @@ struct Block {
     user_len: Vec<f64>,
     mu: Vec<Vec3>,
     var: Vec<f64>,
+    nov: Vec<f64>,
     frames: Vec<(FrameInfo, Option<BodyFrame>)>,
 }
 
-/// One frame's scaled GP prediction into the block, as `predict_all`.
-#[inline]
-fn put_prediction(mu: &mut [Vec3], var: &mut [f64], idx: usize, sc: f64, (m, v): (Vec3, f64)) {
-    mu[idx] = scale(sc, m);
-    var[idx] = v * sc * sc;
+impl Block {
+    /// One frame's scaled GP prediction of joint `idx % J` into the block, as `predict_all`.
+    #[inline]
+    fn put(&mut self, gp: &SparseGp, idx: usize, sc: f64, (m, v): (Vec3, f64)) {
+        self.mu[idx] = scale(sc, m);
+        self.var[idx] = v * sc * sc;
+        self.nov[idx] = gp.relative_variance(v - gp.noise_variance());
+    }
+}
+
+/// Where [`Reconstructor::run_with_outputs`] writes each frame's status code and novelty.
+struct FrameSink<'a> {
+    status: Option<&'a mut [u8]>,
+    novelty: Option<&'a mut [f64]>,
+}
+
+impl FrameSink<'_> {
+    #[inline]
+    fn put(&mut self, i: usize, info: &FrameInfo, novelty: f64) {
+        if let Some(st) = self.status.as_deref_mut() {
+            st[i] = info.status() as u8;
+        }
+        if let Some(nv) = self.novelty.as_deref_mut() {
+            nv[i] = novelty;
+        }
+    }
+}
+
+/// The mean of the finite values of `v` (NaN if none).
+fn mean_finite(v: &[f64]) -> f64 {
+    let (sum, count) = v.iter().filter(|x| x.is_finite()).fold((0.0, 0_usize), |(s, c), &x| (s + x, c + 1));
+    if count == 0 { f64::NAN } else { sum / count as f64 }
 }
 
 fn fill_user_lengths(bones: &BoneWindow, model: &Model, out: &mut [f64]) {
@@ -1014,9 +1073,19 @@ mod run_tests {
             let mut b = Reconstructor::new(Arc::clone(&model), cfg).unwrap();
             let (mut oa, mut ob) = (vec![0.0; 60 * t], vec![0.0; 60 * t]);
             let (mut sa, mut sb) = (vec![9; t], vec![9; t]);
-            a.run_with_status(&pos, &states, &times, &mut oa, Some(&mut sa)).unwrap();
+            let mut novelty = vec![-1.0; t];
+            a.run_with_outputs(&pos, &states, &times, &mut oa, Some(&mut sa), Some(&mut novelty)).unwrap();
             b.run_frame_by_frame(&pos, &states, &times, &mut ob, Some(&mut sb)).unwrap();
             assert!(oa.iter().zip(&ob).all(|(x, y)| x.to_bits() == y.to_bits()), "{cfg:?}");
+            // The novelty: NaN exactly where nothing was predicted (the first two frames pass
+            // through, then the held ones), in [0, 1] elsewhere, and the last frame's that of
+            // stepping.
+            for (i, v) in novelty.iter().enumerate() {
+                assert_eq!(v.is_nan(), i < 2 || (100..110).contains(&i), "frame {i}: {v}");
+                assert!(v.is_nan() || (0.0..=1.0).contains(v), "frame {i}: {v}");
+            }
+            assert_eq!(a.novelty().to_bits(), b.novelty().to_bits());
+            assert_eq!(novelty[t - 1].to_bits(), b.novelty().to_bits());
             assert_eq!(sa, sb);
             assert!(sa[100..110].iter().all(|&v| v == FrameStatus::Held as u8));
             assert_eq!(sa[RUN_BLOCK + 20], FrameStatus::Reset as u8);

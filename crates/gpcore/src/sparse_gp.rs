@@ -150,6 +150,12 @@ impl SparseGp {
         (latent / self.far_var).clamp(0.0, 1.0)
     }
 
+    /// The noise variance `1 / beta` (what `predict_into` adds with `include_noise`).
+    #[inline]
+    pub fn noise_variance(&self) -> f64 {
+        1.0 / self.beta
+    }
+
     /// Whether the mean falls back to the prior (shrink > 0).
     pub fn shrinks(&self) -> bool {
         self.shrink > 0.0
