@@ -1,5 +1,5 @@
 """Throughput of batch reconstruction (files/s, frames/s): one process, ``--jobs N`` with each
-local backend (processes, rayon), and a local Dask cluster, on the same generated dataset, with
+local backend (threads, processes), and a local Dask cluster, on the same generated dataset, with
 the ratios to the single process.
 
     .venv/bin/python benches/bench_batch.py [--files 300] [--frames 60,120] [--jobs 2]
@@ -9,8 +9,8 @@ The dataset is SIMULATED (the stick figures of ``tests/synthetic.py``, cut into 
 ``tests/batch_data.py``), written to a temporary folder. Without ``--model`` a kinect_v1 model
 with M = 128 inducing inputs per joint (the default size) is trained on synthetic pairs first.
 Each run writes a fresh output tree (nothing skipped) and its wall time includes starting the
-workers (the process pool, the LocalCluster); the cluster's start is also timed alone. Every
-run's outputs are checked byte-identical to the single process's.
+workers (the process pool, the in-process LocalCluster); both starts are also timed alone.
+Every run's outputs are checked byte-identical to the single process's.
 """
 
 from __future__ import annotations
@@ -63,8 +63,8 @@ def component_costs(model, folder: Path, ext: str, repeat: int = 5) -> dict[str,
             rec.reset()
             outs.append(rec.run(seq.positions, seq.states, seq.time))
         t2 = time.perf_counter()
-        for f, seq, out in zip(files, seqs, outs):
-            write_sequence(seq.with_positions(out), f.with_name("out_" + f.name))
+        for f, seq, out in zip(files, seqs, outs):   # fresh names, as a batch writes
+            write_sequence(seq.with_positions(out), f.with_name(f"out{_}_" + f.name))
         t3 = time.perf_counter()
         frames = sum(seq.n_frames for seq in seqs)
         for key, dt in (("read", t1 - t0), ("reconstruct", t2 - t1), ("write", t3 - t2)):
@@ -86,9 +86,12 @@ def pool_start_seconds(workers: int, model) -> float:
 
 
 def cluster_start_seconds(workers: int) -> float:
+    import logging
+
     import distributed
+    logging.getLogger("distributed").setLevel(logging.WARNING)   # as --dask local does
     t0 = time.perf_counter()
-    with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+    with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as cluster, distributed.Client(cluster) as c:
         c.wait_for_workers(workers)
         return time.perf_counter() - t0
@@ -111,7 +114,7 @@ def main() -> int:
 
     runs = [("1 process", {"jobs": 1}),
             (f"--jobs {args.jobs} processes", {"jobs": args.jobs, "backend": "processes"}),
-            (f"--jobs {args.jobs} rayon", {"jobs": args.jobs, "backend": "rayon"})]
+            (f"--jobs {args.jobs} threads", {"jobs": args.jobs, "backend": "threads"})]
     if not args.no_dask:
         runs.append((f"--dask local ({args.jobs} workers)", {"jobs": args.jobs, "dask": "local"}))
     best: dict[str, dict] = {}
@@ -148,8 +151,8 @@ def main() -> int:
               f"{r['ratio']:>13.2f}x")
     io = costs["read_us_per_frame"] + costs["write_us_per_frame"]
     print(f"one thread, us/frame: read {costs['read_us_per_frame']:.1f}, reconstruct "
-          f"{costs['reconstruct_us_per_frame']:.1f}, write {costs['write_us_per_frame']:.1f}: the rayon "
-          f"path (I/O on one core) is at most {(io + costs['reconstruct_us_per_frame']) / io:.2f}x one process")
+          f"{costs['reconstruct_us_per_frame']:.1f}, write {costs['write_us_per_frame']:.1f} "
+          f"(read + write {io:.1f})")
     print(f"(included above: starting the process pool {pool_start:.2f} s"
           + (f", the LocalCluster {start:.2f} s)" if start is not None else ")"))
     if args.json:

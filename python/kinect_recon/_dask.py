@@ -22,7 +22,8 @@ traceback.
 from __future__ import annotations
 
 import contextlib
-from typing import Any, Callable, Sequence as Seq
+import logging
+from typing import Any, Callable, Iterator, Sequence as Seq
 
 from .batch import BatchSettings, FileJob, FileResult, ResultsCallback, describe_error, run_chunk
 from .errors import KinectReconError
@@ -37,6 +38,18 @@ def _import_distributed() -> Any:
     except ImportError:
         raise KinectReconError("--dask needs dask.distributed: pip install 'kinect_recon[dask]'") from None
     return distributed
+
+
+@contextlib.contextmanager
+def _quiet_logger(name: str, level: int) -> Iterator[None]:
+    """Logger ``name`` at ``level`` or above inside the block (its level restored after)."""
+    logger = logging.getLogger(name)
+    old = logger.level
+    logger.setLevel(max(level, old))
+    try:
+        yield
+    finally:
+        logger.setLevel(old)
 
 
 def _the_model(model: Model) -> Model:
@@ -81,6 +94,9 @@ def _run(distributed: Any, chunks: Seq[list[FileJob]], model: Model, settings: B
     with contextlib.ExitStack() as stack:
         if client is None:
             if address == "local":
+                # An in-process cluster logs its comms closing at shutdown at INFO, with a
+                # traceback; its own warnings stay visible.
+                stack.enter_context(_quiet_logger("distributed", logging.WARNING))
                 # Workers in this process (threads): the model is not copied and nothing is
                 # spawned; the Rust reader, core and writer release the GIL (docs/batch.md).
                 cluster = stack.enter_context(distributed.LocalCluster(

@@ -158,22 +158,25 @@ def plan_batch(inputs: Seq[str], output_dir: str | os.PathLike[str],
     todo: list[FileJob] = []
     skipped: list[FileJob] = []
     ignored: list[str] = []
-    seen: set[Path] = set()
+    seen: set[str] = set()
     for _, files in expanded:
         for f in files:
             src = Path(os.path.abspath(f))
-            if src.resolve() in seen:
+            real = os.path.realpath(src)
+            if real in seen:
                 continue
-            seen.add(src.resolve())
+            seen.add(real)
             if src.name.lower().endswith(GROUND_TRUTH_TAILS):
                 ignored.append(str(src))
                 continue
             dst = out_dir / src.relative_to(root)
-            if dst.resolve() == src.resolve():
+            # An output that is its input exists (through a link, say): only then resolve it.
+            exists = dst.exists()
+            if exists and os.path.realpath(dst) == real:
                 raise FormatError(f"{dst}: the output would overwrite its input; choose another "
                                   "OUTPUT folder")
             job = FileJob(str(src), str(dst))
-            (skipped if dst.is_file() and not overwrite else todo).append(job)
+            (skipped if exists and dst.is_file() and not overwrite else todo).append(job)
     if not todo and not skipped:
         what = "ground-truth (.mocap) files only" if ignored else "no .csv or .npz sequences"
         raise FormatError(f"{', '.join(inputs)}: {what} found")
@@ -265,11 +268,21 @@ def write_output(seq: Sequence, positions: np.ndarray, job: FileJob, settings: B
     rename. Two writers of one file (a task Dask re-ran) never share a temporary file, and a
     killed writer leaves only a hidden ``.part`` file, never a half output."""
     out = Path(job.output)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    positions = np.ascontiguousarray(positions, dtype=np.float64)
+    # The reconstruction's shape and finiteness (it fills every joint), checked once here
+    # rather than through every check of a new Sequence.
+    if positions.shape != seq.positions.shape or not np.isfinite(positions).all():
+        raise KinectReconError(f"{job.input}: the reconstruction has shape {positions.shape} or "
+                               "non-finite values; nothing written")
     part = out.with_name(f".{out.name}.{settings.token}-{uuid.uuid4().hex[:8]}.part{out.suffix}")
+    result = Sequence.checked(seq.time, positions, seq.states, seq.skeleton)
+    comments = [output_comment(settings.method, job.input)]
     try:
-        write_sequence_to(seq.with_positions(positions), part,
-                          comments=[output_comment(settings.method, job.input)])
+        try:
+            write_sequence_to(result, part, comments=comments)
+        except FileNotFoundError:   # the first file of its folder: make the folder (once)
+            out.parent.mkdir(parents=True, exist_ok=True)
+            write_sequence_to(result, part, comments=comments)
         os.replace(part, out)
     finally:
         if part.exists():
