@@ -21,6 +21,7 @@ cluster (:mod:`kinect_recon._dask`). ``docs/batch.md`` has the measurements behi
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import hashlib
 import json
@@ -267,26 +268,29 @@ def write_output(seq: Sequence, positions: np.ndarray, job: FileJob, settings: B
     """Write the reconstruction of ``job`` atomically: a hidden name unique to this writer, then a
     rename. Two writers of one file (a task Dask re-ran) never share a temporary file, and a
     killed writer leaves only a hidden ``.part`` file, never a half output."""
-    out = Path(job.output)
+    out = job.output
     positions = np.ascontiguousarray(positions, dtype=np.float64)
     # The reconstruction's shape and finiteness (it fills every joint), checked once here
     # rather than through every check of a new Sequence.
     if positions.shape != seq.positions.shape or not np.isfinite(positions).all():
         raise KinectReconError(f"{job.input}: the reconstruction has shape {positions.shape} or "
                                "non-finite values; nothing written")
-    part = out.with_name(f".{out.name}.{settings.token}-{uuid.uuid4().hex[:8]}.part{out.suffix}")
+    folder, name = os.path.split(out)
+    part = os.path.join(folder, f".{name}.{settings.token}-{uuid.uuid4().hex[:8]}.part"
+                                f"{os.path.splitext(name)[1]}")
     result = Sequence.checked(seq.time, positions, seq.states, seq.skeleton)
     comments = [output_comment(settings.method, job.input)]
     try:
         try:
             write_sequence_to(result, part, comments=comments)
         except FileNotFoundError:   # the first file of its folder: make the folder (once)
-            out.parent.mkdir(parents=True, exist_ok=True)
+            os.makedirs(folder, exist_ok=True)
             write_sequence_to(result, part, comments=comments)
         os.replace(part, out)
-    finally:
-        if part.exists():
-            part.unlink()
+    except BaseException:
+        with contextlib.suppress(OSError):   # never half an output: the temporary file goes
+            os.unlink(part)
+        raise
 
 
 def describe_error(exc: BaseException, path: str) -> str:

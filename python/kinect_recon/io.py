@@ -71,7 +71,15 @@ def write_sequence_to(seq: Sequence, path: str | os.PathLike[str], comments: lis
 # ---------------------------------------------------------------- CSV
 
 def csv_header(skeleton: Skeleton) -> str:
-    return ",".join(["time"] + [f"{j}.{a}" for j in skeleton.joints for a in _AXES])
+    """The header line (no newline) of a joint set's CSV."""
+    header = _HEADER_LINES.get(skeleton.joints)
+    if header is None:
+        header = _HEADER_LINES[skeleton.joints] = ",".join(
+            ["time"] + [f"{j}.{a}" for j in skeleton.joints for a in _AXES])
+    return header
+
+
+_HEADER_LINES: dict[tuple[str, ...], str] = {}
 
 
 def _fmt(x: float) -> str:
