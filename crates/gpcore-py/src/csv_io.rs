@@ -516,7 +516,7 @@ mod tests {
         // over random bits and every decimal exponent from 1e-30 to 1e30 and the edges of the
         // fixed range.
         let mut state = 0x2545_f491_4f6c_dd1d_u64;
-        let mut check = |x: f64| {
+        let check = |x: f64| {
             let (mut fast, mut layout) = (Vec::new(), Vec::new());
             push_repr(&mut fast, x);
             push_repr_layout(&mut layout, x);
@@ -535,8 +535,15 @@ mod tests {
             check(mantissa * 10f64.powi(e));
             check(-mantissa * 10f64.powi(e));
         }
-        for x in [1e-5, 9.999_999_999_999_999e-5, 1e-4, 1.000_000_000_000_000_1e-4, 1e16, 9.999_999_999_999_998e15,
-                  1e15, 123.0, 0.0, -0.0, 5e-324, f64::MAX, 0.5, 1.5e-5, 0.000_15] {
+        // Both sides of each edge of the fixed range, to the neighbouring float.
+        let (below, above) = (|x: f64| f64::from_bits(x.to_bits() - 1), |x: f64| f64::from_bits(x.to_bits() + 1));
+        for x in [1e-5, 1e-4, 1e-3, 1e15, 1e16, 1e17] {
+            for v in [below(x), x, above(x)] {
+                check(v);
+                check(-v);
+            }
+        }
+        for x in [123.0, 0.0, -0.0, 5e-324, f64::MAX, 0.5, 1.5e-5, 0.000_15] {
             check(x);
         }
     }
