@@ -820,23 +820,54 @@ mod avx2 {
                 }
                 break;
             }
-            // One row by four frames per sweep (eight registers of sums), rows in order.
-            for r in 0..super::LANES {
-                let row = base + r * n;
-                let mut s = [(_mm256_setzero_pd(), _mm256_setzero_pd()); 4];
-                for o in (0..n).step_by(super::LANES) {
-                    let e = (o + super::LANES).min(n);
-                    let (wlo, whi) = chunk(w, row + o, row + e);
-                    for ((slo, shi), k) in s.iter_mut().zip(&ks) {
-                        let (klo, khi) = chunk(k, b0 + o, b0 + e);
-                        *slo = _mm256_fmadd_pd(wlo, klo, *slo);
-                        *shi = _mm256_fmadd_pd(whi, khi, *shi);
+            // Two rows by four frames per sweep, one half of the lanes at a time (eight sums,
+            // four chunks of the frames' `k` and a chunk of `W` in the 16 registers): each `k`
+            // load serves two rows, each `W` load four frames. Every (row, lane) sum runs over
+            // the chunks in order and the rows enter `acc` in order, so the bits are those of
+            // one frame at a time.
+            let full = n / super::LANES * super::LANES;
+            let kp = ks.map(|k| k[b0..].as_ptr());
+            for g in (0..super::LANES).step_by(2) {
+                let rows = [base + g * n, base + (g + 1) * n];
+                let wp = w[rows[0]..rows[1] + n].as_ptr();
+                let mut s = [[_mm256_setzero_pd(); 4]; 4]; // [row * 2 + half][frame]
+                for half in 0..2 {
+                    let h = 4 * half;
+                    let mut t = [[_mm256_setzero_pd(); 4]; 2];
+                    for o in (0..full).step_by(super::LANES) {
+                        // SAFETY: o + h + 4 <= full <= n: within rows g, g + 1 of the block and each k[b0..].
+                        unsafe {
+                            let kv = kp.map(|p| _mm256_loadu_pd(p.add(o + h)));
+                            for (r, tr) in t.iter_mut().enumerate() {
+                                let wv = _mm256_loadu_pd(wp.add(r * n + o + h));
+                                for (tf, kf) in tr.iter_mut().zip(&kv) {
+                                    *tf = _mm256_fmadd_pd(wv, *kf, *tf);
+                                }
+                            }
+                        }
                     }
+                    if full < n {
+                        let kv = ks.map(|k| {
+                            let (lo, hi) = chunk(k, b0 + full, m);
+                            if half == 0 { lo } else { hi }
+                        });
+                        for (r, tr) in t.iter_mut().enumerate() {
+                            let (lo, hi) = chunk(w, rows[r] + full, rows[r] + n);
+                            let wv = if half == 0 { lo } else { hi };
+                            for (tf, kf) in tr.iter_mut().zip(&kv) {
+                                *tf = _mm256_fmadd_pd(wv, *kf, *tf);
+                            }
+                        }
+                    }
+                    s[half] = t[0];
+                    s[2 + half] = t[1];
                 }
-                for (((alo, ahi), (slo, shi)), k) in acc.iter_mut().zip(&s).zip(&ks) {
-                    let kr = _mm256_set1_pd(k[b0 + r]);
-                    *alo = _mm256_fmadd_pd(kr, *slo, *alo);
-                    *ahi = _mm256_fmadd_pd(kr, *shi, *ahi);
+                for r in 0..2 {
+                    for (f, ((alo, ahi), k)) in acc.iter_mut().zip(&ks).enumerate() {
+                        let kr = _mm256_set1_pd(k[b0 + g + r]);
+                        *alo = _mm256_fmadd_pd(kr, s[2 * r][f], *alo);
+                        *ahi = _mm256_fmadd_pd(kr, s[2 * r + 1][f], *ahi);
+                    }
                 }
             }
             base += super::LANES * n;
