@@ -30,6 +30,10 @@ from .errors import KinectReconError
 from .model import Model
 
 RETRIES = 2
+#: The local cluster's ``worker-saturation``: Dask's default (1.1) keeps the chunk tasks on the
+#: scheduler and sends a worker its next one only when it reports the last, an idle round trip
+#: per task with the event loops sharing the cores with the work.
+SATURATION = "inf"
 
 
 def _import_distributed() -> Any:
@@ -99,8 +103,10 @@ def _run(distributed: Any, chunks: Seq[list[FileJob]], model: Model, settings: B
                 stack.enter_context(_quiet_logger("distributed", logging.WARNING))
                 # Workers in this process (threads): the model is not copied and nothing is
                 # spawned; the Rust reader, core and writer release the GIL (docs/batch.md).
-                cluster = stack.enter_context(distributed.LocalCluster(
-                    n_workers=n_workers, threads_per_worker=1, processes=False, dashboard_address=None))
+                import dask
+                with dask.config.set({"distributed.scheduler.worker-saturation": SATURATION}):
+                    cluster = stack.enter_context(distributed.LocalCluster(
+                        n_workers=n_workers, threads_per_worker=1, processes=False, dashboard_address=None))
                 client = stack.enter_context(distributed.Client(cluster))
             else:
                 try:

@@ -201,9 +201,15 @@ def chunked(jobs: Seq[FileJob], size: int) -> list[list[FileJob]]:
     return [list(jobs[i:i + size]) for i in range(0, len(jobs), max(1, size))]
 
 
-def default_chunk_size(n_files: int, workers: int) -> int:
-    """About eight chunks per worker, for balance and cheap retries, 1 to 64 files each."""
-    return max(1, min(64, math.ceil(n_files / max(1, 8 * workers))))
+def default_chunk_size(n_files: int, workers: int, per_worker: int = 8) -> int:
+    """About ``per_worker`` chunks per worker (eight: balance and cheap retries), 1 to 64 files
+    each."""
+    return max(1, min(64, math.ceil(n_files / max(1, per_worker * workers))))
+
+
+#: Chunks per worker of ``--dask local``: its workers live in this process and cannot be lost
+#: alone, so no retry is to be kept cheap, and each task costs Dask's own work (docs/batch.md).
+LOCAL_DASK_CHUNKS_PER_WORKER = 4
 
 
 # ---------------------------------------------------------------- one file
@@ -559,7 +565,8 @@ def run_batch(plan: BatchPlan, model: Model, settings: BatchSettings | None = No
     t0 = time.perf_counter()
     try:
         if plan.todo:
-            size = chunk_size or default_chunk_size(len(plan.todo), workers)
+            per_worker = LOCAL_DASK_CHUNKS_PER_WORKER if dask == "local" and client is None else 8
+            size = chunk_size or default_chunk_size(len(plan.todo), workers, per_worker)
             if distributed:
                 from ._dask import run_dask
                 summary.workers = run_dask(chunked(plan.todo, size), model, settings, address=dask,
