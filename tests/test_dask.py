@@ -90,7 +90,7 @@ def test_a_worker_killed_mid_run_still_gives_the_complete_tree(dataset, client, 
     # The tasks the dead worker held all completed, at least one on the other worker.
     done_on = {t["key"]: t["worker"] for t in stream.data}
     assert all(key in done_on for key in lost) and any(done_on[key] != worker for key in lost)
-    assert (summary.written, summary.failed, summary.complete) == (N_FILES, 0, True)
+    assert (summary.written, summary.failed, summary.complete) == (N_FILES, 0, True), summary.failures[:2]
     assert sorted(seen) == sorted(set(seen)) and len(seen) == N_FILES   # each file reported once
     assert tree_bytes(out) == expected   # no missing, no half, no leftover temporary file
     doc = json.loads((out / "_summary.json").read_text())

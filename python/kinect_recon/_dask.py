@@ -61,6 +61,12 @@ def _the_model(model: Model) -> Model:
     return model
 
 
+def _failed(jobs: Seq[FileJob], exc: BaseException) -> list[FileResult]:
+    """Every file of a task that failed, with why."""
+    return [FileResult(j.input, j.output, 0, describe_error(exc, j.input) + " (Dask task failed)")
+            for j in jobs]
+
+
 def _task_error(fut: Any) -> BaseException:
     """Why a future did not finish (a cancelled one raises from ``exception()``)."""
     try:
@@ -124,12 +130,18 @@ def _run(distributed: Any, chunks: Seq[list[FileJob]], model: Model, settings: B
         by_key = {f.key: chunk for f, chunk in zip(futures, chunks)}
         for fut in distributed.as_completed(futures):
             results: list[FileResult]
-            if fut.status == "finished":
-                results = fut.result()
-            else:   # lost after the retries and allowed worker deaths: every file of it failed
-                results = [FileResult(j.input, j.output, 0,
-                                      describe_error(_task_error(fut), j.input) + " (Dask task failed)")
-                           for j in by_key[fut.key]]
+            if fut.status in ("error", "cancelled"):
+                # Failed after the retries and allowed worker deaths: every file of it failed.
+                results = _failed(by_key[fut.key], _task_error(fut))
+            else:
+                # Finished, or finished and then lost with the worker that held the result
+                # (it is recomputed: wait for it, as its status says "lost" or "pending" now).
+                try:
+                    results = fut.result()
+                except (KinectReconError, KeyboardInterrupt):
+                    raise
+                except Exception as exc:  # noqa: BLE001 - the task failed in the meantime
+                    results = _failed(by_key[fut.key], exc)
             fut.release()
             on_results(results)
         model_future.release()
