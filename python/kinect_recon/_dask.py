@@ -56,6 +56,17 @@ def _quiet_logger(name: str, level: int) -> Iterator[None]:
         logger.setLevel(old)
 
 
+#: Models of the running ``--dask local`` batches, by run token (their workers are threads of
+#: this process).
+_IN_PROCESS_MODELS: dict[str, Model] = {}
+
+
+def _run_chunk_in_process(token: str, settings: BatchSettings, jobs: Seq[FileJob]) -> list[FileResult]:
+    """:func:`kinect_recon.batch.run_chunk` on a worker of this process, with the model its run
+    registered."""
+    return run_chunk(_IN_PROCESS_MODELS[token], settings, jobs)
+
+
 def _the_model(model: Model) -> Model:
     """The task whose result is the model every chunk task reads (see the module docstring)."""
     return model
@@ -102,6 +113,7 @@ def _run(distributed: Any, chunks: Seq[list[FileJob]], model: Model, settings: B
          address: str | None, client: Any, n_workers: int, retries: int,
          on_results: ResultsCallback, before_chunks: Callable[[Any, Any], None] | None) -> int:
     with contextlib.ExitStack() as stack:
+        in_process = client is None and address == "local"
         if client is None:
             if address == "local":
                 # An in-process cluster logs its comms closing at shutdown at INFO, with a
@@ -120,11 +132,22 @@ def _run(distributed: Any, chunks: Seq[list[FileJob]], model: Model, settings: B
                 except (OSError, TimeoutError, ValueError) as exc:
                     raise KinectReconError(f"{address}: cannot reach the Dask scheduler ({exc})") from None
         workers = len(client.scheduler_info().get("workers", {}))
-        model_future = client.submit(_the_model, model, key=f"model-kinect-recon-{settings.token}",
-                                     pure=False, retries=retries)
+        if in_process:
+            # The workers share this process's memory: the tasks name the model instead of
+            # depending on a task that holds it, so none waits for it and Dask does not crowd
+            # the tasks onto the worker that held it first (measured: 4 chunks of 75 files ran
+            # in 1.20 s that way, 0.69 s this way).
+            _IN_PROCESS_MODELS[settings.token] = model
+            stack.callback(_IN_PROCESS_MODELS.pop, settings.token, None)
+            model_ref: Any = settings.token
+            task: Callable[..., list[FileResult]] = _run_chunk_in_process
+        else:
+            model_ref = client.submit(_the_model, model, key=f"model-kinect-recon-{settings.token}",
+                                      pure=False, retries=retries)
+            task = run_chunk
         if before_chunks is not None:
-            before_chunks(client, model_future)
-        futures = [client.submit(run_chunk, model_future, settings, chunk, retries=retries,
+            before_chunks(client, model_ref)
+        futures = [client.submit(task, model_ref, settings, chunk, retries=retries,
                                  key=f"kinect-recon-{settings.token}-{i}", pure=False)
                    for i, chunk in enumerate(chunks)]
         by_key = {f.key: chunk for f, chunk in zip(futures, chunks)}
@@ -144,5 +167,6 @@ def _run(distributed: Any, chunks: Seq[list[FileJob]], model: Model, settings: B
                     results = _failed(by_key[fut.key], exc)
             fut.release()
             on_results(results)
-        model_future.release()
+        if not in_process:
+            model_ref.release()
         return workers
