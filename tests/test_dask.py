@@ -159,3 +159,5 @@ def test_cli_dask_local(dataset, tmp_path: Path) -> None:
     assert tree_bytes(out) == want
     doc = json.loads((out / "_summary.json").read_text())
     assert doc["backend"] == "dask" and doc["workers"] == 2 and doc["written"] == len(want)
+    from kinect_recon import _dask
+    assert _dask._IN_PROCESS_MODELS == {}   # the run's model is not kept after it
