@@ -292,8 +292,11 @@ def _plain_member(z: "np.lib.npyio.NpzFile", key: str) -> np.ndarray | None:
     """Array ``key`` of an open NPZ read directly when it is a C-ordered array of a plain
     (not object) dtype with a well-formed header and exactly its bytes; None otherwise (the
     caller then asks numpy, which says what is wrong)."""
+    archive = getattr(z, "zip", None)   # numpy's open ZipFile (an attribute, not an API)
+    if archive is None:
+        return None
     try:
-        raw = z.zip.read(f"{key}.npy")
+        raw = archive.read(f"{key}.npy")
     except NPZ_ERRORS:
         return None
     if raw[:6] != b"\x93NUMPY" or len(raw) < 12:
