@@ -25,11 +25,13 @@ import contextlib
 import logging
 from typing import Any, Callable, Iterator, Sequence as Seq
 
-from .batch import BatchSettings, FileJob, FileResult, ResultsCallback, describe_error, run_chunk
+from .batch import BatchSettings, FileJob, FileResult, ResultsCallback, failed_chunk, run_chunk
 from .errors import KinectReconError
 from .model import Model
 
 RETRIES = 2
+#: What a failed task's files say after their error.
+TASK_FAILED = " (Dask task failed)"
 #: The local cluster's ``worker-saturation``: Dask's default (1.1) keeps the chunk tasks on the
 #: scheduler and sends a worker its next one only when it reports the last, an idle round trip
 #: per task with the event loops sharing the cores with the work.
@@ -70,12 +72,6 @@ def _run_chunk_in_process(token: str, settings: BatchSettings, jobs: Seq[FileJob
 def _the_model(model: Model) -> Model:
     """The task whose result is the model every chunk task reads (see the module docstring)."""
     return model
-
-
-def _failed(jobs: Seq[FileJob], exc: BaseException) -> list[FileResult]:
-    """Every file of a task that failed, with why."""
-    return [FileResult(j.input, j.output, 0, describe_error(exc, j.input) + " (Dask task failed)")
-            for j in jobs]
 
 
 def _task_error(fut: Any) -> BaseException:
@@ -155,7 +151,7 @@ def _run(distributed: Any, chunks: Seq[list[FileJob]], model: Model, settings: B
             results: list[FileResult]
             if fut.status in ("error", "cancelled"):
                 # Failed after the retries and allowed worker deaths: every file of it failed.
-                results = _failed(by_key[fut.key], _task_error(fut))
+                results = failed_chunk(by_key[fut.key], _task_error(fut), TASK_FAILED)
             else:
                 # Finished, or finished and then lost with the worker that held the result
                 # (it is recomputed: wait for it, as its status says "lost" or "pending" now).
@@ -164,7 +160,7 @@ def _run(distributed: Any, chunks: Seq[list[FileJob]], model: Model, settings: B
                 except (KinectReconError, KeyboardInterrupt):
                     raise
                 except Exception as exc:  # noqa: BLE001 - the task failed in the meantime
-                    results = _failed(by_key[fut.key], exc)
+                    results = failed_chunk(by_key[fut.key], exc, TASK_FAILED)
             fut.release()
             on_results(results)
         if not in_process:

@@ -31,7 +31,7 @@ import sys
 import threading
 import time
 import uuid
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence as Seq
@@ -250,7 +250,6 @@ class Runner:
             rec = Reconstructor(model, skeleton_fit=False)
 
             def run(seq: Sequence) -> np.ndarray:
-                rec.reset()
                 return reconstruct_recording(model, seq, reconstructor=rec)
             self._run: Callable[[Sequence], np.ndarray] = run
         else:
@@ -375,14 +374,7 @@ def _run_processes(chunks: Seq[list[FileJob]], model: Model, settings: BatchSett
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_process,
                              initargs=(model, settings)) as pool:
-        futures = {pool.submit(_process_chunk, chunk): chunk for chunk in chunks}
-        for fut in as_completed(futures):
-            try:
-                results = fut.result()
-            except Exception as exc:  # noqa: BLE001 - a dead worker fails its chunk, not the batch
-                results = [FileResult(j.input, j.output, 0, describe_error(exc, j.input))
-                           for j in futures[fut]]
-            on_results(results)
+        _drain({pool.submit(_process_chunk, chunk): chunk for chunk in chunks}, on_results)
 
 
 def _run_threads(chunks: Seq[list[FileJob]], model: Model, settings: BatchSettings, threads: int,
@@ -390,17 +382,26 @@ def _run_threads(chunks: Seq[list[FileJob]], model: Model, settings: BatchSettin
     """Chunks of files over ``threads`` threads of this process, each with its own Rust core
     (:func:`run_chunk`): the Rust reader, reconstruction and writer release the GIL, so the
     threads run in parallel but for a little Python per file."""
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        _drain({pool.submit(run_chunk, model, settings, chunk): chunk for chunk in chunks}, on_results)
+
+
+def _drain(futures: dict[Future, list[FileJob]], on_results: ResultsCallback) -> None:
+    """Each chunk's results as its future finishes; a chunk whose future raised (a dead worker
+    process; in threads, a bug: run_chunk keeps errors per file) fails every file of it."""
     from concurrent.futures import as_completed
 
-    with ThreadPoolExecutor(max_workers=threads) as pool:
-        futures = {pool.submit(run_chunk, model, settings, chunk): chunk for chunk in chunks}
-        for fut in as_completed(futures):
-            try:
-                results = fut.result()
-            except Exception as exc:  # noqa: BLE001 - run_chunk keeps errors per file; this is a bug's net
-                results = [FileResult(j.input, j.output, 0, describe_error(exc, j.input))
-                           for j in futures[fut]]
-            on_results(results)
+    for fut in as_completed(futures):
+        try:
+            results = fut.result()
+        except Exception as exc:  # noqa: BLE001 - one lost chunk fails its files, not the batch
+            results = failed_chunk(futures[fut], exc)
+        on_results(results)
+
+
+def failed_chunk(jobs: Seq[FileJob], exc: BaseException, note: str = "") -> list[FileResult]:
+    """A result for every file of a chunk that failed as a whole, with why (and ``note``)."""
+    return [FileResult(j.input, j.output, 0, describe_error(exc, j.input) + note) for j in jobs]
 
 
 # ---------------------------------------------------------------- summary and the whole batch

@@ -205,11 +205,12 @@ def reconstruct_recording(model: Model, seq: Sequence, engine: str = "rust",
     so every frame has the same bones; streaming (:meth:`Reconstructor.step`, ``live``) fits
     online. What ``reconstruct``, ``evaluate`` and the batch commands give. ``engine``:
     ``"rust"`` or ``"reference"`` (the NumPy reconstructor and fit). ``reconstructor``: a Rust
-    ``Reconstructor(model, skeleton_fit=False, **options)`` to use instead of building one (a
-    batch reuses one per thread: building it copies the model); it must be freshly reset."""
+    ``Reconstructor(model, skeleton_fit=False, **options)`` to reset and use instead of building
+    one (a batch reuses one per thread: building it copies the model)."""
     if reconstructor is not None:
         if reconstructor.model is not model or reconstructor.config.skeleton_fit:
             raise ValueError("reconstructor must be Reconstructor(model, skeleton_fit=False) of this model")
+        reconstructor.reset()
         rec: Any = reconstructor
     elif engine == "rust":
         rec = Reconstructor(model, **{**options, "skeleton_fit": False})

@@ -48,20 +48,23 @@ def read_sequence(path: str | os.PathLike[str]) -> Sequence:
 def write_sequence(seq: Sequence, path: str | os.PathLike[str], comments: list[str] | None = None) -> None:
     """Write ``seq`` to ``path`` (format by extension). Writes to a temporary name, then renames."""
     path = Path(path)
-    _suffix(path)
+    suffix = _suffix(path)
     tmp = path.with_name(f".{path.name}.tmp")
-    write_sequence_to(seq, tmp, comments, fmt=path.suffix)
+    _write(seq, tmp, suffix, comments or [])
     os.replace(tmp, path)
 
 
-def write_sequence_to(seq: Sequence, path: str | os.PathLike[str], comments: list[str] | None = None,
-                      fmt: str | None = None) -> None:
-    """Write ``seq`` to ``path`` in place, in the format of ``fmt`` (a suffix; default ``path``'s),
-    with no temporary name: for a caller that renames the file into place itself (the batch)."""
+def write_sequence_to(seq: Sequence, path: str | os.PathLike[str], comments: list[str] | None = None) -> None:
+    """Write ``seq`` to ``path`` (format by extension) in place, with no temporary name: for a
+    caller that renames the file into place itself (the batch)."""
     path = Path(path)
-    suffix = _suffix(Path(f"x{fmt}") if fmt is not None else path)
+    _write(seq, path, _suffix(path), comments or [])
+
+
+def _write(seq: Sequence, path: Path, suffix: str, comments: list[str]) -> None:
+    """``seq`` to ``path`` as ``suffix`` (``.csv`` or ``.npz``)."""
     if suffix == ".csv":
-        _write_csv(seq, path, comments or [])
+        _write_csv(seq, path, comments)
     else:
         with open(path, "wb") as fh:
             np.savez(fh, time=seq.time, positions=seq.positions, states=seq.states,

@@ -475,6 +475,16 @@ mod tests {
         String::from_utf8(s).unwrap()
     }
 
+    /// Marsaglia's xorshift64 from `seed`: random bit patterns for the float tests.
+    fn xorshift(seed: u64) -> impl Iterator<Item = u64> {
+        std::iter::successors(Some(seed), |&s| {
+            let s = s ^ (s << 13);
+            let s = s ^ (s >> 7);
+            Some(s ^ (s << 17))
+        })
+        .skip(1)
+    }
+
     #[test]
     fn repr_matches_python() {
         // Python 3.11's repr() of each value.
@@ -515,17 +525,13 @@ mod tests {
         // The fast path against the layout from ryu's digits (Python's, `repr_matches_python`),
         // over random bits and every decimal exponent from 1e-30 to 1e30 and the edges of the
         // fixed range.
-        let mut state = 0x2545_f491_4f6c_dd1d_u64;
         let check = |x: f64| {
             let (mut fast, mut layout) = (Vec::new(), Vec::new());
             push_repr(&mut fast, x);
             push_repr_layout(&mut layout, x);
             assert_eq!(fast, layout, "{x:e}");
         };
-        for _ in 0..50_000 {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
+        for state in xorshift(0x2545_f491_4f6c_dd1d).take(50_000) {
             let x = f64::from_bits(state);
             if x.is_finite() {
                 check(x);
@@ -550,11 +556,7 @@ mod tests {
 
     #[test]
     fn repr_reads_back_exactly() {
-        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
-        for _ in 0..20_000 {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
+        for state in xorshift(0x9e37_79b9_7f4a_7c15).take(20_000) {
             let x = f64::from_bits(state);
             if x.is_finite() {
                 assert_eq!(repr(x).parse::<f64>().unwrap().to_bits(), x.to_bits());

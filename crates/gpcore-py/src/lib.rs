@@ -19,7 +19,7 @@ use gpcore::{
 use numpy::ndarray::Array2;
 use numpy::{
     Element, IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
-    PyReadonlyArrayDyn, PyUntypedArrayMethods,
+    PyReadonlyArrayDyn, PyReadwriteArrayDyn, PyUntypedArrayMethods,
 };
 use pyo3::create_exception;
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
@@ -54,6 +54,22 @@ fn shape_str(shape: &[usize]) -> String {
         [n] => format!("({n},)"),
         _ => format!("({})", shape.iter().map(ToString::to_string).collect::<Vec<_>>().join(", ")),
     }
+}
+
+/// An optional per-frame output array of `run` (`name`, shape (t,)), borrowed writeable; a
+/// `ValueError` naming it if it is not writeable or not of that shape.
+fn frame_output<'py, T: Element>(a: Option<&Bound<'py, PyArrayDyn<T>>>, name: &str, t: usize) -> PyResult<Option<PyReadwriteArrayDyn<'py, T>>> {
+    let Some(a) = a else { return Ok(None) };
+    let rw = a.try_readwrite().map_err(|e| PyValueError::new_err(format!("{name} must be a writeable array ({e})")))?;
+    if rw.shape() != [t] {
+        return Err(PyValueError::new_err(format!("{name} must have shape ({t},), got {}", shape_str(rw.shape()))));
+    }
+    Ok(Some(rw))
+}
+
+/// The data of a [`frame_output`], or a `ValueError` naming it if it is not C-contiguous.
+fn output_slice<'a, T: Element>(rw: Option<&'a mut PyReadwriteArrayDyn<'_, T>>, name: &str) -> PyResult<Option<&'a mut [T]>> {
+    rw.map(|rw| rw.as_slice_mut().map_err(|_| PyValueError::new_err(format!("{name} must be a C-contiguous array")))).transpose()
 }
 
 /// The data of a C-contiguous array whose shape is `want` (`None`: any extent), or a
@@ -486,24 +502,10 @@ impl PyReconstructor {
         {
             let mut rw = out.try_readwrite().map_err(|e| PyValueError::new_err(e.to_string()))?;
             let out_s = rw.as_slice_mut().map_err(|e| PyValueError::new_err(e.to_string()))?;
-            let mut status_rw = match &status {
-                Some(a) => Some(a.try_readwrite().map_err(|e| PyValueError::new_err(format!("status must be a writeable array ({e})")))?),
-                None => None,
-            };
-            let status_s = match status_rw.as_mut() {
-                Some(rw) if rw.shape() == [t] => Some(rw.as_slice_mut().map_err(|_| PyValueError::new_err("status must be a C-contiguous array"))?),
-                Some(rw) => return Err(PyValueError::new_err(format!("status must have shape ({t},), got {}", shape_str(rw.shape())))),
-                None => None,
-            };
-            let mut novelty_rw = match &novelty {
-                Some(a) => Some(a.try_readwrite().map_err(|e| PyValueError::new_err(format!("novelty must be a writeable array ({e})")))?),
-                None => None,
-            };
-            let novelty_s = match novelty_rw.as_mut() {
-                Some(rw) if rw.shape() == [t] => Some(rw.as_slice_mut().map_err(|_| PyValueError::new_err("novelty must be a C-contiguous array"))?),
-                Some(rw) => return Err(PyValueError::new_err(format!("novelty must have shape ({t},), got {}", shape_str(rw.shape())))),
-                None => None,
-            };
+            let mut status_rw = frame_output(status.as_ref(), "status", t)?;
+            let status_s = output_slice(status_rw.as_mut(), "status")?;
+            let mut novelty_rw = frame_output(novelty.as_ref(), "novelty", t)?;
+            let novelty_s = output_slice(novelty_rw.as_mut(), "novelty")?;
             let core = &mut this.core;
             py.detach(|| core.run_with_outputs(pos, st, tm, out_s, status_s, novelty_s)).map_err(map_run_err)?;
         }
