@@ -1,7 +1,7 @@
 """The simulated benchmark (SIMULATED Kinect from real Bandai-Namco mocap): the paper's Tables 2/3.
 
-    python scripts/benchmark_sim.py [--out out/bench] [--seed 0] [--tune [--tune-gp]] [--lomo]
-                                    [--baselines]
+    python scripts/benchmark_sim.py [--out out/bench] [--seed 0] [--tune [--tune-gp]]
+                                    [--lomo [MOTIONS]] [--baselines]
 
 1. Simulates every in-place Bandai clip (bow, bye, byebye, call, guide, kick, punch, respond,
    slash; all styles) with the project's Kinect simulator (cached in OUT/pairs).
@@ -93,11 +93,11 @@ def train_gp(train: list[Pair], config: TrainConfig, select: str, group_by: str 
 
 
 def lomo(pairs: list[Pair], config: TrainConfig, engine: str, select: str,
-         baselines: bool) -> dict[str, dict[str, float]]:
+         baselines: bool, motions: tuple[str, ...] = IN_PLACE) -> dict[str, dict[str, float]]:
     """Leave-one-motion-out: train without a motion (the selection's folds hold out whole
     motions of the training clips), test on every clip of it, against the floor and shen-rf."""
     out: dict[str, dict[str, float]] = {}
-    for motion in IN_PLACE:
+    for motion in motions:
         train = [p for p in pairs if motion_of(p.name) != motion]
         test = [p for p in pairs if motion_of(p.name) == motion]   # the whole motion is unseen
         model, _ = train_gp(train, config, select, group_by=r"^dataset-1_([a-z-]+)_")
@@ -120,8 +120,9 @@ def main() -> int:
     ap.add_argument("--tune", action="store_true", help="cross-validate the weights on the training styles")
     ap.add_argument("--tune-gp", action="store_true",
                     help="with --tune: also cross-validate the GP length-scale and noise multipliers")
-    ap.add_argument("--lomo", action="store_true",
-                    help="also run leave-one-motion-out (gp against mean-offset, and shen-rf with --baselines)")
+    ap.add_argument("--lomo", nargs="?", const=",".join(IN_PLACE), metavar="MOTIONS",
+                    help="also run leave-one-motion-out (gp against mean-offset, and shen-rf with --baselines), "
+                         "for every in-place motion or the comma-separated MOTIONS (each takes one selection)")
     ap.add_argument("--select", choices=["auto", "none"], default="auto",
                     help="auto (default, as `kinect-recon train`): predictor selection on the training "
                          "clips; none: the paper's configuration")
@@ -169,7 +170,7 @@ def main() -> int:
               "state_shares": overall["raw"].state_shares()}
     md = ["# Simulated benchmark (SIMULATED Kinect, real Bandai mocap; held-out styles)", "",
           f"Command: `python scripts/benchmark_sim.py{' --tune' if args.tune else ''}"
-          f"{' --select none' if args.select == 'none' else ''}{' --lomo' if args.lomo else ''}"
+          f"{' --select none' if args.select == 'none' else ''}{(' --lomo' + ('' if args.lomo == ','.join(IN_PLACE) else ' ' + args.lomo)) if args.lomo else ''}"
           f"{' --tune-gp' if args.tune and args.tune_gp else ''}"
           f"{' --baselines' if args.baselines else ''}` (seed {args.seed}, engine {args.engine}); "
           f"train {len(train)} clips, test {len(test)} clips of styles {', '.join(TEST_STYLES)}.", "",
@@ -179,7 +180,11 @@ def main() -> int:
               f"{k} {v:.1%}" for k, v in overall["raw"].state_shares().items()) + "):", "",
           table({c: overall[c].per_state_cm() for c in cols}, list(overall["raw"].per_state_cm()), "method")]
     if args.lomo:
-        lm = lomo(pairs, config, args.engine, args.select, args.baselines)
+        motions = tuple(m.strip() for m in args.lomo.split(",") if m.strip())
+        unknown = [m for m in motions if m not in IN_PLACE]
+        if unknown:
+            sys.exit(f"error: --lomo: unknown motion(s) {', '.join(unknown)} (in-place: {', '.join(IN_PLACE)})")
+        lm = lomo(pairs, config, args.engine, args.select, args.baselines, motions)
         result["leave_one_motion_out_cm"] = lm
         md += ["", "Leave-one-motion-out (train on the other motions, test on every clip of the motion):", "",
                table(lm, list(next(iter(lm.values()))), "held-out motion")]
