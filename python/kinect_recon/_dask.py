@@ -32,10 +32,13 @@ from .model import Model
 RETRIES = 2
 #: What a failed task's files say after their error.
 TASK_FAILED = " (Dask task failed)"
-#: The local cluster's ``worker-saturation``: Dask's default (1.1) keeps the chunk tasks on the
-#: scheduler and sends a worker its next one only when it reports the last, an idle round trip
-#: per task with the event loops sharing the cores with the work.
-SATURATION = "inf"
+#: Dask settings of the in-process local cluster: ``worker-saturation`` "inf" (Dask's default,
+#: 1.1, keeps the chunk tasks on the scheduler and sends a worker its next one only when it
+#: reports the last, an idle round trip per task with the event loops sharing the cores with the
+#: work); the workers' sampling profiler off (it walks the worker thread's stack every 10 ms, about
+#: 2,900 times in a 1.3 s batch, for a dashboard this cluster does not start).
+LOCAL_CLUSTER_CONFIG: dict[str, Any] = {"distributed.scheduler.worker-saturation": "inf",
+                                        "distributed.worker.profile.enabled": False}
 
 
 def _import_distributed() -> Any:
@@ -118,7 +121,7 @@ def _run(distributed: Any, chunks: Seq[list[FileJob]], model: Model, settings: B
                 # Workers in this process (threads): the model is not copied and nothing is
                 # spawned; the Rust reader, core and writer release the GIL (docs/batch.md).
                 import dask
-                with dask.config.set({"distributed.scheduler.worker-saturation": SATURATION}):
+                with dask.config.set(LOCAL_CLUSTER_CONFIG):
                     cluster = stack.enter_context(distributed.LocalCluster(
                         n_workers=n_workers, threads_per_worker=1, processes=False, dashboard_address=None))
                 client = stack.enter_context(distributed.Client(cluster))
