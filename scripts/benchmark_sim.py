@@ -133,6 +133,12 @@ def main() -> int:
                     help="also fit shen-rf, shum-knn and the tuned filters on the training styles and "
                          "evaluate them beside gp")
     args = ap.parse_args()
+    # --lomo's motions, checked before the training that comes first.
+    motions = tuple(m.strip() for m in args.lomo.split(",") if m.strip()) if args.lomo else ()
+    unknown = [m for m in motions if m not in IN_PLACE]
+    if unknown:
+        sys.exit(f"error: --lomo: unknown motion(s) {', '.join(unknown)} (in-place: {', '.join(IN_PLACE)})")
+    lomo_flag = "" if not motions else " --lomo" if motions == IN_PLACE else " --lomo " + ",".join(motions)
     args.out.mkdir(parents=True, exist_ok=True)
     pairs = load_pairs(simulate_all(args.out, args.seed))
     train = [p for p in pairs if style_of(p.name) not in TEST_STYLES]
@@ -170,7 +176,7 @@ def main() -> int:
               "state_shares": overall["raw"].state_shares()}
     md = ["# Simulated benchmark (SIMULATED Kinect, real Bandai mocap; held-out styles)", "",
           f"Command: `python scripts/benchmark_sim.py{' --tune' if args.tune else ''}"
-          f"{' --select none' if args.select == 'none' else ''}{(' --lomo' + ('' if args.lomo == ','.join(IN_PLACE) else ' ' + args.lomo)) if args.lomo else ''}"
+          f"{' --select none' if args.select == 'none' else ''}{lomo_flag}"
           f"{' --tune-gp' if args.tune and args.tune_gp else ''}"
           f"{' --baselines' if args.baselines else ''}` (seed {args.seed}, engine {args.engine}); "
           f"train {len(train)} clips, test {len(test)} clips of styles {', '.join(TEST_STYLES)}.", "",
@@ -179,11 +185,7 @@ def main() -> int:
           "By the sensor's tracking state of the joint (shares: " + ", ".join(
               f"{k} {v:.1%}" for k, v in overall["raw"].state_shares().items()) + "):", "",
           table({c: overall[c].per_state_cm() for c in cols}, list(overall["raw"].per_state_cm()), "method")]
-    if args.lomo:
-        motions = tuple(m.strip() for m in args.lomo.split(",") if m.strip())
-        unknown = [m for m in motions if m not in IN_PLACE]
-        if unknown:
-            sys.exit(f"error: --lomo: unknown motion(s) {', '.join(unknown)} (in-place: {', '.join(IN_PLACE)})")
+    if motions:
         lm = lomo(pairs, config, args.engine, args.select, args.baselines, motions)
         result["leave_one_motion_out_cm"] = lm
         md += ["", "Leave-one-motion-out (train on the other motions, test on every clip of the motion):", "",

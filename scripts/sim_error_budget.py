@@ -30,11 +30,13 @@ Rows (mean joint error over all joints and frames, cm, and how far below raw):
   bound, not a result).
 
 For comparison the REAL KERAAL held-out repetition (train C-0, C-1; test C-2) gets the same two
-floors (raw, mean-offset, each recording's own constant), when ``../shared/data/keraal`` exists:
+floors (raw, mean-offset, each recording's own constant), when ``../shared/data/keraal`` exists
+(scored on every test frame; ``keraal_offset_study.py``'s "own mean" scores only the rows its
+training set keeps, so its figure differs):
 one person in one session, so its recordings share their bias.
 
 None of these oracles is a method: each sees the test data's ground truth or the simulator's
-internals. They bound what a method that sees only the sensor can reach. About 2 minutes.
+internals. They bound what a method that sees only the sensor can reach. About 30 seconds.
 """
 
 from __future__ import annotations
@@ -128,7 +130,7 @@ def own_constant_cm(pairs: list[Pair], model: Model) -> float:
     return stats.mean_cm
 
 
-def floors_cm(train: list[Pair], test: list[Pair], model: Model) -> dict[str, float]:
+def floors_cm(test: list[Pair], model: Model) -> dict[str, float]:
     """raw, mean-offset and each recording's own constant on ``test``."""
     overall, _ = evaluate_methods(test, {"raw": make_method("raw", model),
                                          "mean-offset": make_method("mean-offset", model)})
@@ -148,7 +150,7 @@ def main() -> int:
     train = [p for p in pairs if style_of(p.name) not in TEST_STYLES]
     test = [p for p in pairs if style_of(p.name) in TEST_STYLES]
     model = train_model(train, TrainConfig(), progress=False)
-    rows = floors_cm(train, test, model)
+    rows = floors_cm(test, model)
     errs = oracle_errors(args.seed)
     if not np.isclose(100.0 * errs["raw"].mean(), rows["raw"], atol=0.01):
         raise SystemExit(f"the re-simulated clips are not out/bench/pairs ({100 * errs['raw'].mean():.2f} "
@@ -170,7 +172,7 @@ def main() -> int:
         ktrain = [p for p in kp if not p.name.endswith("C-2")]
         ktest = [p for p in kp if p.name.endswith("C-2")]
         kmodel = train_model(ktrain, TrainConfig(), progress=False)
-        results[f"REAL KERAAL held-out repetition ({len(ktest)} recordings)"] = floors_cm(ktrain, ktest, kmodel)
+        results[f"REAL KERAAL held-out repetition ({len(ktest)} recordings)"] = floors_cm(ktest, kmodel)
 
     for split, row in results.items():
         raw = row["raw"]
