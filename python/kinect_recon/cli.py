@@ -260,7 +260,7 @@ def _reconstruct_batch(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     import json
 
-    from .evaluate import evaluate_methods, motion_of
+    from .evaluate import DEFINITION_FREE_LABEL, evaluate_methods, motion_of
     from .report import load_clips, resolve_methods
 
     clips = load_clips(args.pairs_dir, truth=not args.no_truth)
@@ -295,6 +295,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     for motion in sorted(grouped):
         print(f"{motion:<16}" + "".join(f"{grouped[motion][n].mean_cm:>{width}.2f}" for n in names))
     print(f"{'all':<16}" + "".join(f"{overall[n].mean_cm:>{width}.2f}" for n in names))
+    print(f"{'motion':<16}" + "".join(f"{n:>{width}}" for n in names) + f"   ({DEFINITION_FREE_LABEL}, cm)")
+    for motion in sorted(grouped):
+        print(f"{motion:<16}" + "".join(f"{grouped[motion][n].definition_free_cm:>{width}.2f}" for n in names))
+    print(f"{'all':<16}" + "".join(f"{overall[n].definition_free_cm:>{width}.2f}" for n in names))
     shares = overall[names[0]].state_shares()
     if shares:
         print("by the sensor's state of the joint (share of the scored joint-frames):")

@@ -29,7 +29,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .errors import FormatError, KinectReconError
-from .evaluate import ErrorStats, joint_errors, motion_of
+from .evaluate import DEFINITION_FREE_LABEL, ErrorStats, definition_free_errors, joint_errors, motion_of
 from .io import SUFFIXES, Pair, find_pairs, read_pair, read_sequence
 from .metrics import SmoothnessStats, bone_names
 from .model import Model
@@ -333,10 +333,12 @@ def collect(clips: list[Clip], methods: dict[str, MethodFn], ablation: dict[str,
             if c is shown:
                 shown_outputs[name] = out
             if c.truth is not None and run.errors is not None:
-                err = joint_errors(out, c.truth)
-                run.errors.add(err, seq.states)
-                grouped.setdefault(c.motion, {}).setdefault(name, ErrorStats(joints)).add(err, seq.states)
-                per_clip.setdefault(c.name, {}).setdefault(name, ErrorStats(joints)).add(err, seq.states)
+                err, free = joint_errors(out, c.truth), definition_free_errors(out, c.truth)
+                run.errors.add(err, seq.states, definition_free=free)
+                grouped.setdefault(c.motion, {}).setdefault(name, ErrorStats(joints)).add(
+                    err, seq.states, definition_free=free)
+                per_clip.setdefault(c.name, {}).setdefault(name, ErrorStats(joints)).add(
+                    err, seq.states, definition_free=free)
                 if c is shown:
                     shown_errors[name] = err
         for label, fn in ablation.items():
@@ -463,6 +465,21 @@ def per_joint_table(col: Collection) -> str:
     rows = [[j] + [_f(per[m].get(j, math.nan)) for m in per] for j in col.clips[0].kinect.joints
             if any(j in per[m] for m in per)]
     return _md_table(["joint", *per], rows)
+
+
+def definition_free_table(col: Collection) -> str:
+    """Per joint (rows; ``all`` first): each method's usual error and its definition-free error
+    (each recording's constant offset per joint removed), side by side."""
+    stats = {m: e for m in col.methods if (e := col.runs[m].errors) is not None}
+    if not stats:
+        return ""
+    header = ["joint"] + [h for m in stats for h in (f"{m}", f"{m} definition-free")]
+    rows = [["**all**"] + [x for e in stats.values() for x in (_f(e.mean_cm), _f(e.definition_free_cm))]]
+    per = {m: (e.per_joint_cm(), e.definition_free_per_joint_cm()) for m, e in stats.items()}
+    for j in col.clips[0].kinect.joints:
+        if any(j in usual for usual, _ in per.values()):
+            rows.append([j] + [_f(d.get(j, math.nan)) for usual, free in per.values() for d in (usual, free)])
+    return _md_table(header, rows)
 
 
 def per_state_table(col: Collection) -> str:
@@ -640,6 +657,14 @@ def report_markdown(col: Collection, source: DataSource, meta: dict[str, Any], f
                "The error of each method on the joint-frames the sensor reported tracked, inferred or "
                "not tracked (share of the scored joint-frames in brackets).", "", per_state_table(col), ""]
         md += ["## Mean error per joint (cm)", "", per_joint_table(col), ""]
+        md += [f"## Mean error and {DEFINITION_FREE_LABEL}, per joint (cm)", "",
+               "Definition-free: per recording and per joint, the mean over that recording's valid "
+               "frames of (estimate - ground truth) is subtracted before the Euclidean error is taken, so "
+               "a constant difference between the ground truth's joint definition and the sensor's (e.g. "
+               "markers on the body surface against joint centres) does not count, only the "
+               "pose-dependent error. A joint with fewer than 2 valid frames in a recording adds nothing "
+               "for that recording. Pooled over recordings like the usual error (frames weigh equally).",
+               "", definition_free_table(col), ""]
     md += ["## Bone-length sd per bone (cm)", "", per_bone_table(col), "",
            "## Jitter per joint (m/s^2)", "", per_joint_jitter_table(col), ""]
     if col.has_truth:
