@@ -337,6 +337,20 @@ def _cmd_import_keraal(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_import_uiprmd(args: argparse.Namespace) -> int:
+    import time
+
+    from .uiprmd import format_summary, import_uiprmd
+
+    start = time.perf_counter()
+    subjects = tuple(s.strip() for s in args.subjects.split(",")) if args.subjects else None
+    result = import_uiprmd(Path(args.source), Path(args.output), progress=not args.quiet, subjects=subjects)
+    if not args.quiet:
+        print(format_summary(result), end="")
+        print(f"uiprmd: {time.perf_counter() - start:.1f} s")
+    return 0
+
+
 def _cmd_import_msr(args: argparse.Namespace) -> int:
     from .msr import format_summary, import_msr
 
@@ -436,6 +450,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="one Vicon->Kinect transform per group folder (session; default) or per recording")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(func=_cmd_import_keraal)
+
+    p = sub.add_parser("import-uiprmd", help="import UI-PRMD (REAL Kinect v2 + Vicon, 7 people) as pairs",
+                       description="Convert UI-PRMD segmented repetitions (Kinect v2 skeleton + Vicon markers) "
+                                   "into kinect_v2 paired folders: forward kinematics, Plug-in Gait joint "
+                                   "centres, synchronised, registered per sensor set-up, unusable takes dropped "
+                                   "(docs/uiprmd.md).")
+    p.add_argument("source", metavar="UIPRMD_DIR", help="the 'Segmented Movements' folder or its parent")
+    p.add_argument("-o", "--output", required=True, metavar="PAIRS_DIR")
+    p.add_argument("--subjects", metavar="S01,S02", help="only these subjects (e.g. s01,s02)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
+    p.set_defaults(func=_cmd_import_uiprmd)
 
     p = sub.add_parser("import-msr", help="import MSR Action3D skeletons (REAL, no ground truth) as sequences",
                        description="Convert MSR Action3D *_skeleton3D.txt files into kinect_v1 skeleton "
