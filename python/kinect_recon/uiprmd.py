@@ -62,6 +62,7 @@ MAX_LAG_S = 0.5
 SMOOTH_FRAMES = 5
 MIN_CORRELATION = 0.5
 MAX_ARM_CM = 25.0
+MAX_LEG_CM = 30.0
 RATE_TOLERANCE = 0.05
 SETUP_YAW_DEG = 3.0
 SETUP_SHIFT_CM = 6.0
@@ -621,6 +622,10 @@ def _quality(s: _Synced, R: np.ndarray, t: np.ndarray) -> str:
         worst = max(_mean_dist_cm(s, R, t, j + side, j + side) for j in ARM_JOINTS)
         if worst > MAX_ARM_CM:
             return f"Kinect {side.lower()} arm failed (elbow/wrist {worst:.0f} cm from the mocap joint on average)"
+    for side in ("Left", "Right"):
+        worst = max(_mean_dist_cm(s, R, t, j + side, j + side) for j in ("Knee", "Ankle"))
+        if worst > MAX_LEG_CM:
+            return f"Kinect {side.lower()} leg failed (knee/ankle {worst:.0f} cm from the mocap joint on average)"
     return ""
 
 
