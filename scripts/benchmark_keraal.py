@@ -13,10 +13,10 @@ testing on the others (the test recordings never enter training, tuning or the b
 Per protocol, ``train --baselines`` is reproduced in Python (the GP, shen-rf, shum-knn, the
 filters tuned on the training recordings) and all methods run on the test recordings. The error
 is over the 9 joints with ground truth. The gp model is trained as ``kinect-recon train`` does by
-default: the predictor is selected by cross-validation over the *training* recordings
-(:mod:`kinect_recon.select`); for the held-out repetition the folds hold out whole recordings
-(the default), for leave-one-exercise-out whole exercises (``train --group-by '(CTK|ELK|RTK)'``),
-since generalising to an unseen exercise is that protocol's goal. ``--select none`` trains the
+default, with no flags: the predictor is selected by cross-validation over the *training*
+recordings (:mod:`kinect_recon.select`): folds of whole recordings (KERAAL names one person),
+and the fallback to the floor calibrated on folds of whole exercises (the ``# motion:`` the
+importer writes), in both protocols. ``--select none`` trains the
 paper's configuration instead. ``mean-offset`` is the floor (a constant per-joint offset).
 
 ``--tune`` trains the gp model as ``kinect-recon train --tune`` does (the energy weights by 3-fold
@@ -132,7 +132,7 @@ def main() -> int:
     for ex in EXERCISES:
         print(f"unseen exercise {ex}", flush=True)
         t = run([p for p in pairs if exercise_of(p.name) != ex],
-                [p for p in pairs if exercise_of(p.name) == ex], baselines, group_by="(CTK|ELK|RTK)", **opts)
+                [p for p in pairs if exercise_of(p.name) == ex], baselines, **opts)
         lomo[ex] = t[ex]
         show(f"REAL KERAAL, unseen {ex}; mean joint error, cm{tag}", {ex: t[ex]})
     title = "leave one exercise out (each row: trained on the other two)"

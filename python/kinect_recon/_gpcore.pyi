@@ -84,6 +84,7 @@ class RustReconstructor:
         length_tol: float = 0.15,
         inferred: float = 0.3,
         combine: str = "product",
+        absent: Sequence[int] = ...,
     ) -> RustReconstructor: ...
     @property
     def n_joints(self) -> int: ...

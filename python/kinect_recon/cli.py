@@ -115,7 +115,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
               f"{time.perf_counter() - t0:.1f} s -> {args.output}")
         print(f"{'joint':<16}{'frames':>8}{'noise cm':>10}{'|mean| cm':>11}")
         for joint, row in model.summary["per_joint"].items():
-            if row.get("gp") is None and "noise_sd_cm" not in row:
+            if row.get("absent"):
+                print(f"{joint:<16}{row['frames']:>8}  (the training sensor never gives it: passed through)")
+            elif row.get("gp") is None and "noise_sd_cm" not in row:
                 print(f"{joint:<16}{row['frames']:>8}{'(no ground truth: no GP)':>21}")
             else:
                 print(f"{joint:<16}{row['frames']:>8}{row['noise_sd_cm']:>10.2f}{row['mean_offset_cm']:>11.2f}")
@@ -267,6 +269,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     model = _load_model(args.model, clips[0].kinect.skeleton.name)
     methods, skipped = resolve_methods(args.methods, model, args.engine)
     names = list(methods)
+    if args.rrd:
+        if not args.report:
+            raise KinectReconError("--rrd writes its recording into the --report folder; add --report DIR")
+        from .viewer import import_rerun
+        import_rerun()                                             # a missing extra fails before the run
     if args.report or args.no_truth:
         from .report import (ablation_methods, choose_joint, collect, data_source, no_truth_json,
                              smoothness_text, write_report)
@@ -281,6 +288,12 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                     "engine": args.engine, "command": _evaluate_command(args)}
             write_report(col, args.report, data_source([c.path for c in clips]), joint=args.joint,
                          gif=not args.no_gif, meta=meta)
+            if args.rrd:
+                from .viewer import save_worst
+                rrd, why = save_worst(col, methods, model, args.report, data_source([c.path for c in clips]).label,
+                                      model_name=meta["model"])
+                if not args.quiet:
+                    print(f"wrote {rrd} ({why}; kinect-recon view, docs/viewer.md)")
         if args.no_truth:
             print(smoothness_text(col))
             if args.json:
@@ -325,6 +338,7 @@ def _evaluate_command(args: argparse.Namespace) -> str:
     parts += ["--report", args.report] if args.report else []
     parts += [f"--{k}={getattr(args, k)}" for k in ("joint", "clip") if getattr(args, k)]
     parts += ["--no-gif"] if args.no_gif else []
+    parts += ["--rrd"] if getattr(args, "rrd", False) else []
     return shlex.join(parts)
 
 
@@ -389,8 +403,9 @@ def _cmd_live(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="kinect_recon_live_") as tmp:
         record = str(Path(tmp) / (Path(args.record).stem + ".csv")) if bvh else args.record
         try:
+            view = _live_view(args.view, model, args.source) if args.view else None
             loop = LiveLoop(model, source, record=record, record_raw=args.record_raw,
-                            status=None if args.quiet else sys.stderr, show=args.show)
+                            status=None if args.quiet else sys.stderr, show=args.show, view=view)
         except BaseException:
             source.close()
             raise
@@ -398,6 +413,20 @@ def _cmd_live(args: argparse.Namespace) -> int:
         if bvh and loop.recorder is not None:
             _record_bvh(loop.recorder.paths, args.record, model)
     return 0
+
+
+def _live_view(target: str, model, source: str):
+    """``live --view``: the Rerun stream, labelled by what the source is (docs/viewer.md)."""
+    from .viewer import LiveView
+
+    if source.startswith("sim:"):
+        label = "SIMULATED"
+    elif source.startswith("replay:"):
+        from .report import data_source
+        label = data_source([Path(f) for f in source.partition(":")[2].split(",") if f]).label
+    else:
+        label = "REAL"
+    return LiveView(target, model.skeleton, label=label, source=source)
 
 
 def _record_bvh(csv_paths: dict[int, Path], target: str, model) -> None:
@@ -411,6 +440,22 @@ def _record_bvh(csv_paths: dict[int, Path], target: str, model) -> None:
     for uid, csv in csv_paths.items():
         out = Path(target) if len(csv_paths) == 1 else user_path(target, uid)
         write_bvh(out, read_sequence(csv), weights=model_weights(model))
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    from .report import resolve_methods
+    from .viewer import import_rerun, load_view_clips, view_clips
+
+    import_rerun()                                   # a missing extra fails before any work
+    clips = load_view_clips(args.inputs, args.truth)
+    model = _load_model(args.model, clips[0].kinect.skeleton.name)
+    spec = args.methods or ("all" if any(Path(a).is_dir() for a in args.inputs) else "gp")
+    methods, _ = resolve_methods(spec, model, args.engine)
+    out = view_clips(clips, methods, model, save=args.save, model_name=args.model or "the bundled default model")
+    if not args.quiet:
+        what = f"{len(clips)} recording(s), methods raw," + ",".join(m for m in methods if m != "raw")
+        print(f"wrote {out} ({what}; open it with: rerun {out})" if out else f"sent {what} to the viewer")
+    return 0
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -487,10 +532,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "solver by grouped cross-validation over the training recordings (prints the "
                         "table; docs/method.md); none: the paper's configuration, or what --inputs, "
                         "--kernel, --shrink give")
-    p.add_argument("--group-by", default=None, metavar="REGEX|motion",
-                   help="with --select auto: hold out whole groups instead of whole recordings: "
-                        "'motion' reads each sensor file's '# motion: NAME' comment, anything else is "
-                        "a regular expression whose first group (or match) in the pair name is the group")
+    p.add_argument("--group-by", default=None, metavar="auto|subject|motion|recording|REGEX",
+                   help="with --select auto: what the folds hold out whole. auto (default): people "
+                        "where every sensor file names one ('# subject: NAME'), else motions ('# motion: "
+                        "NAME'), else recordings; 'subject'/'motion' read those comments, 'recording' one "
+                        "recording a group, anything else is a regular expression whose first group (or "
+                        "match) in the pair name is the group. The fallback to the floor is calibrated on "
+                        "folds of whole motions (or posture clusters where no motion is named)")
     p.add_argument("--sensor-recordings", action="append", default=None, metavar="DIR",
                    help="with --select auto: a folder of recordings from the sensor the model is for, "
                         "without ground truth (repeatable); the energy weights must also leave 95%% of "
@@ -579,6 +627,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--joint", metavar="NAME", help="joint of the error-over-frames plot (default a hand)")
     p.add_argument("--clip", metavar="NAME", help="clip of the per-frame plot and the GIF (default the first)")
     p.add_argument("--no-gif", action="store_true", help="skip the skeleton animation")
+    p.add_argument("--rrd", action="store_true",
+                   help="with --report: also write DIR/worst_recording.rrd, the clip where gp errs most, "
+                        "every method, for the Rerun viewer (pip install 'kinect_recon[viewer]'; docs/viewer.md)")
     p.add_argument("--no-truth", action="store_true",
                    help="PAIRS_DIR holds sequences without ground truth (e.g. MSR Action3D): report "
                         "bone-length variation, jitter and latency only, before and after each method")
@@ -602,12 +653,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record-raw", metavar="OUT2.csv", help="write the source's frames the same way")
     p.add_argument("--show", nargs="?", const="kinect_recon_live", metavar="DIR",
                    help="write one PNG per frame (raw vs reconstructed) into DIR (kinect_recon_live)")
+    p.add_argument("--view", nargs="?", const="spawn", metavar="URL|OUT.rrd",
+                   help="stream raw and reconstructed skeletons to the Rerun viewer as they come: a viewer "
+                        "opened here, a running one (rerun+http://HOST:9876/proxy) or a .rrd file "
+                        "(pip install 'kinect_recon[viewer]'; docs/viewer.md)")
     p.add_argument("--fast", action="store_true", help="replay/sim: as fast as possible, not at the recorded rate")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--frames", type=int, metavar="N", help="stop after N frames")
     p.add_argument("--seed", type=int, default=0, help="sim: the simulator's seed (0)")
     p.add_argument("-q", "--quiet", action="store_true", help="no status line")
     p.set_defaults(func=_cmd_live)
+
+    p = sub.add_parser("view", help="interactive 3D viewer of raw, corrected and ground-truth skeletons (Rerun)",
+                       description="Show each recording's raw skeleton (with the sensor's joint states), "
+                                   "each method's output and the ground truth in 3D on a timeline in seconds, "
+                                   "with the per-frame error and gp's novelty beside it, in the Rerun viewer "
+                                   "(pip install 'kinect_recon[viewer]'; docs/viewer.md).")
+    p.add_argument("inputs", nargs="+", metavar="FILE",
+                   help="sequence files (a NAME.kinect file takes NAME.mocap beside it as its truth), "
+                        "paired folders (evaluate's input) or folders of sequences")
+    p.add_argument("--truth", metavar="MOCAP", help="the ground truth of the one FILE")
+    p.add_argument("--methods", default=None,
+                   help="comma-separated methods besides raw (default gp; 'all' for a folder: every "
+                        "method the model supports)")
+    p.add_argument("--model", default=None, metavar="MODEL",
+                   help="model file (default: the bundled default model of the input's joint set)")
+    p.add_argument("--save", metavar="OUT.rrd",
+                   help="write the recording to OUT.rrd and open nothing (for machines without a display)")
+    p.add_argument("--engine", choices=["rust", "reference"], default="rust")
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(func=_cmd_view)
 
     p = sub.add_parser("demo", help="reconstruct the bundled SIMULATED sample: error table, plot, GIF",
                        description="Reconstruct the bundled SIMULATED sample with the bundled default "

@@ -12,7 +12,7 @@ import re
 import struct
 import zipfile
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -373,11 +373,43 @@ def _read_npz(path: Path) -> Sequence:
 
 @dataclass
 class Pair:
-    """One paired recording: the sensor's sequence and the ground truth, frame for frame."""
+    """One paired recording: the sensor's sequence and the ground truth, frame for frame.
+    ``tags``: what the sensor file's ``# KEY: VALUE`` comments say of it (``subject``,
+    ``motion``: whom and what it records, for folds that hold out whole people or motions)."""
 
     name: str
     kinect: Sequence
     mocap: Sequence
+    tags: dict[str, str] = field(default_factory=dict, compare=False)
+
+
+#: The ``# KEY: VALUE`` comments a pair's tags are read from.
+PAIR_TAGS = ("subject", "motion")
+
+
+def comment_lines(path: str | os.PathLike[str], limit: int = 50) -> list[str]:
+    """The leading ``#`` lines of a CSV file, without the ``#`` (an NPZ file carries none)."""
+    path = Path(path)
+    if path.suffix.lower() != ".csv":
+        return []
+    lines: list[str] = []
+    with open(path, encoding="utf-8-sig") as fh:
+        for line in fh:
+            if not line.startswith("#") or len(lines) >= limit:
+                break
+            lines.append(line[1:].strip())
+    return lines
+
+
+def comment_tags(path: str | os.PathLike[str], keys: tuple[str, ...] = PAIR_TAGS) -> dict[str, str]:
+    """``{key: value}`` of the file's ``# key: value`` comment lines for ``keys`` (the first of each)."""
+    tags: dict[str, str] = {}
+    for line in comment_lines(path):
+        key, sep, value = line.partition(":")
+        key = key.strip().lower()
+        if sep and key in keys and key not in tags and value.strip():
+            tags[key] = value.strip()
+    return tags
 
 
 def find_pairs(folder: str | os.PathLike[str]) -> list[tuple[str, Path, Path]]:
@@ -414,7 +446,7 @@ def read_pair(name: str, kinect_path: Path, mocap_path: Path) -> Pair:
     if not np.allclose(kinect.time, mocap.time, rtol=0, atol=1e-6):
         k = int(np.argmax(np.abs(kinect.time - mocap.time) > 1e-6))
         raise FormatError(f"{mocap_path}: time column differs from {kinect_path.name} at frame {k}")
-    return Pair(name, kinect, mocap)
+    return Pair(name, kinect, mocap, comment_tags(kinect_path))
 
 
 def load_pairs(*folders: str | os.PathLike[str]) -> list[Pair]:

@@ -69,6 +69,7 @@ no separate data licence is stated; research use.
 
 from __future__ import annotations
 
+import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -347,10 +348,23 @@ def _fitted_on(r: KeraalReport) -> str:
     return "this recording alone" if n == 1 else f"the {n} recordings of its session together"
 
 
+def name_tags(name: str) -> tuple[str | None, str | None]:
+    """``(subject, motion)`` of a KERAAL recording name such as ``CTK-P1T1-Unknown-C-0``: the
+    exercise (CTK, ELK, RTK) and the participant (``P1`` of ``P1T1``), ``None`` where the name
+    does not show them."""
+    parts = name.split("-")
+    motion = parts[0] if len(parts) > 1 and parts[0].isalpha() else None
+    m = re.match(r"(P\d+)", parts[1]) if len(parts) > 1 else None
+    return (m.group(1) if m else None), motion
+
+
 def _comments(r: KeraalReport) -> list[str]:
     mapping = ", ".join(f"{TARGET_NAMES[t]}->{j}" for t, j in TARGET_TO_JOINT.items())
+    subject, motion = name_tags(r.name)
     return [
         "REAL data: KERAAL dataset, Kinect v2 and Vicon/ART recorded simultaneously (not simulated)",
+        *([f"subject: {subject}"] if subject else []),
+        *([f"motion: {motion}"] if motion else []),
         f"source kinect file: {r.kinect_file.parent.parent.name}/{r.kinect_file.parent.name}/{r.kinect_file.name}",
         f"source vicon file: {r.vicon_file.parent.parent.name}/{r.vicon_file.parent.name}/{r.vicon_file.name}",
         "time: frame index / 30.0 s (assumed 30 fps; the source files carry no time stamps)",

@@ -30,19 +30,24 @@ FORMAT_VERSION = 1
 INPUT_MODES = ("neighbours", "extended", "posture")
 
 
-def gp_input_joints(skeleton: Skeleton, j: int, mode: str = "neighbours") -> tuple[int, ...]:
+def gp_input_joints(skeleton: Skeleton, j: int, mode: str = "neighbours",
+                    absent: frozenset[int] | tuple[int, ...] = ()) -> tuple[int, ...]:
     """Joint j's GP input joints: ``neighbours`` (the paper's: j, its parent, its children),
     ``extended`` (also the neighbours of those, two bones away) or ``posture`` (every joint, j
-    first: the whole normalised posture, as the exemplar methods use), in a fixed order."""
+    first: the whole normalised posture, as the exemplar methods use), in a fixed order.
+    ``absent``: joints the training sensor never gave (:attr:`Model.absent`); they are left out
+    of every other joint's input (what a sensor that does give them reports must not move a
+    GP that never saw them)."""
     if mode not in INPUT_MODES:
         raise ModelError(f"unknown GP input mode {mode!r} (known: {', '.join(INPUT_MODES)})")
     if mode == "posture":
-        return (j, *(q for q in range(skeleton.n_joints) if q != j))
-    out = [j, *skeleton.neighbours[j]]
-    if mode == "extended":
-        for k in skeleton.neighbours[j]:
-            out.extend(q for q in skeleton.neighbours[k] if q not in out)
-    return tuple(out)
+        out = [j, *(q for q in range(skeleton.n_joints) if q != j)]
+    else:
+        out = [j, *skeleton.neighbours[j]]
+        if mode == "extended":
+            for k in skeleton.neighbours[j]:
+                out.extend(q for q in skeleton.neighbours[k] if q not in out)
+    return tuple(q for q in out if q == j or q not in absent)
 
 
 @dataclass
@@ -61,9 +66,20 @@ class Model:
     summary: dict[str, Any] = field(default_factory=dict)
     extras: dict[str, np.ndarray] = field(default_factory=dict)   # baselines' arrays, by name
     extras_meta: dict[str, Any] = field(default_factory=dict)
+    #: Joints the training sensor never gave (a data set whose sensor lacks them, e.g. UI-PRMD's
+    #: Kinect has no hands): no GP, left out of the other joints' inputs, passed through.
+    absent: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         J = self.skeleton.n_joints
+        self.absent = tuple(self.absent)
+        unknown = [n for n in self.absent if n not in self.skeleton.joints]
+        if unknown:
+            raise ModelError(f"model lists absent joints {unknown} that {self.skeleton.name} does not have")
+        if len(self.gps) == J:
+            with_gp = [n for n in self.absent if self.gps[self.skeleton.index(n)] is not None]
+            if with_gp:
+                raise ModelError(f"joints {with_gp} are listed as absent from the training sensor but have a GP")
         for name, arr, shape in (("ref_lengths", self.ref_lengths, (J,)), ("ref_pose", self.ref_pose, (J, 3)),
                                  ("var_temporal", self.var_temporal, (J,)), ("var_offset", self.var_offset, (J,))):
             if np.shape(arr) != shape:
@@ -107,7 +123,9 @@ class Model:
             lines.append(f"  selected by {len(sel.get('folds', []))}-fold cross-validation over "
                          f"{sel.get('groups')} {sel.get('group_by')} groups: "
                          + (f"{best['mean_cm']:.2f} cm (floor mean-offset {floor:.2f} cm)" if best and floor else ""))
-        without = [n for n in self.skeleton.joints if n not in with_gp]
+        if self.absent:
+            lines.append(f"  passed through (the training sensor never gave them): {', '.join(self.absent)}")
+        without = [n for n in self.skeleton.joints if n not in with_gp and n not in self.absent]
         if without:
             lines.append(f"  no GP (no ground truth): {', '.join(without)}")
         extras = sorted({k.split('/')[0] for k in self.extras} | set(self.extras_meta))
@@ -121,7 +139,12 @@ class Model:
 
     def input_joints(self, j: int) -> tuple[int, ...]:
         """The joints whose normalised positions form joint j's GP input (see :func:`gp_input_joints`)."""
-        return gp_input_joints(self.skeleton, j, self.inputs)
+        return gp_input_joints(self.skeleton, j, self.inputs, self.absent_indices)
+
+    @property
+    def absent_indices(self) -> frozenset[int]:
+        """Indices of :attr:`absent`."""
+        return frozenset(self.skeleton.index(n) for n in self.absent)
 
 
 def _digest(arrays: dict[str, np.ndarray]) -> str:
@@ -152,7 +175,7 @@ def save_model(model: Model, path: str | os.PathLike[str]) -> None:
     meta = {
         "format": FORMAT_NAME, "version": FORMAT_VERSION, "skeleton": model.skeleton.name,
         "joints": list(model.skeleton.joints), "has_gp": has_gp, "up": model.up, "inputs": model.inputs,
-        "energy": model.energy.to_dict(), "summary": model.summary, "extras": model.extras_meta,
+        "absent": list(model.absent), "energy": model.energy.to_dict(), "summary": model.summary, "extras": model.extras_meta,
         "sha256": _digest(arrays),
     }
     tmp = path.with_name(f".{path.name}.tmp")
@@ -200,7 +223,7 @@ def load_model(path: str | os.PathLike[str], skeleton: str | None = None) -> Mod
         model = Model(skeleton=skel, ref_lengths=data["ref_lengths"], ref_pose=data["ref_pose"], gps=gps,
                       var_temporal=data["var_temporal"], var_offset=data["var_offset"],
                       energy=EnergyConfig.from_dict(meta["energy"]), up=meta.get("up", "camera"),
-                      inputs=meta.get("inputs", "neighbours"),
+                      inputs=meta.get("inputs", "neighbours"), absent=tuple(meta.get("absent", ())),
                       summary=meta.get("summary", {}), extras=extras, extras_meta=meta.get("extras", {}))
         _check_values(model)
         return model

@@ -52,7 +52,7 @@ import numpy as np
 
 from .errors import KinectReconError
 from .evaluate import ErrorStats, joint_errors
-from .io import Pair
+from .io import Pair, comment_tags
 from .model import Model
 from .options import EnergyConfig
 from .sequence import Sequence
@@ -102,29 +102,50 @@ def candidate_order(c: Candidate) -> tuple[int, int, float]:
     return (SOLVERS.index(c.solver), TRAINED.index((c.inputs, c.kernel)), -c.shrink)
 
 
-def _comment_value(path: Any, key: str) -> str | None:
-    from .report import _comment_lines
+#: ``group_by`` values that name a tag of the pairs (``# subject:`` / ``# motion:`` comments).
+TAG_GROUPS = ("subject", "motion")
+GROUP_MODES = ("auto", "subject", "motion", "recording")
 
-    for line in _comment_lines(path):
-        if line.lower().startswith(f"{key}:"):
-            return line.split(":", 1)[1].strip() or None
+
+def _tag(pair: Pair, key: str, paths: dict[str, Any] | None) -> str | None:
+    """A pair's ``key`` tag: read with the pair, or from its sensor file's comments (``paths``)."""
+    if key in pair.tags:
+        return pair.tags[key]
+    if paths and pair.name in paths:
+        return comment_tags(paths[pair.name], (key,)).get(key)
     return None
 
 
+def auto_group(pairs: list[Pair], paths: dict[str, Any] | None = None) -> str:
+    """What ``group_by="auto"`` groups the predictor's folds by: ``subject`` where every pair
+    names its person and there are at least two (a model for the next person is what a user
+    training on a cohort needs), else ``recording`` (the next recording of the people trained
+    on). Motions are not a primary grouping: the motions a user will record are mostly the ones
+    trained on; what an unseen motion needs, a fallback to the floor, is calibrated on folds of
+    whole motions (:func:`fallback_keys`)."""
+    values = [_tag(p, "subject", paths) for p in pairs]
+    if all(v is not None for v in values) and len(set(values)) >= 2:
+        return "subject"
+    return "recording"
+
+
 def group_keys(pairs: list[Pair], group_by: str | None, paths: dict[str, Any] | None = None) -> list[str]:
-    """The group of every pair: its own name (``None``), its ``# motion:`` comment (``"motion"``,
-    ``paths`` maps a pair's name to its sensor file), or a regular expression's first group (or
-    whole match) in its name (the first group that took part, for alternatives). A pair the rule
-    does not place is an error naming it."""
-    if group_by is None:
+    """The group of every pair: its own name (``None`` or ``"recording"``), its ``# subject:`` or
+    ``# motion:`` comment (``"subject"``, ``"motion"``; read with the pair, or from ``paths``,
+    which maps a pair's name to its sensor file), what :func:`auto_group` picks (``"auto"``), or
+    a regular expression's first group (or whole match) in its name (the first group that took
+    part, for alternatives). A pair the rule does not place is an error naming it."""
+    if group_by == "auto":
+        group_by = auto_group(pairs, paths)
+    if group_by is None or group_by == "recording":
         return [p.name for p in pairs]
-    if group_by == "motion":
+    if group_by in TAG_GROUPS:
         keys = []
         for p in pairs:
-            value = _comment_value(paths[p.name], "motion") if paths and p.name in paths else None
+            value = _tag(p, group_by, paths)
             if value is None:
-                raise KinectReconError(f"--group-by motion: pair {p.name!r} has no '# motion: NAME' comment "
-                                       f"(or use --group-by REGEX on the pair names)")
+                raise KinectReconError(f"--group-by {group_by}: pair {p.name!r} has no '# {group_by}: NAME' "
+                                       f"comment (or use --group-by REGEX on the pair names)")
             keys.append(value)
         return keys
     try:
@@ -138,6 +159,61 @@ def group_keys(pairs: list[Pair], group_by: str | None, paths: dict[str, Any] | 
             raise KinectReconError(f"--group-by {group_by!r} does not match pair {p.name!r}")
         keys.append(next((g for g in m.groups() if g is not None), m.group(0)))
     return keys
+
+
+#: Largest number of frames per recording the posture clustering of :func:`posture_clusters` reads.
+CLUSTER_FRAMES = 300
+
+
+def posture_clusters(pairs: list[Pair], k: int, seed: int = 0) -> list[str]:
+    """Groups of recordings far apart in posture, for the fallback's folds where the files name
+    no motion: each recording's mean sensor posture in its body frame (lost joints left out),
+    clustered into ``k`` groups by k-means (k-means++ start, seeded). Returns ``"cluster N"``
+    per pair."""
+    from .reference import normalize as nz
+    from .train import _body_frames, _pair_up
+
+    feats = []
+    for p in pairs:
+        step = max(1, p.kinect.n_frames // CLUSTER_FRAMES)
+        sub = Pair(p.name, *(Sequence(q.time[::step], q.positions[::step], q.states[::step], q.skeleton)
+                             for q in (p.kinect, p.mocap)))
+        idx, Xl, _ = _body_frames(sub, _pair_up(sub, "camera"))
+        if idx.size == 0:
+            feats.append(None)
+            continue
+        ok = (sub.kinect.states[idx] != 0)[:, :, None] & np.isfinite(Xl)
+        mean = np.where(ok, Xl, 0.0).sum(0) / np.maximum(ok.sum(0), 1)
+        feats.append(mean.ravel())
+    width = next((f.size for f in feats if f is not None), 0)
+    F = np.array([f if f is not None else np.full(width, np.nan) for f in feats])
+    F = np.where(np.isfinite(F), F, np.nanmean(F, axis=0) if np.isfinite(F).any() else 0.0)
+    F = np.nan_to_num(F)
+    k = max(1, min(k, len(pairs)))
+    rng = np.random.default_rng(seed)
+    centres = [F[int(rng.integers(len(F)))]]
+    for _ in range(1, k):
+        d = np.min([((F - c) ** 2).sum(1) for c in centres], axis=0)
+        centres.append(F[int(rng.choice(len(F), p=d / d.sum()))] if d.sum() > 0 else F[int(rng.integers(len(F)))])
+    C = np.array(centres)
+    for _ in range(50):
+        lab = np.argmin(((F[:, None, :] - C[None]) ** 2).sum(2), axis=1)
+        new = np.array([F[lab == c].mean(0) if np.any(lab == c) else C[c] for c in range(k)])
+        if np.allclose(new, C):
+            break
+        C = new
+    return [f"cluster {int(c) + 1}" for c in lab]
+
+
+def fallback_keys(pairs: list[Pair], group_by: str, folds: int, seed: int,
+                  paths: dict[str, Any] | None = None) -> tuple[str, list[str]]:
+    """``(how, keys)`` of the folds the fallback is calibrated on: whole motions where every pair
+    names one (at least two), else groups of recordings far apart in posture
+    (:func:`posture_clusters`). On these folds the GP meets postures it never saw."""
+    values = [_tag(p, "motion", paths) for p in pairs]
+    if all(v is not None for v in values) and len(set(values)) >= 2:
+        return "motion", [str(v) for v in values]
+    return "posture clusters", posture_clusters(pairs, folds, seed)
 
 
 def grouped_folds(pairs: list[Pair], keys: list[str], folds: int, seed: int
@@ -179,6 +255,109 @@ def _errors(run: Callable[[Pair], np.ndarray], held: list[Pair], joints: tuple[s
 
 
 @dataclass
+class _FoldScores:
+    """What one set of folds measured: per candidate the held-out error of every fold, pooled
+    stats over the folds and per held-out group; the floors likewise; the fold models."""
+
+    scores: dict[Candidate, list[float]]
+    pooled: dict[Candidate, ErrorStats]
+    groups: dict[Candidate, dict[str, ErrorStats]]
+    floors: dict[str, list[float]]
+    floor_groups: dict[str, ErrorStats]
+    floor_pooled: ErrorStats
+    models: dict[tuple[str, str], list[Model]]
+
+
+def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, str], config: TrainConfig,
+                 energy: EnergyConfig, trained: tuple[tuple[str, str], ...], shrinks: tuple[float, ...],
+                 solvers: tuple[str, ...], fold_fit_frames: int, joints: tuple[str, ...], bar: Any) -> _FoldScores:
+    """Train a fold model per (trained candidate, fold) and score every shrink and solver on the
+    fold's held-out pairs, with the floors ``raw`` and ``mean-offset`` beside them; ``key_of``:
+    each pair's group, by ``id``."""
+    from .baselines.mean_offset import make_mean_offset
+    from .engine import Reconstructor
+
+    out = _FoldScores({}, {}, {}, {"raw": [], "mean-offset": []}, {}, ErrorStats(joints), {t: [] for t in trained})
+
+    def add(run: Callable[[Pair], np.ndarray], held: list[Pair], pool: ErrorStats,
+            groups: dict[str, ErrorStats]) -> float:
+        stats = ErrorStats(joints)
+        for pair in held:
+            err = joint_errors(run(pair), pair.mocap)
+            for st in (stats, pool, groups.setdefault(key_of[id(pair)], ErrorStats(joints))):
+                st.add(err, pair.kinect.states)
+        return stats.mean_cm
+
+    for rest, held in split:
+        floor_model: Model | None = None
+        for inputs, kernel in trained:
+            cfg = dataclasses.replace(config, inputs=inputs, kernel=kernel, shrink=0.0,
+                                      fit_frames=min(config.fit_frames, fold_fit_frames))
+            model = train_model(rest, cfg, energy=energy, progress=False)
+            out.models[(inputs, kernel)].append(model)
+            floor_model = floor_model or model
+            for shrink in shrinks:
+                shrunk = with_shrink(model, shrink)
+                for solver in solvers:
+                    def run(pair: Pair, m: Model = shrunk, s: str = solver) -> np.ndarray:
+                        k = pair.kinect
+                        return Reconstructor(m, **SOLVER_OPTIONS[s]).run(k.positions, k.states, k.time)
+                    cand = Candidate(inputs, kernel, shrink, solver)
+                    out.scores.setdefault(cand, []).append(add(run, held, out.pooled.setdefault(cand, ErrorStats(joints)),
+                                                               out.groups.setdefault(cand, {})))
+            if bar is not None:
+                bar.update(1)
+        assert floor_model is not None
+        mean_offset = make_mean_offset(floor_model)
+        out.floors["raw"].append(add(lambda p: p.kinect.positions, held, ErrorStats(joints), {}))
+        out.floors["mean-offset"].append(add(lambda p: mean_offset(p.kinect), held, out.floor_pooled,
+                                             out.floor_groups))
+    return out
+
+
+def _pooled_floor(fb: dict[str, Any]) -> float:
+    """The floor's error over the fallback folds, as recorded (frame-weighted over the groups)."""
+    return float(fb.get("floor_cm", float("nan")))
+
+
+#: How the fallback's calibration chooses (the model summaries record it).
+FALLBACK_RULE = (f"the fallback exponent with the lowest primary cross-validated error among those that keep "
+                 f"every held-out group of the fallback folds (whole motions, or posture clusters) at most "
+                 f"{TOLERANCE:.1%} above the floor mean-offset; where none does, the one whose worst group is "
+                 f"closest to the floor")
+
+
+def _calibrate_shrink(chosen: Candidate, scores: dict[Candidate, list[float]], pooled: Callable[[list[float]], float],
+                      fb: _FoldScores, how: str) -> tuple[Candidate, dict[str, Any]]:
+    """The chosen candidate with its shrink calibrated on the fallback folds (:data:`FALLBACK_RULE`),
+    and the table that led to it."""
+    floor = {g: st.mean_cm for g, st in fb.floor_groups.items()}
+    rows = []
+    for cand, groups in fb.groups.items():
+        if (cand.inputs, cand.kernel, cand.solver) != (chosen.inputs, chosen.kernel, chosen.solver):
+            continue
+        per = {g: groups[g].mean_cm for g in sorted(groups)}
+        worst = max((per[g] / floor[g] for g in per if g in floor and floor[g] > 0), default=float("nan"))
+        rows.append({"shrink": "inf" if math.isinf(cand.shrink) else cand.shrink, "_cand": cand,
+                     "per_group_cm": {g: round(v, 4) for g, v in per.items()},
+                     "mean_cm": fb.pooled[cand].mean_cm, "worst_over_floor": worst,
+                     "primary_cm": pooled(scores[cand]) if cand in scores else float("nan"),
+                     "feasible": bool(worst <= 1 + TOLERANCE)})
+    feasible = [r for r in rows if r["feasible"] and math.isfinite(r["primary_cm"])]
+    if feasible:
+        best = min(r["primary_cm"] for r in feasible)
+        pick = min((r for r in feasible if r["primary_cm"] <= best * (1 + TOLERANCE)),
+                   key=lambda r: -r["_cand"].shrink)
+    else:
+        pick = min(rows, key=lambda r: (r["worst_over_floor"], -r["_cand"].shrink))
+    table = [{k: v for k, v in r.items() if k != "_cand"} for r in rows]
+    return pick["_cand"], {"group_by": how, "groups": len(floor), "floor_cm": fb.floor_pooled.mean_cm,
+                           "floor_per_group_cm":
+                           {g: round(v, 4) for g, v in sorted(floor.items())}, "table": table,
+                           "chosen_shrink": table[rows.index(pick)]["shrink"], "rule": FALLBACK_RULE}
+
+
+@dataclass
 class Selection:
     """The outcome: the chosen candidate and everything that led to it."""
 
@@ -196,6 +375,7 @@ class Selection:
     energy_table: list[dict[str, Any]] = dataclasses.field(default_factory=list)
     output_table: list[dict[str, Any]] = dataclasses.field(default_factory=list)
     sensor_recordings: list[str] = dataclasses.field(default_factory=list)
+    fallback_calibration: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     @property
     def fallback(self) -> tuple[str, ...]:
@@ -210,6 +390,7 @@ class Selection:
                 "energy": {"chosen": self.energy, "table": self.energy_table,
                            "rule": ENERGY_RULE + " (kinect_recon.tune.choose)",
                            "sensor_recordings": self.sensor_recordings},
+                "fallback": self.fallback_calibration,
                 "output": {"skeleton_fit": bool(self.energy.get("skeleton_fit", False)), "table": self.output_table,
                            "rule": f"the skeleton fit (constant bones) unless it is more than {TOLERANCE:.1%} "
                                    f"less accurate than the free output"},
@@ -238,6 +419,14 @@ class Selection:
                f"within {TOLERANCE:.1%} of the lowest ({best['mean_cm']:.2f} cm, {best['label']}) and simpler")
         lines.append(f"chosen: {self.chosen.label} ({chosen['mean_cm']:.2f} cm): {why}; "
                      f"floor mean-offset {self.floors['mean-offset']['mean_cm']:.2f} cm")
+        fb = self.fallback_calibration
+        if fb:
+            pick = next(r for r in fb["table"] if r["shrink"] == fb["chosen_shrink"])
+            lines.append(f"fallback calibrated on {len(fb['floor_per_group_cm'])} held-out {fb['group_by']} groups "
+                         f"(worst group / floor per shrink: " + ", ".join(
+                             f"{r['shrink']}: {r['worst_over_floor']:.3f}" for r in fb["table"])
+                         + f"): shrink {fb['chosen_shrink']}, {pick['mean_cm']:.2f} cm on them against the floor's "
+                         f"{_pooled_floor(fb):.2f} cm")
         if self.floor_joints:
             lines.append("per joint, the floor (gate 0) where it cross-validated lower: " + ", ".join(
                 f"{j} ({b:.2f} against {a:.2f} cm)" for j, (a, b) in self.floor_joints.items()))
@@ -286,46 +475,24 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     if sensor and not tune_energy:
         raise KinectReconError("sensor recordings are used by the energy choice; it is off (tune_energy=False)")
     sensor = sensor_sample(sensor, config.seed)
-    keys = group_keys(pairs, group_by, paths)
+    keys = group_keys(pairs, group_by or "auto", paths)
     if len(set(keys)) < 2:
         raise KinectReconError(f"predictor selection needs at least 2 groups of training recordings to "
                                f"hold one out; got {len(set(keys))} (train on more recordings, or "
                                f"--select none for the paper's configuration)")
     split = grouped_folds(pairs, keys, folds, config.seed)
     joints = pairs[0].kinect.skeleton.joints
+    group_how = auto_group(pairs, paths) if group_by in (None, "auto") else group_by
+    fb_how, fb_keys = fallback_keys(pairs, group_how or "recording", folds, config.seed, paths)
+    fb_split = split if fb_keys == keys else grouped_folds(pairs, fb_keys, folds, config.seed)
+    calibrate = len(set(fb_keys)) >= 2
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=len(trained) * len(split), desc="selecting predictor (fold models)", unit="model")
-    scores: dict[Candidate, list[float]] = {}
-    pooled_stats: dict[Candidate, ErrorStats] = {}
-    floor_scores: dict[str, list[float]] = {"raw": [], "mean-offset": []}
-    chosen_models: dict[tuple[str, str], list[Model]] = {t: [] for t in trained}
-    for rest, held in split:
-        floor_model: Model | None = None
-        for inputs, kernel in trained:
-            cfg = dataclasses.replace(config, inputs=inputs, kernel=kernel, shrink=0.0,
-                                      fit_frames=min(config.fit_frames, fold_fit_frames))
-            model = train_model(rest, cfg, energy=energy, progress=False)
-            chosen_models[(inputs, kernel)].append(model)
-            floor_model = floor_model or model
-            for shrink in shrinks:
-                shrunk = with_shrink(model, shrink)
-                for solver in solvers:
-                    def run(pair: Pair, m: Model = shrunk, s: str = solver) -> np.ndarray:
-                        k = pair.kinect
-                        return Reconstructor(m, **SOLVER_OPTIONS[s]).run(k.positions, k.states, k.time)
-                    cand = Candidate(inputs, kernel, shrink, solver)
-                    pool = pooled_stats.setdefault(cand, ErrorStats(joints))
-                    scores.setdefault(cand, []).append(_errors(run, held, joints, pool).mean_cm)
-            if bar is not None:
-                bar.update(1)
-        assert floor_model is not None
-        mean_offset = make_mean_offset(floor_model)
-        floor_scores["raw"].append(_errors(lambda p: p.kinect.positions, held, joints).mean_cm)
-        floor_scores["mean-offset"].append(_errors(lambda p: mean_offset(p.kinect), held, joints).mean_cm)
-    if bar is not None:
-        bar.close()
+        bar = tqdm(total=len(trained) * len(split) + (len(fb_split) if calibrate and fb_split is not split else 0),
+                   desc="selecting predictor (fold models)", unit="model")
+    primary = _fold_scores(split, {id(p): k for p, k in zip(pairs, keys)}, config, energy, trained, shrinks, solvers, fold_fit_frames, joints, bar)
+    scores, pooled_stats, chosen_models = primary.scores, primary.pooled, primary.models
     weights = np.array([sum(p.kinect.n_frames for p in held) for _, held in split], dtype=float)
 
     def pooled(v: list[float]) -> float:
@@ -334,20 +501,40 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
 
     table = [{**c.as_dict(), "label": c.label, "folds_cm": [round(v, 4) for v in v_], "mean_cm": pooled(v_)}
              for c, v_ in scores.items()]
-    floors = {k: {"folds_cm": [round(x, 4) for x in v], "mean_cm": pooled(v)} for k, v in floor_scores.items()}
+    floors = {k: {"folds_cm": [round(x, 4) for x in v], "mean_cm": pooled(v)} for k, v in primary.floors.items()}
     best = min(r["mean_cm"] for r in table)
     near = [c for c, v in scores.items() if pooled(v) <= best * (1 + TOLERANCE)]
     chosen = min(near, key=candidate_order)
+    # The fallback, calibrated where the GP meets what it never saw: the chosen predictor's fold
+    # models on folds that hold out whole motions (or posture clusters), every shrink scored per
+    # held-out group against the floor; the shrink must keep every group at or below the floor.
+    fallback: dict[str, Any] = {}
+    fb: _FoldScores | None = None
+    if calibrate:
+        if fb_split is split:
+            fb = primary
+        else:
+            fb = _fold_scores(fb_split, {id(p): k for p, k in zip(pairs, fb_keys)}, config, energy, ((chosen.inputs, chosen.kernel),), shrinks,
+                              (chosen.solver,), fold_fit_frames, joints, bar)
+        chosen, fallback = _calibrate_shrink(chosen, scores, pooled, fb, fb_how)
+    if bar is not None:
+        bar.close()
     # Per joint (the closed form is separable by joint), the floor where the pooled held-out error
-    # of the chosen predictor with gate 0 is lower by more than the tolerance.
+    # of the chosen predictor with gate 0 is lower by more than the tolerance, on the primary
+    # folds or on the fallback's.
     floor_joints: dict[str, tuple[float, float]] = {}
     floor_cand = dataclasses.replace(chosen, shrink=math.inf)
     if floor_cand in pooled_stats and not math.isinf(chosen.shrink):
-        mine, floor = pooled_stats[chosen].per_joint_cm(), pooled_stats[floor_cand].per_joint_cm()
         has_gp = {joints[j] for j, gp in enumerate(chosen_models[(chosen.inputs, chosen.kernel)][0].gps)
                   if gp is not None}
-        floor_joints = {j: (round(mine[j], 4), round(floor[j], 4)) for j in joints
-                        if j in has_gp and j in mine and j in floor and floor[j] < mine[j] * (1 - TOLERANCE)}
+        for stats in (pooled_stats, fb.pooled if fb is not None else {}):
+            if chosen not in stats or floor_cand not in stats:
+                continue
+            mine, floor = stats[chosen].per_joint_cm(), stats[floor_cand].per_joint_cm()
+            for j in joints:
+                if (j in has_gp and j in mine and j in floor and floor[j] < mine[j] * (1 - TOLERANCE)
+                        and j not in floor_joints):
+                    floor_joints[j] = (round(mine[j], 4), round(floor[j], 4))
     fold_models = [with_floor(with_shrink(m, chosen.shrink), tuple(floor_joints)) for m in
                    chosen_models[(chosen.inputs, chosen.kernel)]]
     fold_models = [dataclasses.replace(m, energy=m.energy.replace(**SOLVER_OPTIONS[chosen.solver])) for m in fold_models]
@@ -373,10 +560,11 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         energy_choice = {**energy_choice, "skeleton_fit":
                          bool(fit["heldout_error_cm"] <= free["heldout_error_cm"] * (1 + TOLERANCE))}
     return Selection(chosen=chosen, table=table, floors=floors, groups=len(set(keys)), floor_joints=floor_joints,
+                     fallback_calibration=fallback,
                      energy=energy_choice, energy_table=energy_table, output_table=output_table,
                      sensor_recordings=[name for name, _ in sensor],
                      folds=[sorted({k for p, k in zip(pairs, keys) if any(p is h for h in held)}) for _, held in split],
-                     group_by=group_by or "recording", seconds=_time.perf_counter() - t_start,
+                     group_by=group_how or "recording", seconds=_time.perf_counter() - t_start,
                      fold_models=fold_models, split=split)
 
 

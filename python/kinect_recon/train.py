@@ -39,6 +39,23 @@ from .skeletons import Skeleton
 
 
 MIN_FRAMES = 10   # a joint with fewer training frames gets no GP (zero offset)
+#: Bone length (m) given to a bone that neither the sensor nor the ground truth ever shows (the
+#: hands of a data set whose sensor lacks them): it only places the joint in the reference
+#: posture; such joints have no GP and are in no other joint's input (:attr:`Model.absent`).
+NOMINAL_BONE_M = 0.08
+
+
+def absent_joints(pairs: list[Pair]) -> tuple[str, ...]:
+    """The joints the sensor of ``pairs`` never gives: tracked or inferred (with a finite
+    position) in fewer than :data:`MIN_FRAMES` frames of all of them together, in joint order."""
+    if not pairs:
+        return ()
+    skel = pairs[0].kinect.skeleton
+    seen = np.zeros(skel.n_joints, dtype=np.int64)
+    for p in pairs:
+        k = p.kinect
+        seen += ((k.states != NOT_TRACKED) & np.all(np.isfinite(k.positions), axis=2)).sum(0)
+    return tuple(skel.joints[j] for j in range(skel.n_joints) if seen[j] < MIN_FRAMES)
 
 
 @dataclass(frozen=True)
@@ -77,6 +94,7 @@ class TrainingSet:
     skeleton: Skeleton
     ref_lengths: np.ndarray
     ref_pose: np.ndarray
+    absent: tuple[str, ...] = ()                              # joints the sensor never gives
     inputs: list[np.ndarray] = field(default_factory=list)    # per joint (N_j, D_j)
     targets: list[np.ndarray] = field(default_factory=list)   # per joint (N_j, 3)
     scales: list[np.ndarray] = field(default_factory=list)    # per joint (N_j,): s of each row
@@ -100,10 +118,9 @@ def reference_skeleton(pairs: list[Pair]) -> np.ndarray:
     kstates = np.concatenate([p.kinect.states for p in pairs])
     fallback = nz.robust_bone_lengths(kin, kstates, skel)
     lengths = nz.robust_bone_lengths(mocap, mstates, skel, fallback=fallback)
-    if not np.all(np.isfinite(lengths)):
-        bad = [skel.joints[j] for j in np.flatnonzero(~np.isfinite(lengths))]
-        raise KinectReconError(f"training data never tracks the bones to {bad}")
-    return lengths
+    # A bone neither system ever shows (its joint is absent from the sensor, and the mocap has
+    # no such point): a nominal length, so that the reference posture places it.
+    return np.where(np.isfinite(lengths), lengths, NOMINAL_BONE_M)
 
 
 def _body_frames(pair: Pair, up: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -133,7 +150,17 @@ def _mean_pose(frames: list[tuple[Pair, np.ndarray, np.ndarray, np.ndarray]], J:
             sums[k] += np.where(ok[:, :, None], pos, 0.0).sum(0)
             counts[k] += ok.sum(0)
     mean = sums / np.maximum(counts, 1)[:, :, None]
-    return np.where(counts[0][:, None] > 0, mean[0], mean[1])
+    pose = np.where(counts[0][:, None] > 0, mean[0], mean[1])
+    # A joint neither shows: continue its parent's bone (from the grandparent) by a nominal length.
+    skel = frames[0][0].kinect.skeleton
+    for j in skel.topological_order:
+        if counts[0, j] == 0 and counts[1, j] == 0 and skel.parents[j] >= 0:
+            par = skel.parents[j]
+            grand = skel.parents[par]
+            d = pose[par] - pose[grand] if grand >= 0 else np.array([0.0, -1.0, 0.0])
+            n = float(np.linalg.norm(d))
+            pose[j] = pose[par] + NOMINAL_BONE_M * (d / n if n > 1e-9 else np.array([0.0, -1.0, 0.0]))
+    return pose
 
 
 def _second_difference_variance(pairs: list[Pair], J: int) -> np.ndarray:
@@ -155,10 +182,13 @@ def _second_difference_variance(pairs: list[Pair], J: int) -> np.ndarray:
 
 
 def build_training_set(pairs: list[Pair], config: TrainConfig,
-                       reference: tuple[np.ndarray, np.ndarray] | None = None) -> TrainingSet:
+                       reference: tuple[np.ndarray, np.ndarray] | None = None,
+                       absent: tuple[str, ...] | None = None) -> TrainingSet:
     """GP inputs and targets of ``pairs``. ``reference`` (``ref_lengths``, ``ref_pose``) expresses
     them on another training set's reference skeleton (to score a model on held-out pairs);
-    without it the reference is made from ``pairs`` (:func:`reference_skeleton`)."""
+    without it the reference is made from ``pairs`` (:func:`reference_skeleton`). ``absent``:
+    the joints to treat as never given by the sensor (default :func:`absent_joints` of ``pairs``):
+    no targets, in no joint's input."""
     if not pairs:
         raise KinectReconError("no training pairs")
     skel = pairs[0].kinect.skeleton
@@ -173,7 +203,9 @@ def build_training_set(pairs: list[Pair], config: TrainConfig,
         ref_pose = nz.retarget(mean_pose, skel, ref_lengths, mean_pose)
     else:
         ref_lengths, ref_pose = reference
-    inputs = [np.array(gp_input_joints(skel, j, config.inputs)) for j in range(J)]
+    absent = absent_joints(pairs) if absent is None else tuple(absent)
+    absent_idx = frozenset(skel.index(n) for n in absent)
+    inputs = [np.array(gp_input_joints(skel, j, config.inputs, absent_idx)) for j in range(J)]
     xs: list[list[np.ndarray]] = [[] for _ in range(J)]
     ys: list[list[np.ndarray]] = [[] for _ in range(J)]
     ss: list[list[np.ndarray]] = [[] for _ in range(J)]
@@ -188,12 +220,12 @@ def build_training_set(pairs: list[Pair], config: TrainConfig,
         F = nz.retarget(Xl, skel, ref_lengths, ref_pose)
         for j in range(J):
             rows = (ms[:, j] == TRACKED) & np.all(np.isfinite(Ml[:, j]), axis=1)
-            if rows.any():
+            if rows.any() and j not in absent_idx:
                 xs[j].append(F[rows][:, inputs[j]].reshape(int(rows.sum()), -1))
                 ys[j].append((Ml[rows, j] - Xl[rows, j]) / s)
                 ss[j].append(np.full(int(rows.sum()), s))
                 rs[j].append(np.full(int(rows.sum()), i))
-    ts = TrainingSet(skel, ref_lengths, ref_pose, frames=int(sum(f[1].size for f in frames)),
+    ts = TrainingSet(skel, ref_lengths, ref_pose, absent=absent, frames=int(sum(f[1].size for f in frames)),
                      var_temporal=_second_difference_variance(pairs, J))
     for j in range(J):
         ts.inputs.append(np.concatenate(xs[j]) if xs[j] else np.zeros((0, 3 * len(inputs[j]))))
@@ -314,6 +346,8 @@ def train_model(pairs: list[Pair], config: TrainConfig | None = None,
         name = skel.joints[j]
         if gp is None:
             per_joint[name] = {"frames": int(len(Yj)), "gp": None}
+            if name in ts.absent:
+                per_joint[name]["absent"] = True
             continue
         var_offset[j] = max(float((Yj * Yj).mean()), 1e-8)  # per-axis mean square offset
         per_joint[name] = {"frames": int(len(Yj)), "seconds": round(seconds[j], 3),
@@ -323,9 +357,10 @@ def train_model(pairs: list[Pair], config: TrainConfig | None = None,
     # The floor (the mean-offset baseline): each joint's mean training offset, 0 without truth.
     mean_offset = np.array([Y.mean(0) if len(Y) >= MIN_FRAMES else np.zeros(3) for Y in ts.targets])
     train_cfg = {k: (str(v) if isinstance(v, float) and not np.isfinite(v) else v) for k, v in config.__dict__.items()}
-    summary = {"pairs": [p.name for p in pairs], "frames": ts.frames, "train": train_cfg,
+    summary = {"pairs": [p.name for p in pairs], "frames": ts.frames, "train": train_cfg, "absent": list(ts.absent),
                "per_joint": per_joint, "wall_seconds": round(_time.perf_counter() - t_start, 2)}
     return Model(skeleton=skel, ref_lengths=ts.ref_lengths, ref_pose=ts.ref_pose, gps=gps,
                  var_temporal=ts.var_temporal, var_offset=var_offset,
                  energy=energy or EnergyConfig(), up=config.up, inputs=config.inputs, summary=summary,
+                 absent=ts.absent,
                  extras={"mean-offset/offset": mean_offset})

@@ -130,6 +130,8 @@ pub struct Model {
     input_slots: Vec<Vec<Option<usize>>>,
     max_inducing: usize,
     max_input_dim: usize,
+    /// Per joint: the training sensor never gave it ([`Model::with_absent`]).
+    absent: Vec<bool>,
 }
 
 /// The model's per-joint arrays, all of length J (`ref_pose` row-major (J, 3)).
@@ -208,7 +210,41 @@ impl Model {
             input_slots,
             max_inducing,
             max_input_dim,
+            absent: vec![false; n],
         })
+    }
+
+    /// The model with `absent` marked as joints its training sensor never gave (a data set whose
+    /// sensor lacks them): a reconstructor treats them as not tracked in everything it computes
+    /// (so what a sensor that does give them reports moves no other joint) and passes the
+    /// input through as their output. Such a joint may have no GP and be in no other joint's
+    /// input.
+    pub fn with_absent(mut self, absent: &[usize]) -> Result<Self, CoreError> {
+        let n = self.n_joints();
+        for &j in absent {
+            let bad = |what| Err(CoreError::InvalidModel { joint: j, what });
+            if j >= n {
+                return Err(CoreError::ShapeMismatch { what: "absent joint index", expected: n, got: j });
+            }
+            if self.gps[j].is_some() {
+                return bad("a joint absent from the training sensor has a GP");
+            }
+            if self.inputs.iter().enumerate().any(|(k, inp)| k != j && inp.contains(&j)) {
+                return bad("a joint absent from the training sensor is in another joint's GP input");
+            }
+            self.absent[j] = true;
+        }
+        Ok(self)
+    }
+
+    /// Whether joint `j` is absent from the training sensor ([`Model::with_absent`]).
+    pub fn is_absent(&self, j: usize) -> bool {
+        self.absent[j]
+    }
+
+    /// Whether any joint is absent from the training sensor.
+    pub fn has_absent(&self) -> bool {
+        self.absent.iter().any(|&a| a)
     }
 
     /// GP inputs `j` then its neighbours, as the reference's `Model.input_joints`.

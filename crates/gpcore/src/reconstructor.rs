@@ -475,8 +475,23 @@ impl Reconstructor {
         };
         self.predict_all(info.scale);
         info.iterations = self.finish(&frame, time, info.scale, out);
+        self.pass_absent(positions, out);
         self.info = info;
         Ok(info)
+    }
+
+    /// The joints absent from the training sensor ([`Model::with_absent`]) are passed through:
+    /// their output is the input wherever it is usable.
+    fn pass_absent(&self, positions: &[f64], out: &mut [f64]) {
+        if !self.model.has_absent() {
+            return;
+        }
+        for j in 0..self.n_joints() {
+            let p = load(positions, j);
+            if self.model.is_absent(j) && usable(p) {
+                store(out, j, p);
+            }
+        }
     }
 
     /// Validation and steps 1-4 of the reference up to the retargeted posture: everything of
@@ -504,7 +519,7 @@ impl Reconstructor {
         // --- validated: from here on the frame changes the state.
         for (j, &state) in states.iter().enumerate() {
             let p = load(positions, j);
-            self.s.st[j] = if usable(p) { state } else { NOT_TRACKED };
+            self.s.st[j] = if usable(p) && !self.model.is_absent(j) { state } else { NOT_TRACKED };
             self.s.x[j] = if self.s.st[j] == NOT_TRACKED { [f64::NAN; 3] } else { p };
         }
         if self.s.st.iter().all(|&v| v == NOT_TRACKED) {
@@ -851,6 +866,7 @@ impl Reconstructor {
                 self.s.var.copy_from_slice(&blk.var[r.clone()]);
                 self.s.nov.copy_from_slice(&blk.nov[r]);
                 info.iterations = self.finish(&frame, times[i], info.scale, o);
+                self.pass_absent(&positions[3 * n * i..3 * n * (i + 1)], o);
                 self.info = info;
                 sink.put(i, &info, self.novelty);
             }

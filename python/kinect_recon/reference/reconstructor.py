@@ -81,6 +81,8 @@ class Reconstructor:
         self.skeleton = model.skeleton
         self.config = model.energy_with(**options)
         self._inputs = [np.array(model.input_joints(j)) for j in range(self.skeleton.n_joints)]
+        self._absent = np.zeros(self.skeleton.n_joints, dtype=bool)
+        self._absent[list(model.absent_indices)] = True
         self._fit = None
         if self.config.skeleton_fit:
             from ..skeleton_fit import OutputFit
@@ -237,6 +239,11 @@ class Reconstructor:
             raise FormatError("states must be 0 (not tracked), 1 (inferred) or 2 (tracked)")
         st = st.astype(np.uint8)
         st[~nz.usable(X)] = NOT_TRACKED
+        # Joints the training sensor never gave count as not tracked in everything below, and
+        # their output is the input (passed through) wherever it is usable.
+        passed = self._absent & (st != NOT_TRACKED)
+        given = X.copy()
+        st[self._absent] = NOT_TRACKED
         X[st == NOT_TRACKED] = np.nan
         cfg = self.config
         info = FrameInfo()
@@ -343,6 +350,9 @@ class Reconstructor:
         self._raw = (self._raw + [Xc])[-2:]
         self._rec = (self._rec + [M])[-2:]
         self._last_out = M.copy()
+        if passed.any():
+            M = M.copy()
+            M[passed] = given[passed]
         return M
 
     def run(self, positions: np.ndarray, states: np.ndarray, times: np.ndarray,

@@ -1,0 +1,185 @@
+"""Training on cohorts: joints the sensor never gives (UI-PRMD's Kinect has no hands), folds that
+hold out whole people, the fallback calibrated on folds of whole motions.
+
+The data are the small SIMULATED stick figures of ``tests/synthetic.py``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from synthetic import synthetic_pair  # noqa: E402
+
+from kinect_recon.cli import main  # noqa: E402
+from kinect_recon.engine import Reconstructor  # noqa: E402
+from kinect_recon.evaluate import ErrorStats  # noqa: E402
+from kinect_recon.io import Pair, load_pairs, write_pair  # noqa: E402
+from kinect_recon.model import load_model, save_model  # noqa: E402
+from kinect_recon.reference.reconstructor import Reconstructor as Reference  # noqa: E402
+from kinect_recon.select import (Candidate, _calibrate_shrink, _FoldScores, auto_group,  # noqa: E402
+                                 fallback_keys, group_keys, grouped_folds, posture_clusters,
+                                 select_predictor)
+from kinect_recon.train import TrainConfig, absent_joints, train_model  # noqa: E402
+
+SMALL = TrainConfig(inducing=16, fit_frames=200, max_iter=15)
+HANDS = (7, 11)       # kinect_v1 HandLeft, HandRight
+
+
+def _handless(n: int = 4, frames: int = 90, tags: bool = False) -> list[Pair]:
+    """Pairs whose sensor never gives the hands (state 0, position 0), as UI-PRMD's Kinect."""
+    out = []
+    for i in range(n):
+        p = synthetic_pair(f"m{i % 2}_s{i // 2}", i, frames=frames)
+        for j in HANDS:
+            p.kinect.states[:, j] = 0
+            p.kinect.positions[:, j] = 0.0
+        out.append(Pair(p.name, p.kinect, p.mocap, {"subject": f"s{i // 2}", "motion": f"m{i % 2}"} if tags else {}))
+    return out
+
+
+@pytest.fixture(scope="module")
+def handless_model():
+    return train_model(_handless(), dataclasses.replace(SMALL, inputs="extended"), progress=False)
+
+
+def test_joints_the_sensor_never_gives_are_absent_and_in_no_input(handless_model) -> None:
+    m = handless_model
+    assert absent_joints(_handless()) == ("HandLeft", "HandRight")
+    assert m.absent == ("HandLeft", "HandRight")
+    assert m.gps[7] is None and m.gps[11] is None
+    assert m.summary["per_joint"]["HandLeft"]["absent"] is True
+    for j in range(m.skeleton.n_joints):
+        assert j in m.input_joints(j)
+        assert not set(m.input_joints(j)) - {j} & set(HANDS)
+    assert m.gps[6] is not None                         # the wrist, whose neighbour is the hand, has its GP
+    assert np.all(np.isfinite(m.ref_pose)) and np.all(np.isfinite(m.ref_lengths))
+    assert "passed through" in m.describe() and "HandLeft" in m.describe()
+
+
+def test_absent_joints_survive_the_model_file(handless_model, tmp_path) -> None:
+    save_model(handless_model, tmp_path / "m.npz")
+    back = load_model(tmp_path / "m.npz")
+    assert back.absent == handless_model.absent
+    assert [back.input_joints(j) for j in range(20)] == [handless_model.input_joints(j) for j in range(20)]
+
+
+@pytest.mark.parametrize("engine", [Reconstructor, Reference])
+def test_a_sensor_that_does_give_the_absent_joints_moves_no_other_joint(handless_model, engine) -> None:
+    """A model trained without hands, on a sensor with hands: whatever the hands do, the other
+    joints' correction is the same as with the hands lost."""
+    test = synthetic_pair("t", 50, frames=60).kinect
+    lost = test.states.copy()
+    lost[:, HANDS] = 0
+    with_hands = engine(handless_model).run(test.positions, test.states, test.time)
+    wild = test.positions.copy()
+    wild[:, HANDS] += np.random.default_rng(0).normal(scale=0.3, size=(60, 2, 3))
+    with_wild = engine(handless_model).run(wild, test.states, test.time)
+    without = engine(handless_model).run(test.positions, lost, test.time)
+    others = [j for j in range(20) if j not in HANDS]
+    np.testing.assert_allclose(with_hands[:, others], with_wild[:, others], atol=1e-9)
+    np.testing.assert_allclose(with_hands[:, others], without[:, others], atol=1e-9)
+
+
+def test_train_cli_on_a_sensor_without_hands(tmp_path, capsys) -> None:
+    d = tmp_path / "pairs"
+    for p in _handless(3, frames=50):
+        write_pair(d, p.name, p.kinect, p.mocap, comments=["SIMULATED synthetic"])
+    out = tmp_path / "m.npz"
+    assert main(["train", str(d), "--select", "none", "--inducing", "12", "--fit-frames", "100",
+                 "--max-iter", "5", "-q", "-o", str(out)]) == 0
+    capsys.readouterr()
+    assert main(["train", str(d), "--select", "none", "--inducing", "12", "--fit-frames", "100",
+                 "--max-iter", "5", "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "HandLeft" in text and "never gives it: passed through" in text
+    assert load_model(out).absent == ("HandLeft", "HandRight")
+
+
+# ------------------------------------------------------------------------------------------------
+# Folds
+
+
+def test_pairs_read_their_subject_and_motion(tmp_path) -> None:
+    p = synthetic_pair("a", 1, frames=20)
+    write_pair(tmp_path, "a", p.kinect, p.mocap, comments=["REAL test", "subject: s03", "motion: m07", "note: x"])
+    (pair,) = load_pairs(tmp_path)
+    assert pair.tags == {"subject": "s03", "motion": "m07"}
+
+
+def test_auto_groups_by_person_and_falls_back_to_recordings() -> None:
+    pairs = _handless(6, frames=30, tags=True)
+    assert auto_group(pairs) == "subject"
+    keys = group_keys(pairs, "auto")
+    assert keys == ["s0", "s0", "s1", "s1", "s2", "s2"]
+    for train, held in grouped_folds(pairs, keys, 3, 0):
+        held_people = {p.tags["subject"] for p in held}
+        assert len(held_people) == 1 and not held_people & {p.tags["subject"] for p in train}
+    one = [Pair(p.name, p.kinect, p.mocap, {"subject": "s0", "motion": p.tags["motion"]}) for p in pairs]
+    assert auto_group(one) == "recording"               # one person: the next recording
+    assert fallback_keys(pairs, "subject", 3, 0) == ("motion", [p.tags["motion"] for p in pairs])
+    untagged = _handless(6, frames=30)
+    assert auto_group(untagged) == "recording"
+    how, keys = fallback_keys(untagged, "recording", 3, 0)
+    assert how == "posture clusters" and len(keys) == 6 and 2 <= len(set(keys)) <= 3
+
+
+def test_posture_clusters_separate_different_postures() -> None:
+    pairs = []
+    for i in range(6):
+        p = synthetic_pair(f"r{i}", i, frames=40)
+        if i % 2:      # arms raised overhead in every frame of the odd recordings
+            for seq in (p.kinect, p.mocap):
+                seq.positions[:, [5, 6, 7, 9, 10, 11], 1] += 0.6
+        pairs.append(p)
+    keys = posture_clusters(pairs, 2, seed=0)
+    assert len(set(keys[0::2])) == 1 and len(set(keys[1::2])) == 1 and keys[0] != keys[1]
+
+
+def _stats(cm: float, joints: tuple[str, ...] = ("a",), frames: int = 10) -> ErrorStats:
+    st = ErrorStats(joints)
+    st.add(np.full((frames, len(joints)), cm / 100))
+    return st
+
+
+def test_fallback_rule_keeps_every_unseen_motion_at_or_below_the_floor() -> None:
+    """The shrink with the lowest primary error is refused where it is worse than the floor on
+    one held-out motion; among those that keep every motion at the floor, the best primary."""
+    cands = {s: Candidate("posture", "ard", s, "closed") for s in (0.25, 1.0, math.inf)}
+    per_motion = {0.25: (3.0, 6.0), 1.0: (3.2, 4.9), math.inf: (4.0, 5.0)}
+    fb = _FoldScores(scores={}, pooled={}, groups={}, floors={}, floor_groups={"m1": _stats(4.0), "m2": _stats(5.0)},
+                     floor_pooled=_stats(4.5), models={})
+    for s, (a, b) in per_motion.items():
+        fb.groups[cands[s]] = {"m1": _stats(a), "m2": _stats(b)}
+        fb.pooled[cands[s]] = _stats((a + b) / 2)
+    primary = {cands[0.25]: [2.0], cands[1.0]: [2.5], cands[math.inf]: [4.0]}
+    chosen, table = _calibrate_shrink(cands[0.25], primary, lambda v: float(np.mean(v)), fb, "motion")
+    assert chosen == cands[1.0]
+    rows = {r["shrink"]: r for r in table["table"]}
+    assert rows[0.25]["feasible"] is False and rows[1.0]["feasible"] is True
+    assert rows[0.25]["worst_over_floor"] == pytest.approx(6.0 / 5.0)
+    assert table["chosen_shrink"] == 1.0 and table["floor_per_group_cm"] == {"m1": 4.0, "m2": 5.0}
+    # Where no shrink keeps every motion at the floor: the one whose worst motion is nearest it.
+    for s in cands.values():
+        fb.groups[s]["m2"] = _stats(5.6 if math.isinf(s.shrink) else 6.0)
+    chosen, _ = _calibrate_shrink(cands[0.25], primary, lambda v: float(np.mean(v)), fb, "motion")
+    assert chosen == cands[math.inf]
+
+
+def test_selection_on_people_calibrates_the_fallback_on_motions() -> None:
+    pairs = _handless(6, frames=60, tags=True)
+    sel = select_predictor(pairs, SMALL, trained=(("neighbours", "iso"),), shrinks=(1.0, math.inf),
+                           solvers=("closed",), tune_energy=False, choose_output=False, progress=False)
+    assert sel.group_by == "subject" and sel.groups == 3
+    assert sorted(sum(sel.folds, [])) == ["s0", "s1", "s2"]
+    fb = sel.summary()["fallback"]
+    assert fb["group_by"] == "motion" and set(fb["floor_per_group_cm"]) == {"m0", "m1"}
+    assert {r["shrink"] for r in fb["table"]} == {1.0, "inf"}
+    assert "fallback calibrated on 2 held-out motion groups" in sel.format()
+    assert fb["chosen_shrink"] == (sel.chosen.shrink if math.isfinite(sel.chosen.shrink) else "inf")
