@@ -114,9 +114,10 @@ def test_ard_fit_beats_isotropic_on_dimensions_of_different_scales() -> None:
     assert ard.input_scale[2] * 0.1 < ard.input_scale[0] * 1.0
 
 
-def test_rust_gp_with_scale_and_shrink_matches_the_reference() -> None:
+@pytest.mark.parametrize("reach", [1.0, 0.3])
+def test_rust_gp_with_scale_and_shrink_matches_the_reference(reach: float) -> None:
     X, Y = _data()
-    gp = dataclasses.replace(fit_sparse_gp(X, Y, M=15, max_iter=20, kernel="ard"), shrink=3.0)
+    gp = dataclasses.replace(fit_sparse_gp(X, Y, M=15, max_iter=20, kernel="ard"), shrink=3.0, reach=reach)
     rust = _gp(gp)
     assert rust is not None
     Xq = np.random.default_rng(5).normal(size=(25, 4)) * 3
@@ -131,6 +132,11 @@ def test_rust_gp_with_scale_and_shrink_matches_the_reference() -> None:
         gates.append(g)
         np.testing.assert_allclose(rust.mean_gradient(x), mean_gradient(gp, x, g), atol=1e-9)
     assert min(gates) < 0.99                 # the queries reach where the fallback acts
+    r = gp.relative_variance(gp.predict(Xq)[1])
+    np.testing.assert_allclose(gp.gate(gp.predict(Xq)[1]), np.maximum(1 - r / reach, 0) ** 3.0)
+    if reach < 1:                            # beyond the reach the mean is the prior exactly
+        far = r >= reach
+        assert far.any() and np.all(got_m[far] == gp.prior)
 
 
 def test_gradient_in_the_original_space_matches_finite_differences_without_shrink() -> None:
@@ -267,7 +273,8 @@ def test_selection_scores_every_candidate_and_is_deterministic() -> None:
                   solvers=("closed",), progress=False)
     a = select_predictor(pairs, SMALL, **kwargs)
     b = select_predictor(pairs, SMALL, **kwargs)
-    assert len(a.table) == 4 and [r["mean_cm"] for r in a.table] == [r["mean_cm"] for r in b.table]
+    assert len([r for r in a.table if r["reach"] == 1.0]) == 4
+    assert [r["mean_cm"] for r in a.table] == [r["mean_cm"] for r in b.table]
     assert a.floor_joints == b.floor_joints
     best = min(r["mean_cm"] for r in a.table)
     chosen = next(r for r in a.table if r["label"] == a.chosen.label)
@@ -298,7 +305,10 @@ def test_train_cli_selects_by_default_and_none_keeps_the_paper(tmp_path, capsys)
     sel = model.summary["selection"]
     assert sel["energy"]["sensor_recordings"] == ["s0", "s1"]
     assert all(0.0 <= row["sensor_not_worse"] <= 1.0 for row in sel["energy"]["table"])
-    assert sel["group_by"] == "motion" and len(sel["table"]) == len(TRAINED) * len(SHRINKS) * len(SOLVERS)
+    assert sel["group_by"] == "motion"
+    assert len([r for r in sel["table"] if r["reach"] == 1.0]) == len(TRAINED) * len(SHRINKS) * len(SOLVERS)
+    # the chosen predictor's shorter reaches, scored for the fallback's calibration
+    assert len(sel["table"]) == len(TRAINED) * len(SHRINKS) * len(SOLVERS) + (len(SHRINKS) - 1) * 3
     chosen = float(sel["chosen"]["shrink"])
     for name, gp in zip(model.skeleton.joints, model.gps):
         if gp is not None:

@@ -33,6 +33,7 @@ class SparseGP:
         prior: npt.NDArray[np.float64],
         input_scale: npt.NDArray[np.float64] | None = None,
         shrink: float = 0.0,
+        reach: float = 1.0,
     ) -> SparseGP: ...
     @property
     def n_inducing(self) -> int: ...

@@ -13,6 +13,7 @@ import struct
 import zipfile
 import zlib
 from dataclasses import dataclass, field
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -381,6 +382,9 @@ class Pair:
     kinect: Sequence
     mocap: Sequence
     tags: dict[str, str] = field(default_factory=dict, compare=False)
+    #: What training derived from this pair alone (its body frames), kept for the next model
+    #: trained on it (the selection trains dozens); keyed by a checksum of the data.
+    cache: dict[Any, Any] = field(default_factory=dict, compare=False, repr=False)
 
 
 #: The ``# KEY: VALUE`` comments a pair's tags are read from.

@@ -102,11 +102,14 @@ class Model:
         train = self.summary.get("train", {}) if isinstance(self.summary, dict) else {}
         kernel = train.get("kernel", "iso")
         shrinks = sorted({gp.shrink for gp in self.gps if gp is not None})
+        reaches = sorted({gp.reach for gp in self.gps if gp is not None and not np.isinf(gp.shrink)})
         pairs = self.summary.get("pairs", []) if isinstance(self.summary, dict) else []
         e = self.energy
         head = (f"{self.skeleton.name}, GPs on {len(with_gp)}/{self.skeleton.n_joints} joints, "
                 f"M={'/'.join(map(str, ms)) or '-'}, inputs {self.inputs}, kernel {kernel}, "
-                f"shrink {'/'.join(f'{v:g}' for v in shrinks) or '-'}, solver {e.solver}")
+                f"shrink {'/'.join(f'{v:g}' for v in shrinks) or '-'}"
+                + (f" (reach {'/'.join(f'{v:g}' for v in reaches)})" if reaches and reaches != [1.0] else "")
+                + f", solver {e.solver}")
         if short:
             return head
         sel = self.summary.get("selection") if isinstance(self.summary, dict) else None

@@ -66,6 +66,9 @@ TRAINED: tuple[tuple[str, str], ...] = (("neighbours", "iso"), ("neighbours", "a
 #: ``inf`` is the floor itself (the gate is 0: the mean training offset under the energy).
 SHRINKS: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, math.inf)
 SOLVERS: tuple[str, ...] = ("closed", "gauss-newton")
+#: The fallback's reaches tried in its calibration (:func:`_calibrate_shrink`): the relative
+#: variance at which the correction is the floor; 1 is only far from every training input.
+REACHES: tuple[float, ...] = (1.0, 0.5, 0.25, 0.125)
 #: The energy options of each solver candidate: the Gauss-Newton one is the paper's coupled
 #: variant (GP inputs from the estimate); uncoupled, it is the closed form exactly.
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {"closed": {"solver": "closed"},
@@ -85,10 +88,12 @@ class Candidate:
     kernel: str
     shrink: float
     solver: str
+    reach: float = 1.0
 
     @property
     def label(self) -> str:
-        return f"{self.inputs}/{self.kernel}/shrink {self.shrink:g}/{self.solver}"
+        reach = "" if self.reach == 1.0 else f" reach {self.reach:g}"
+        return f"{self.inputs}/{self.kernel}/shrink {self.shrink:g}{reach}/{self.solver}"
 
     def as_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -96,10 +101,10 @@ class Candidate:
         return d
 
 
-def candidate_order(c: Candidate) -> tuple[int, int, float]:
+def candidate_order(c: Candidate) -> tuple[int, int, float, float]:
     """Simplest first: the closed form, then fewer trained parameters, then a stronger fallback
-    (the floor itself, ``shrink`` inf, the simplest of all)."""
-    return (SOLVERS.index(c.solver), TRAINED.index((c.inputs, c.kernel)), -c.shrink)
+    (the floor itself, ``shrink`` inf, the simplest of all; then a shorter reach)."""
+    return (SOLVERS.index(c.solver), TRAINED.index((c.inputs, c.kernel)), -c.shrink, c.reach)
 
 
 #: ``group_by`` values that name a tag of the pairs (``# subject:`` / ``# motion:`` comments).
@@ -161,28 +166,20 @@ def group_keys(pairs: list[Pair], group_by: str | None, paths: dict[str, Any] | 
     return keys
 
 
-#: Largest number of frames per recording the posture clustering of :func:`posture_clusters` reads.
-CLUSTER_FRAMES = 300
-
-
 def posture_clusters(pairs: list[Pair], k: int, seed: int = 0) -> list[str]:
     """Groups of recordings far apart in posture, for the fallback's folds where the files name
     no motion: each recording's mean sensor posture in its body frame (lost joints left out),
     clustered into ``k`` groups by k-means (k-means++ start, seeded). Returns ``"cluster N"``
     per pair."""
-    from .reference import normalize as nz
-    from .train import _body_frames, _pair_up
+    from .train import pair_body_frames
 
     feats = []
     for p in pairs:
-        step = max(1, p.kinect.n_frames // CLUSTER_FRAMES)
-        sub = Pair(p.name, *(Sequence(q.time[::step], q.positions[::step], q.states[::step], q.skeleton)
-                             for q in (p.kinect, p.mocap)))
-        idx, Xl, _ = _body_frames(sub, _pair_up(sub, "camera"))
+        idx, Xl, _ = pair_body_frames(p, "camera")     # cached: the training of the folds reuses it
         if idx.size == 0:
             feats.append(None)
             continue
-        ok = (sub.kinect.states[idx] != 0)[:, :, None] & np.isfinite(Xl)
+        ok = (p.kinect.states[idx] != 0)[:, :, None] & np.isfinite(Xl)
         mean = np.where(ok, Xl, 0.0).sum(0) / np.maximum(ok.sum(0), 1)
         feats.append(mean.ravel())
     width = next((f.size for f in feats if f is not None), 0)
@@ -228,9 +225,10 @@ def grouped_folds(pairs: list[Pair], keys: list[str], folds: int, seed: int
              [p for p, key in zip(pairs, keys) if fold_of[key] == f]) for f in range(k)]
 
 
-def with_shrink(model: Model, shrink: float) -> Model:
-    """``model`` with every GP's fallback exponent set to ``shrink`` (nothing is refitted)."""
-    gps = [None if gp is None else dataclasses.replace(gp, shrink=shrink) for gp in model.gps]
+def with_shrink(model: Model, shrink: float, reach: float = 1.0) -> Model:
+    """``model`` with every GP's fallback exponent set to ``shrink`` and its reach to ``reach``
+    (nothing is refitted)."""
+    gps = [None if gp is None else dataclasses.replace(gp, shrink=shrink, reach=reach) for gp in model.gps]
     return dataclasses.replace(model, gps=gps)
 
 
@@ -269,48 +267,56 @@ class _FoldScores:
 
 
 def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, str], config: TrainConfig,
-                 energy: EnergyConfig, trained: tuple[tuple[str, str], ...], shrinks: tuple[float, ...],
-                 solvers: tuple[str, ...], fold_fit_frames: int, joints: tuple[str, ...], bar: Any) -> _FoldScores:
-    """Train a fold model per (trained candidate, fold) and score every shrink and solver on the
-    fold's held-out pairs, with the floors ``raw`` and ``mean-offset`` beside them; ``key_of``:
-    each pair's group, by ``id``."""
+                 energy: EnergyConfig, trained: tuple[tuple[str, str], ...], gates: list[tuple[float, float]],
+                 solvers: tuple[str, ...], fold_fit_frames: int, joints: tuple[str, ...], bar: Any,
+                 out: _FoldScores | None = None) -> _FoldScores:
+    """Train a fold model per (trained candidate, fold) and score every fallback ``(shrink,
+    reach)`` of ``gates`` and solver on the fold's held-out pairs, with the floors ``raw`` and
+    ``mean-offset`` beside them; ``key_of``: each pair's group, by ``id``. With ``out`` (what an
+    earlier call on the same folds returned), its fold models are scored on more gates, into it."""
     from .baselines.mean_offset import make_mean_offset
-    from .engine import Reconstructor
+    from .engine import run_many
 
-    out = _FoldScores({}, {}, {}, {"raw": [], "mean-offset": []}, {}, ErrorStats(joints), {t: [] for t in trained})
+    again = out is not None
+    if out is None:
+        out = _FoldScores({}, {}, {}, {"raw": [], "mean-offset": []}, {}, ErrorStats(joints), {t: [] for t in trained})
 
-    def add(run: Callable[[Pair], np.ndarray], held: list[Pair], pool: ErrorStats,
+    def add(run: Callable[[list[Pair]], list[np.ndarray]], held: list[Pair], pool: ErrorStats,
             groups: dict[str, ErrorStats]) -> float:
         stats = ErrorStats(joints)
-        for pair in held:
-            err = joint_errors(run(pair), pair.mocap)
+        for pair, out in zip(held, run(held)):
+            err = joint_errors(out, pair.mocap)
             for st in (stats, pool, groups.setdefault(key_of[id(pair)], ErrorStats(joints))):
                 st.add(err, pair.kinect.states)
         return stats.mean_cm
 
-    for rest, held in split:
+    for f, (rest, held) in enumerate(split):
         floor_model: Model | None = None
         for inputs, kernel in trained:
-            cfg = dataclasses.replace(config, inputs=inputs, kernel=kernel, shrink=0.0,
-                                      fit_frames=min(config.fit_frames, fold_fit_frames))
-            model = train_model(rest, cfg, energy=energy, progress=False)
-            out.models[(inputs, kernel)].append(model)
+            if again:
+                model = out.models[(inputs, kernel)][f]
+            else:
+                cfg = dataclasses.replace(config, inputs=inputs, kernel=kernel, shrink=0.0,
+                                          fit_frames=min(config.fit_frames, fold_fit_frames))
+                model = train_model(rest, cfg, energy=energy, progress=False)
+                out.models[(inputs, kernel)].append(model)
             floor_model = floor_model or model
-            for shrink in shrinks:
-                shrunk = with_shrink(model, shrink)
+            for shrink, reach in gates:
+                shrunk = with_shrink(model, shrink, reach)
                 for solver in solvers:
-                    def run(pair: Pair, m: Model = shrunk, s: str = solver) -> np.ndarray:
-                        k = pair.kinect
-                        return Reconstructor(m, **SOLVER_OPTIONS[s]).run(k.positions, k.states, k.time)
-                    cand = Candidate(inputs, kernel, shrink, solver)
+                    def run(held: list[Pair], m: Model = shrunk, s: str = solver) -> list[np.ndarray]:
+                        return run_many(m, [p.kinect for p in held], **SOLVER_OPTIONS[s])
+                    cand = Candidate(inputs, kernel, shrink, solver, reach)
                     out.scores.setdefault(cand, []).append(add(run, held, out.pooled.setdefault(cand, ErrorStats(joints)),
                                                                out.groups.setdefault(cand, {})))
-            if bar is not None:
+            if bar is not None and not again:
                 bar.update(1)
+        if again:
+            continue
         assert floor_model is not None
         mean_offset = make_mean_offset(floor_model)
-        out.floors["raw"].append(add(lambda p: p.kinect.positions, held, ErrorStats(joints), {}))
-        out.floors["mean-offset"].append(add(lambda p: mean_offset(p.kinect), held, out.floor_pooled,
+        out.floors["raw"].append(add(lambda ps: [p.kinect.positions for p in ps], held, ErrorStats(joints), {}))
+        out.floors["mean-offset"].append(add(lambda ps: [mean_offset(p.kinect) for p in ps], held, out.floor_pooled,
                                              out.floor_groups))
     return out
 
@@ -321,7 +327,7 @@ def _pooled_floor(fb: dict[str, Any]) -> float:
 
 
 #: How the fallback's calibration chooses (the model summaries record it).
-FALLBACK_RULE = (f"the fallback exponent with the lowest primary cross-validated error among those that keep "
+FALLBACK_RULE = (f"the fallback (exponent and reach) with the lowest primary cross-validated error among those that keep "
                  f"every held-out group of the fallback folds (whole motions, or posture clusters) at most "
                  f"{TOLERANCE:.1%} above the floor mean-offset; where none does, the one whose worst group is "
                  f"closest to the floor")
@@ -334,11 +340,11 @@ def _calibrate_shrink(chosen: Candidate, scores: dict[Candidate, list[float]], p
     floor = {g: st.mean_cm for g, st in fb.floor_groups.items()}
     rows = []
     for cand, groups in fb.groups.items():
-        if (cand.inputs, cand.kernel, cand.solver) != (chosen.inputs, chosen.kernel, chosen.solver):
+        if (cand.inputs, cand.kernel, cand.solver) != (chosen.inputs, chosen.kernel, chosen.solver) or not groups:
             continue
         per = {g: groups[g].mean_cm for g in sorted(groups)}
         worst = max((per[g] / floor[g] for g in per if g in floor and floor[g] > 0), default=float("nan"))
-        rows.append({"shrink": "inf" if math.isinf(cand.shrink) else cand.shrink, "_cand": cand,
+        rows.append({"shrink": "inf" if math.isinf(cand.shrink) else cand.shrink, "reach": cand.reach, "_cand": cand,
                      "per_group_cm": {g: round(v, 4) for g, v in per.items()},
                      "mean_cm": fb.pooled[cand].mean_cm, "worst_over_floor": worst,
                      "primary_cm": pooled(scores[cand]) if cand in scores else float("nan"),
@@ -347,14 +353,15 @@ def _calibrate_shrink(chosen: Candidate, scores: dict[Candidate, list[float]], p
     if feasible:
         best = min(r["primary_cm"] for r in feasible)
         pick = min((r for r in feasible if r["primary_cm"] <= best * (1 + TOLERANCE)),
-                   key=lambda r: -r["_cand"].shrink)
+                   key=lambda r: (-r["_cand"].shrink, r["_cand"].reach))
     else:
-        pick = min(rows, key=lambda r: (r["worst_over_floor"], -r["_cand"].shrink))
+        pick = min(rows, key=lambda r: (r["worst_over_floor"], -r["_cand"].shrink, r["_cand"].reach))
     table = [{k: v for k, v in r.items() if k != "_cand"} for r in rows]
     return pick["_cand"], {"group_by": how, "groups": len(floor), "floor_cm": fb.floor_pooled.mean_cm,
                            "floor_per_group_cm":
                            {g: round(v, 4) for g, v in sorted(floor.items())}, "table": table,
-                           "chosen_shrink": table[rows.index(pick)]["shrink"], "rule": FALLBACK_RULE}
+                           "chosen_shrink": table[rows.index(pick)]["shrink"], "chosen_reach": pick["reach"],
+                           "rule": FALLBACK_RULE}
 
 
 @dataclass
@@ -421,12 +428,15 @@ class Selection:
                      f"floor mean-offset {self.floors['mean-offset']['mean_cm']:.2f} cm")
         fb = self.fallback_calibration
         if fb:
-            pick = next(r for r in fb["table"] if r["shrink"] == fb["chosen_shrink"])
-            lines.append(f"fallback calibrated on {len(fb['floor_per_group_cm'])} held-out {fb['group_by']} groups "
-                         f"(worst group / floor per shrink: " + ", ".join(
-                             f"{r['shrink']}: {r['worst_over_floor']:.3f}" for r in fb["table"])
-                         + f"): shrink {fb['chosen_shrink']}, {pick['mean_cm']:.2f} cm on them against the floor's "
-                         f"{_pooled_floor(fb):.2f} cm")
+            pick = next(r for r in fb["table"] if r["shrink"] == fb["chosen_shrink"]
+                        and r.get("reach", 1.0) == fb.get("chosen_reach", 1.0))
+            ok = sum(r["feasible"] for r in fb["table"])
+            lines.append(f"fallback calibrated on {len(fb['floor_per_group_cm'])} held-out {fb['group_by']} groups: "
+                         f"{ok} of {len(fb['table'])} (shrink, reach) keep every group within {TOLERANCE:.1%} of the "
+                         f"floor; chosen shrink {fb['chosen_shrink']} reach {pick.get('reach', 1.0):g} "
+                         f"(worst group {pick['worst_over_floor']:.3f} x the floor; {pick['mean_cm']:.2f} cm on them "
+                         f"against the floor's {_pooled_floor(fb):.2f} cm; {pick['primary_cm']:.2f} cm on the "
+                         f"primary folds)")
         if self.floor_joints:
             lines.append("per joint, the floor (gate 0) where it cross-validated lower: " + ", ".join(
                 f"{j} ({b:.2f} against {a:.2f} cm)" for j, (a, b) in self.floor_joints.items()))
@@ -452,6 +462,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
                      group_by: str | None = None, paths: dict[str, Any] | None = None,
                      folds: int = FOLDS, trained: tuple[tuple[str, str], ...] = TRAINED,
                      shrinks: tuple[float, ...] = SHRINKS, solvers: tuple[str, ...] = SOLVERS,
+                     reaches: tuple[float, ...] = REACHES,
                      fold_fit_frames: int = FOLD_FIT_FRAMES, tune_energy: bool = True,
                      choose_output: bool = True, progress: bool = True,
                      sensor_recordings: list[tuple[str, Sequence]] | None = None) -> Selection:
@@ -491,7 +502,9 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         from tqdm import tqdm
         bar = tqdm(total=len(trained) * len(split) + (len(fb_split) if calibrate and fb_split is not split else 0),
                    desc="selecting predictor (fold models)", unit="model")
-    primary = _fold_scores(split, {id(p): k for p, k in zip(pairs, keys)}, config, energy, trained, shrinks, solvers, fold_fit_frames, joints, bar)
+    key_of = {id(p): k for p, k in zip(pairs, keys)}
+    primary = _fold_scores(split, key_of, config, energy, trained, [(s, 1.0) for s in shrinks], solvers,
+                           fold_fit_frames, joints, bar)
     scores, pooled_stats, chosen_models = primary.scores, primary.pooled, primary.models
     weights = np.array([sum(p.kinect.n_frames for p in held) for _, held in split], dtype=float)
 
@@ -499,10 +512,8 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         ok = np.isfinite(v)
         return float(np.average(np.asarray(v)[ok], weights=weights[ok])) if ok.any() else float("nan")
 
-    table = [{**c.as_dict(), "label": c.label, "folds_cm": [round(v, 4) for v in v_], "mean_cm": pooled(v_)}
-             for c, v_ in scores.items()]
     floors = {k: {"folds_cm": [round(x, 4) for x in v], "mean_cm": pooled(v)} for k, v in primary.floors.items()}
-    best = min(r["mean_cm"] for r in table)
+    best = min(pooled(v) for v in scores.values())
     near = [c for c, v in scores.items() if pooled(v) <= best * (1 + TOLERANCE)]
     chosen = min(near, key=candidate_order)
     # The fallback, calibrated where the GP meets what it never saw: the chosen predictor's fold
@@ -511,19 +522,27 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     fallback: dict[str, Any] = {}
     fb: _FoldScores | None = None
     if calibrate:
+        gates = [(s, c) for s in shrinks for c in reaches if not (math.isinf(s) and c != 1.0)]
+        extra = [g for g in gates if g[1] != 1.0]
+        mine = ((chosen.inputs, chosen.kernel),)
+        if extra:     # the chosen predictor's fold models on the primary folds, with the shorter reaches
+            _fold_scores(split, key_of, config, energy, mine, extra, (chosen.solver,), fold_fit_frames, joints,
+                         None, out=primary)
         if fb_split is split:
             fb = primary
         else:
-            fb = _fold_scores(fb_split, {id(p): k for p, k in zip(pairs, fb_keys)}, config, energy, ((chosen.inputs, chosen.kernel),), shrinks,
+            fb = _fold_scores(fb_split, {id(p): k for p, k in zip(pairs, fb_keys)}, config, energy, mine, gates,
                               (chosen.solver,), fold_fit_frames, joints, bar)
         chosen, fallback = _calibrate_shrink(chosen, scores, pooled, fb, fb_how)
     if bar is not None:
         bar.close()
+    table = [{**c.as_dict(), "label": c.label, "folds_cm": [round(v, 4) for v in v_], "mean_cm": pooled(v_)}
+             for c, v_ in scores.items()]
     # Per joint (the closed form is separable by joint), the floor where the pooled held-out error
     # of the chosen predictor with gate 0 is lower by more than the tolerance, on the primary
     # folds or on the fallback's.
     floor_joints: dict[str, tuple[float, float]] = {}
-    floor_cand = dataclasses.replace(chosen, shrink=math.inf)
+    floor_cand = dataclasses.replace(chosen, shrink=math.inf, reach=1.0)
     if floor_cand in pooled_stats and not math.isinf(chosen.shrink):
         has_gp = {joints[j] for j, gp in enumerate(chosen_models[(chosen.inputs, chosen.kernel)][0].gps)
                   if gp is not None}
@@ -535,7 +554,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
                 if (j in has_gp and j in mine and j in floor and floor[j] < mine[j] * (1 - TOLERANCE)
                         and j not in floor_joints):
                     floor_joints[j] = (round(mine[j], 4), round(floor[j], 4))
-    fold_models = [with_floor(with_shrink(m, chosen.shrink), tuple(floor_joints)) for m in
+    fold_models = [with_floor(with_shrink(m, chosen.shrink, chosen.reach), tuple(floor_joints)) for m in
                    chosen_models[(chosen.inputs, chosen.kernel)]]
     fold_models = [dataclasses.replace(m, energy=m.energy.replace(**SOLVER_OPTIONS[chosen.solver])) for m in fold_models]
     energy_choice: dict[str, Any] = {}
@@ -571,5 +590,5 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
 def selected_config(config: TrainConfig, selection: Selection) -> tuple[TrainConfig, dict[str, Any]]:
     """The training config and the energy options of the chosen candidate."""
     c = selection.chosen
-    return (dataclasses.replace(config, inputs=c.inputs, kernel=c.kernel, shrink=c.shrink,
+    return (dataclasses.replace(config, inputs=c.inputs, kernel=c.kernel, shrink=c.shrink, reach=c.reach,
                                 floor_joints=selection.fallback), {**SOLVER_OPTIONS[c.solver], **selection.energy})

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import os
 import time as _time
+import zlib
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -69,7 +70,8 @@ class TrainConfig:
     up: str = "camera"               # "camera" or "auto" (vertical from the mean spine direction)
     inputs: str = "neighbours"       # GP input joints: "neighbours" (paper), "extended" or "posture"
     kernel: str = "iso"              # "iso" (paper: one length scale) or "ard" (one per input dimension)
-    shrink: float = 0.0              # fallback of the mean to the mean offset, (1 - r)^shrink (0: none, inf: the floor)
+    shrink: float = 0.0              # fallback of the mean to the mean offset, max(0, 1 - r/reach)^shrink (0: none, inf: the floor)
+    reach: float = 1.0               # the fallback's reach: the relative variance r at which it is complete, (0, 1]
     floor_joints: tuple[str, ...] = ()   # joints whose GP mean is the floor (shrink inf; set by the selection)
     t1_scale: float = 1.0            # multiplies the fitted t1 (> 1: shorter length scale)
     noise_scale: float = 1.0         # multiplies the fitted noise variance 1/beta
@@ -82,6 +84,8 @@ class TrainConfig:
                 raise KinectReconError(f"TrainConfig.{name} must be finite and > 0, got {v!r}")
         if not self.shrink >= 0:
             raise KinectReconError(f"TrainConfig.shrink must be >= 0 (inf: the floor), got {self.shrink!r}")
+        if not 0 < self.reach <= 1:
+            raise KinectReconError(f"TrainConfig.reach must be in (0, 1], got {self.reach!r}")
         object.__setattr__(self, "floor_joints", tuple(self.floor_joints))
         if self.kernel not in KERNELS:
             raise KinectReconError(f"unknown kernel {self.kernel!r} (known: {', '.join(KERNELS)})")
@@ -121,6 +125,23 @@ def reference_skeleton(pairs: list[Pair]) -> np.ndarray:
     # A bone neither system ever shows (its joint is absent from the sensor, and the mocap has
     # no such point): a nominal length, so that the reference posture places it.
     return np.where(np.isfinite(lengths), lengths, NOMINAL_BONE_M)
+
+
+def pair_body_frames(pair: Pair, mode: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_body_frames` of ``pair`` with the vertical of ``mode``, computed once per pair and
+    data (the cache is keyed by a checksum of the arrays, so a pair whose data changed is
+    computed anew). The arrays returned are read-only."""
+    k, m = pair.kinect, pair.mocap
+    key = ("body_frames", mode, zlib.crc32(k.positions.tobytes()), zlib.crc32(k.states.tobytes()),
+           zlib.crc32(m.positions.tobytes()), zlib.crc32(m.states.tobytes()))
+    hit = pair.cache.get("body_frames")
+    if hit is not None and hit[0] == key:
+        return hit[1]
+    out = _body_frames(pair, _pair_up(pair, mode))
+    for a in out:
+        a.flags.writeable = False
+    pair.cache["body_frames"] = (key, out)
+    return out
 
 
 def _body_frames(pair: Pair, up: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -196,7 +217,7 @@ def build_training_set(pairs: list[Pair], config: TrainConfig,
         if p.kinect.skeleton is not skel:
             raise KinectReconError(f"pair {p.name!r} uses {p.kinect.skeleton.name}, others {skel.name}")
     J = skel.n_joints
-    frames = [(pair, *_body_frames(pair, _pair_up(pair, config.up))) for pair in pairs]
+    frames = [(pair, *pair_body_frames(pair, config.up)) for pair in pairs]
     if reference is None:
         ref_lengths = reference_skeleton(pairs)
         mean_pose = _mean_pose(frames, J)
@@ -276,7 +297,7 @@ def _fit_joint(j: int, X: np.ndarray, Y: np.ndarray, config: TrainConfig, shrink
     params = scaled_params(fitted.params, config.t1_scale, config.noise_scale)
     return build_sparse_gp(X[post_rows], Y[post_rows], fitted.Z, params, config.method,
                            prior_mean=config.prior_mean, n_iter=fitted.n_iter,
-                           input_scale=fitted.input_scale, shrink=shrink)
+                           input_scale=fitted.input_scale, shrink=shrink, reach=config.reach)
 
 
 def rescaled_model(model: Model, ts: TrainingSet, config: TrainConfig, t1_scale: float,
@@ -296,7 +317,7 @@ def rescaled_model(model: Model, ts: TrainingSet, config: TrainConfig, t1_scale:
         rows = _posterior_rows(j, len(X), config)
         gps.append(build_sparse_gp(X[rows], Y[rows], gp.Z, scaled_params(gp.params, t1_scale, noise_scale),
                                    config.method, prior_mean=config.prior_mean, n_iter=gp.n_iter,
-                                   input_scale=gp.input_scale, shrink=gp.shrink))
+                                   input_scale=gp.input_scale, shrink=gp.shrink, reach=gp.reach))
     return dataclasses.replace(model, gps=gps)
 
 

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from .baselines.tuning import candidates
-from .engine import reconstruct_recording
+from .engine import run_many
 from .errors import KinectReconError
 from .evaluate import ErrorStats, joint_errors
 from .io import Pair
@@ -118,15 +118,15 @@ def _score(models: list[Model], held: list[list[Pair]], cands: list[dict[str, An
     not_worse = np.zeros(len(cands))
     n = 0
     for model, pairs in zip(models, held):
-        for pair in pairs:
-            k = pair.kinect
-            j_in = _jitter(k.positions, k)
-            n += 1
-            for c, ((errors, smooth), cand) in enumerate(zip(out, cands)):
-                rec = reconstruct_recording(model, k, **cand)
+        j_in = [_jitter(pair.kinect.positions, pair.kinect) for pair in pairs]
+        n += len(pairs)
+        for c, ((errors, smooth), cand) in enumerate(zip(out, cands)):
+            # every held-out recording of the fold at once, in parallel (reconstruct_recording of each)
+            for pair, ji, rec in zip(pairs, j_in, run_many(model, [p.kinect for p in pairs], **cand)):
+                k = pair.kinect
                 errors.add(joint_errors(rec, pair.mocap), k.states)
                 smooth.add(rec, k.time, k.states > 0)
-                not_worse[c] += not (_jitter(rec, k) > j_in)
+                not_worse[c] += not (_jitter(rec, k) > ji)
     return [(e, s, float(w / max(n, 1))) for (e, s), w in zip(out, not_worse)]
 
 

@@ -12,8 +12,9 @@
 //! an input scale `s` (D) that the input is multiplied by where it is gathered
 //! ([`Self::scale_input`]; an ARD kernel, `Z` stored in the scaled space), and a fallback of
 //! the mean to the prior far from the data: `mean = prior + g (k alpha)`,
-//! `g = (1 - r)^shrink`, `r = clamp(var_latent / var_far, 0, 1)`, `var_far = t0 + t2 - t2^2 1' W 1`
-//! (the latent variance where `k(x, Z) = t2`).
+//! `g = max(0, 1 - r / reach)^shrink`, `r = clamp(var_latent / var_far, 0, 1)`,
+//! `var_far = t0 + t2 - t2^2 1' W 1` (the latent variance where `k(x, Z) = t2`); `reach` in
+//! (0, 1] is the relative variance at which the mean is the prior (1: only far from the data).
 //!
 //! Training stays in Python; this is the per-frame path, so nothing here allocates: the caller
 //! passes scratch slices of length `M`. The arrays are stored for the loops of [`crate::simd`]:
@@ -53,6 +54,8 @@ pub struct SparseGp {
     scale: Option<Vec<f64>>,
     /// Exponent of the fallback to the prior; 0: none.
     shrink: f64,
+    /// The relative variance at which the fallback reaches the prior, in (0, 1].
+    reach: f64,
     /// Latent variance far from the data (floored), what `r` is relative to.
     far_var: f64,
 }
@@ -98,7 +101,7 @@ impl SparseGp {
         // The reference's sum(W) of the symmetrised matrix, in row-major order.
         let w_sum: f64 = (0..m).map(|i| (0..m).map(|j| if i == j { w[(i, i)] } else { 0.5 * (w[(i, j)] + w[(j, i)]) }).sum::<f64>()).sum();
         let far_var = ((t0 + t2) - t2 * t2 * w_sum).max(VARIANCE_FLOOR * (t0 + t2));
-        Ok(Self { t0, t1, t2, beta, zt: dim_major(z), alpha_t: dim_major(alpha), w_packed, prior: [prior[0], prior[1], prior[2]], m, d, scale: None, shrink: 0.0, far_var })
+        Ok(Self { t0, t1, t2, beta, zt: dim_major(z), alpha_t: dim_major(alpha), w_packed, prior: [prior[0], prior[1], prior[2]], m, d, scale: None, shrink: 0.0, reach: 1.0, far_var })
     }
 
     /// This GP with the input scale `scale` (D values, finite and > 0; all ones is the
@@ -124,6 +127,16 @@ impl SparseGp {
         Ok(self)
     }
 
+    /// This GP with the fallback's reach: the relative variance `r` at which the mean is the
+    /// prior (in (0, 1]; 1, the default: only far from every training input).
+    pub fn with_reach(mut self, reach: f64) -> Result<Self, CoreError> {
+        if !(reach > 0.0 && reach <= 1.0) {
+            return Err(CoreError::InvalidParameter { what: "GP reach must be in (0, 1]" });
+        }
+        self.reach = reach;
+        Ok(self)
+    }
+
     /// Multiplies a gathered input by the input scale (nothing for the isotropic kernel).
     #[inline]
     pub fn scale_input(&self, x: &mut [f64]) {
@@ -134,14 +147,15 @@ impl SparseGp {
         }
     }
 
-    /// The fallback weight `(1 - r)^shrink` for a latent variance (floored), 1 without shrink.
+    /// The fallback weight `max(0, 1 - r / reach)^shrink` for a latent variance (floored), 1
+    /// without shrink.
     #[inline]
     pub fn gate(&self, latent: f64) -> f64 {
         if self.shrink == 0.0 {
             return 1.0;
         }
         let r = (latent / self.far_var).clamp(0.0, 1.0);
-        (1.0 - r).powf(self.shrink)
+        (1.0 - r / self.reach).max(0.0).powf(self.shrink)
     }
 
     /// `r = latent / var_far` in [0, 1]: how far an input lies from the training data.

@@ -451,8 +451,12 @@ class SparseGPModel:
             kernel with length scales ``1 / (sqrt(t1) s_d)``; ones for the paper's isotropic
             kernel). ``Z`` is stored in the scaled space.
         shrink: exponent ``p`` of the fallback to the prior mean: the mean is
-            ``prior + (1 - r(x))^p (mean(x) - prior)``, ``r`` the :meth:`relative_variance`
-            (0: no fallback, the paper's GP; inf: the mean is the prior, the floor).
+            ``prior + max(0, 1 - r(x) / reach)^p (mean(x) - prior)``, ``r`` the
+            :meth:`relative_variance` (0: no fallback, the paper's GP; inf: the mean is the
+            prior, the floor).
+        reach: the relative variance in (0, 1] at which the mean is the prior (1: only far
+            from every training input; smaller: the fallback is complete already where an
+            input is only somewhat novel).
     """
 
     method: str
@@ -470,6 +474,7 @@ class SparseGPModel:
     jitter: float
     input_scale: Array | None = None
     shrink: float = 0.0
+    reach: float = 1.0
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -504,6 +509,10 @@ class SparseGPModel:
         if not shrink >= 0:
             raise ModelError(f"shrink must be >= 0 (inf: the mean is the prior), got {self.shrink!r}")
         object.__setattr__(self, "shrink", shrink)
+        reach = float(self.reach)
+        if not 0.0 < reach <= 1.0:
+            raise ModelError(f"reach must be in (0, 1], got {self.reach!r}")
+        object.__setattr__(self, "reach", reach)
         for name, arr in arrays.items():
             object.__setattr__(self, name, arr)
         # Latent variance far from every inducing input, where k(x, Z) = t2: what r(x) is
@@ -548,10 +557,10 @@ class SparseGPModel:
         return np.clip(np.asarray(latent) / self.far_variance, 0.0, 1.0)
 
     def gate(self, latent: Array) -> Array:
-        """The fallback weight ``(1 - r)^shrink`` of the mean's departure from the prior."""
+        """The fallback weight ``max(0, 1 - r / reach)^shrink`` of the mean's departure from the prior."""
         if self.shrink == 0.0:
             return np.ones_like(np.asarray(latent, dtype=np.float64))
-        return (1.0 - self.relative_variance(latent)) ** self.shrink
+        return np.maximum(1.0 - self.relative_variance(latent) / self.reach, 0.0) ** self.shrink
 
     def _scaled(self, xq: Array) -> Array:
         return xq * self.input_scale
@@ -605,6 +614,7 @@ class SparseGPModel:
             "jitter": np.array(self.jitter),
             "input_scale": self.input_scale.copy(),  # type: ignore[union-attr]
             "shrink": np.array(self.shrink),
+            **({"reach": np.array(self.reach)} if self.reach != 1.0 else {}),
         }
 
     @classmethod
@@ -645,13 +655,14 @@ class SparseGPModel:
                    beta=scalar("beta"), Z=np.asarray(d["Z"]), alpha=np.asarray(d["alpha"]),
                    W=np.asarray(d["W"]), prior=np.asarray(d["prior"]), n_train=integer("n_train"),
                    lml=scalar("lml"), n_iter=integer("n_iter"), jitter=scalar("jitter"),
-                   input_scale=scale, shrink=scalar("shrink") if "shrink" in d else 0.0)
+                   input_scale=scale, shrink=scalar("shrink") if "shrink" in d else 0.0,
+                   reach=scalar("reach") if "reach" in d else 1.0)
 
 
 def build_sparse_gp(X: npt.ArrayLike, Y: npt.ArrayLike, Z: npt.ArrayLike, params: GPParams,
                     method: Method = "fitc", *, prior_mean: bool = True,
                     n_iter: int = 0, input_scale: npt.ArrayLike | None = None,
-                    shrink: float = 0.0) -> SparseGPModel:
+                    shrink: float = 0.0, reach: float = 1.0) -> SparseGPModel:
     """The posterior of the sparse GP for given hyper-parameters and inducing inputs.
 
     ``Y`` is the raw target; with ``prior_mean`` its per-output mean is the prior mean, which is
@@ -667,7 +678,7 @@ def build_sparse_gp(X: npt.ArrayLike, Y: npt.ArrayLike, Z: npt.ArrayLike, params
     return SparseGPModel(method=method, t0=params.t0, t1=params.t1, t2=params.t2,
                          beta=params.beta, Z=z, alpha=ev.alpha, W=ev.W, prior=prior,
                          n_train=x.shape[0], lml=ev.lml.value, n_iter=n_iter,
-                         jitter=ev.lml.jitter, input_scale=scale, shrink=shrink)
+                         jitter=ev.lml.jitter, input_scale=scale, shrink=shrink, reach=reach)
 
 
 # ------------------------------------------------------------------------------------------------
