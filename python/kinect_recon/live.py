@@ -205,6 +205,8 @@ class LiveLoop:
         record_raw: write the source's frames here (same naming).
         status: the stream for the status line (None: quiet).
         show: a folder to write an image per frame (raw vs reconstructed), or None.
+        view: an object whose ``write(frame, results, novelty)`` gets each frame's outputs and
+            each user's novelty, and whose ``close()`` ends it: :class:`kinect_recon.viewer.LiveView`.
         drop_after: seconds (source time) after which an unseen user is dropped.
         options: energy options for every Reconstructor (see :class:`kinect_recon.Reconstructor`).
     """
@@ -212,7 +214,7 @@ class LiveLoop:
     def __init__(self, model: Model, source: Source, record: str | os.PathLike[str] | None = None,
                  record_raw: str | os.PathLike[str] | None = None, status: TextIO | None = sys.stderr,
                  show: str | os.PathLike[str] | None = None, drop_after: float = 1.0,
-                 **options: Any) -> None:
+                 view: Any = None, **options: Any) -> None:
         if source.skeleton.name != model.skeleton.name:
             raise FormatError(f"{source.name}: delivers {source.skeleton.name} joints, the model is "
                               f"for {model.skeleton.name}")
@@ -230,6 +232,7 @@ class LiveLoop:
         if show is not None:
             from ._live_view import FrameWriter
             self.viewer = FrameWriter(Path(show), model.skeleton)
+        self.view = view
         self.stats = LiveStats()
         self._early: dict[int, list[tuple[float, np.ndarray, np.ndarray]]] = {}
 
@@ -306,6 +309,8 @@ class LiveLoop:
                 self.raw_recorder.write(user.user_id, frame.time, user.positions, user.states)
         if self.viewer is not None:
             self.viewer.write(frame, results)
+        if self.view is not None:
+            self.view.write(frame, results, {uid: self.reconstructors[uid].novelty for uid in results})
 
     def run(self, duration: float | None = None, max_frames: int | None = None,
             on_frame: FrameCallback | None = None) -> LiveStats:
@@ -342,3 +347,5 @@ class LiveLoop:
             if r is not None:
                 r.close()
         self.source.close()
+        if self.view is not None:
+            self.view.close()
