@@ -205,3 +205,14 @@ def test_no_display_bad_file_and_bad_target_are_one_error_line(rerun, monkeypatc
     assert "does not exist" in _one_error_line(capsys)
     assert main(["live", "--source", f"replay:{src}", "--fast", "--view", "somewhere", "-q"]) == 2
     assert "--view" in _one_error_line(capsys)
+
+
+def test_without_save_a_viewer_is_spawned_with_the_layout(rerun, monkeypatch, tmp_path):
+    calls: list[dict] = []
+    monkeypatch.setattr(rerun.RecordingStream, "spawn", lambda self, **kw: calls.append(kw))
+    monkeypatch.setenv("DISPLAY", ":0")
+    src = tmp_path / "take.csv"
+    write_sequence(kr.read_sequence(sample_paths()[0]).slice(0, 5), src)
+    assert main(["view", str(src), "-q"]) == 0
+    (kw,) = calls
+    assert kw["default_blueprint"] is not None
