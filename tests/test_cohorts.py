@@ -23,7 +23,7 @@ from kinect_recon.evaluate import ErrorStats  # noqa: E402
 from kinect_recon.io import Pair, load_pairs, write_pair  # noqa: E402
 from kinect_recon.model import load_model, save_model  # noqa: E402
 from kinect_recon.reference.reconstructor import Reconstructor as Reference  # noqa: E402
-from kinect_recon.select import (Candidate, _calibrate_shrink, _FoldScores, auto_group,  # noqa: E402
+from kinect_recon.select import (Candidate, _calibrate_joints, _FoldScores, auto_group,  # noqa: E402
                                  fallback_keys, group_keys, grouped_folds, posture_clusters,
                                  select_predictor)
 from kinect_recon.train import TrainConfig, absent_joints, train_model  # noqa: E402
@@ -142,34 +142,40 @@ def test_posture_clusters_separate_different_postures() -> None:
     assert len(set(keys[0::2])) == 1 and len(set(keys[1::2])) == 1 and keys[0] != keys[1]
 
 
-def _stats(cm: float, joints: tuple[str, ...] = ("a",), frames: int = 10) -> ErrorStats:
-    st = ErrorStats(joints)
-    st.add(np.full((frames, len(joints)), cm / 100))
+def _stats(cm: list[float], frames: int = 10) -> ErrorStats:
+    st = ErrorStats(("a", "b"))
+    st.add(np.tile(np.asarray(cm, dtype=float) / 100, (frames, 1)))
     return st
 
 
-def test_fallback_rule_keeps_every_unseen_motion_at_or_below_the_floor() -> None:
-    """The shrink with the lowest primary error is refused where it is worse than the floor on
-    one held-out motion; among those that keep every motion at the floor, the best primary."""
+def test_fallback_rule_keeps_every_joint_at_or_below_the_floor_on_every_unseen_motion() -> None:
+    """Per joint: the gate with the lowest primary error is refused where it leaves the joint
+    worse than the floor on one held-out motion; among those that keep it at the floor in every
+    motion, the best primary; where none does, the one whose worst motion is nearest the floor."""
     cands = {s: Candidate("posture", "ard", s, "closed") for s in (0.25, 1.0, math.inf)}
-    per_motion = {0.25: (3.0, 6.0), 1.0: (3.2, 4.9), math.inf: (4.0, 5.0)}
-    fb = _FoldScores(scores={}, pooled={}, groups={}, floors={}, floor_groups={"m1": _stats(4.0), "m2": _stats(5.0)},
-                     floor_pooled=_stats(4.5), models={})
-    for s, (a, b) in per_motion.items():
-        fb.groups[cands[s]] = {"m1": _stats(a), "m2": _stats(b)}
-        fb.pooled[cands[s]] = _stats((a + b) / 2)
-    primary = {cands[0.25]: [2.0], cands[1.0]: [2.5], cands[math.inf]: [4.0]}
-    chosen, table = _calibrate_shrink(cands[0.25], primary, lambda v: float(np.mean(v)), fb, "motion")
-    assert chosen == cands[1.0]
-    rows = {r["shrink"]: r for r in table["table"]}
-    assert rows[0.25]["feasible"] is False and rows[1.0]["feasible"] is True
-    assert rows[0.25]["worst_over_floor"] == pytest.approx(6.0 / 5.0)
-    assert table["chosen_shrink"] == 1.0 and table["floor_per_group_cm"] == {"m1": 4.0, "m2": 5.0}
-    # Where no shrink keeps every motion at the floor: the one whose worst motion is nearest it.
-    for s in cands.values():
-        fb.groups[s]["m2"] = _stats(5.6 if math.isinf(s.shrink) else 6.0)
-    chosen, _ = _calibrate_shrink(cands[0.25], primary, lambda v: float(np.mean(v)), fb, "motion")
-    assert chosen == cands[math.inf]
+    # per shrink: (joint a, joint b) in motions m1 and m2; the floor is (4, 4) and (5, 5)
+    per_motion = {0.25: ([3.0, 3.0], [6.0, 4.0]), 1.0: ([3.2, 3.5], [4.9, 4.5]), math.inf: ([4.0, 4.0], [5.0, 5.0])}
+    primary_cm = {0.25: [2.0, 2.0], 1.0: [2.5, 2.9], math.inf: [4.0, 4.0]}
+    primary = _FoldScores(scores={}, pooled={}, groups={}, floors={}, floor_groups={}, floor_pooled=_stats([4, 4]),
+                          models={})
+    fb = _FoldScores(scores={}, pooled={}, groups={}, floors={},
+                     floor_groups={"m1": _stats([4.0, 4.0]), "m2": _stats([5.0, 5.0])},
+                     floor_pooled=_stats([4.5, 4.5]), models={})
+    for s, (m1, m2) in per_motion.items():
+        fb.groups[cands[s]] = {"m1": _stats(m1), "m2": _stats(m2)}
+        fb.pooled[cands[s]] = _stats(list((np.array(m1) + m2) / 2))
+        primary.pooled[cands[s]] = _stats(primary_cm[s])
+    gates, info = _calibrate_joints(cands[0.25], primary, fb, "motion", ("a", "b"), {"a", "b"})
+    assert gates == {"a": (1.0, 1.0), "b": (0.25, 1.0)}
+    assert info["joints"]["a"]["worst_over_floor"] == pytest.approx(4.9 / 5.0)
+    assert info["joints"]["b"]["feasible"] is True
+    assert info["primary_cm"] == pytest.approx((2.5 + 2.0) / 2)
+    assert info["per_group_cm"] == {"m1": pytest.approx((3.2 + 3.0) / 2), "m2": pytest.approx((4.9 + 4.0) / 2)}
+    # Where no gate keeps joint a at the floor in m2: the one whose worst motion is nearest it.
+    fb.groups[cands[1.0]]["m2"] = _stats([5.8, 4.5])
+    fb.groups[cands[math.inf]]["m2"] = _stats([5.3, 5.0])
+    gates, info = _calibrate_joints(cands[0.25], primary, fb, "motion", ("a", "b"), {"a", "b"})
+    assert gates["a"] == (math.inf, 1.0) and info["joints"]["a"]["feasible"] is False
 
 
 def test_selection_on_people_calibrates_the_fallback_on_motions() -> None:
@@ -180,6 +186,10 @@ def test_selection_on_people_calibrates_the_fallback_on_motions() -> None:
     assert sorted(sum(sel.folds, [])) == ["s0", "s1", "s2"]
     fb = sel.summary()["fallback"]
     assert fb["group_by"] == "motion" and set(fb["floor_per_group_cm"]) == {"m0", "m1"}
-    assert {r["shrink"] for r in fb["table"]} == {1.0, "inf"}
-    assert "fallback calibrated on 2 held-out motion groups" in sel.format()
-    assert fb["chosen_shrink"] == (sel.chosen.shrink if math.isfinite(sel.chosen.shrink) else "inf")
+    assert set(fb["joints"]) == {j for j, gp in zip(pairs[0].kinect.skeleton.joints, sel.fold_models[0].gps)
+                                 if gp is not None}
+    assert all(r["shrink"] in (1.0, "inf") for r in fb["joints"].values())
+    assert "fallback calibrated per joint on 2 held-out motion groups" in sel.format()
+    for j, (shrink, reach) in sel.joint_gates.items():      # the fold models carry the calibration
+        gp = sel.fold_models[0].gps[pairs[0].kinect.skeleton.index(j)]
+        assert (gp.shrink, gp.reach) == (shrink, reach)

@@ -311,8 +311,9 @@ def test_train_cli_selects_by_default_and_none_keeps_the_paper(tmp_path, capsys)
     assert len(sel["table"]) == len(TRAINED) * len(SHRINKS) * len(SOLVERS) + (len(SHRINKS) - 1) * 3
     chosen = float(sel["chosen"]["shrink"])
     for name, gp in zip(model.skeleton.joints, model.gps):
-        if gp is not None:
-            assert gp.shrink == (np.inf if name in sel["floor_joints"] else chosen)
+        if gp is not None:       # the per-joint calibration, else the chosen candidate's fallback
+            gate = sel["joint_gates"].get(name, {"shrink": chosen, "reach": float(sel["chosen"]["reach"])})
+            assert (gp.shrink, gp.reach) == (float(gate["shrink"]), gate["reach"])
     assert model.energy.solver == sel["chosen"]["solver"]
     energy = sel["energy"]["chosen"]
     assert set(energy) == {"w_temporal", "w_reliability", "w_continuity", "skeleton_fit"}
@@ -387,14 +388,14 @@ def test_per_joint_floor_is_what_the_cross_validation_preferred() -> None:
     pairs = _pairs(4, frames=60)
     sel = select_predictor(pairs, SMALL, trained=(("neighbours", "iso"),), shrinks=(1.0, np.inf),
                            solvers=("closed",), progress=False)
-    for name, (mine, floor) in sel.floor_joints.items():
-        assert floor < mine
+    assert set(sel.joint_gates) <= set(sel.fallback_calibration["joints"])   # calibrated per joint
     from kinect_recon.select import selected_config
     cfg, _ = selected_config(SMALL, sel)
     model = train_model(pairs, cfg, progress=False)
     for name, gp in zip(model.skeleton.joints, model.gps):
         if gp is not None:
-            assert (gp.shrink == np.inf) == (name in sel.floor_joints or np.isinf(sel.chosen.shrink))
+            assert (gp.shrink, gp.reach) == sel.joint_gates.get(name, (sel.chosen.shrink, sel.chosen.reach))
+            assert (gp.shrink == np.inf) == (name in sel.fallback or np.isinf(sel.chosen.shrink))
     # a floor GP predicts its prior exactly, in both engines
     gp = next(g for g in with_shrink(model, np.inf).gps if g is not None)
     x = np.random.default_rng(0).normal(size=(3, gp.input_dim))

@@ -232,6 +232,15 @@ def with_shrink(model: Model, shrink: float, reach: float = 1.0) -> Model:
     return dataclasses.replace(model, gps=gps)
 
 
+def with_gates(model: Model, gates: dict[str, tuple[float, float]]) -> Model:
+    """``model`` with the GP of every joint of ``gates`` given its ``(shrink, reach)``."""
+    names = model.skeleton.joints
+    gps = [gp if gp is None or names[j] not in gates else
+           dataclasses.replace(gp, shrink=gates[names[j]][0], reach=gates[names[j]][1])
+           for j, gp in enumerate(model.gps)]
+    return dataclasses.replace(model, gps=gps)
+
+
 def with_floor(model: Model, joints: tuple[str, ...]) -> Model:
     """``model`` with the GPs of ``joints`` set to the floor (gate 0: their mean is the prior)."""
     names = model.skeleton.joints
@@ -321,47 +330,72 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
     return out
 
 
-def _pooled_floor(fb: dict[str, Any]) -> float:
-    """The floor's error over the fallback folds, as recorded (frame-weighted over the groups)."""
-    return float(fb.get("floor_cm", float("nan")))
-
-
 #: How the fallback's calibration chooses (the model summaries record it).
-FALLBACK_RULE = (f"the fallback (exponent and reach) with the lowest primary cross-validated error among those that keep "
-                 f"every held-out group of the fallback folds (whole motions, or posture clusters) at most "
-                 f"{TOLERANCE:.1%} above the floor mean-offset; where none does, the one whose worst group is "
-                 f"closest to the floor")
+FALLBACK_RULE = (f"per joint, the fallback (exponent and reach) with the lowest error on the primary folds among "
+                 f"those that keep the joint at most {TOLERANCE:.1%} above the floor mean-offset in every held-out "
+                 f"group of the fallback folds (whole motions, or posture clusters); where none does, the one "
+                 f"whose worst group is closest to the floor")
 
 
-def _calibrate_shrink(chosen: Candidate, scores: dict[Candidate, list[float]], pooled: Callable[[list[float]], float],
-                      fb: _FoldScores, how: str) -> tuple[Candidate, dict[str, Any]]:
-    """The chosen candidate with its shrink calibrated on the fallback folds (:data:`FALLBACK_RULE`),
-    and the table that led to it."""
-    floor = {g: st.mean_cm for g, st in fb.floor_groups.items()}
-    rows = []
-    for cand, groups in fb.groups.items():
-        if (cand.inputs, cand.kernel, cand.solver) != (chosen.inputs, chosen.kernel, chosen.solver) or not groups:
+def _calibrate_joints(chosen: Candidate, primary: _FoldScores, fb: _FoldScores, how: str,
+                      joints: tuple[str, ...], has_gp: set[str]) -> tuple[dict[str, tuple[float, float]], dict[str, Any]]:
+    """Per joint, the fallback ``(shrink, reach)`` of :data:`FALLBACK_RULE` for the chosen
+    predictor (the closed form is separable by joint, so each joint's error depends on its own
+    GP alone), and the table that led to it."""
+    same = [c for c in fb.groups if (c.inputs, c.kernel, c.solver) == (chosen.inputs, chosen.kernel, chosen.solver)
+            and fb.groups[c] and c in primary.pooled]
+    groups = sorted(fb.floor_groups)
+    prim = {c: primary.pooled[c].per_joint_cm() for c in same}
+    per_group = {c: {g: fb.groups[c][g].per_joint_cm() for g in groups if g in fb.groups[c]} for c in same}
+    floor = {g: fb.floor_groups[g].per_joint_cm() for g in groups}
+    gates: dict[str, tuple[float, float]] = {}
+    rows: dict[str, Any] = {}
+    picked: dict[str, Candidate] = {}
+    for j in joints:
+        if j not in has_gp:
             continue
-        per = {g: groups[g].mean_cm for g in sorted(groups)}
-        worst = max((per[g] / floor[g] for g in per if g in floor and floor[g] > 0), default=float("nan"))
-        rows.append({"shrink": "inf" if math.isinf(cand.shrink) else cand.shrink, "reach": cand.reach, "_cand": cand,
-                     "per_group_cm": {g: round(v, 4) for g, v in per.items()},
-                     "mean_cm": fb.pooled[cand].mean_cm, "worst_over_floor": worst,
-                     "primary_cm": pooled(scores[cand]) if cand in scores else float("nan"),
-                     "feasible": bool(worst <= 1 + TOLERANCE)})
-    feasible = [r for r in rows if r["feasible"] and math.isfinite(r["primary_cm"])]
-    if feasible:
-        best = min(r["primary_cm"] for r in feasible)
-        pick = min((r for r in feasible if r["primary_cm"] <= best * (1 + TOLERANCE)),
-                   key=lambda r: (-r["_cand"].shrink, r["_cand"].reach))
-    else:
-        pick = min(rows, key=lambda r: (r["worst_over_floor"], -r["_cand"].shrink, r["_cand"].reach))
-    table = [{k: v for k, v in r.items() if k != "_cand"} for r in rows]
-    return pick["_cand"], {"group_by": how, "groups": len(floor), "floor_cm": fb.floor_pooled.mean_cm,
-                           "floor_per_group_cm":
-                           {g: round(v, 4) for g, v in sorted(floor.items())}, "table": table,
-                           "chosen_shrink": table[rows.index(pick)]["shrink"], "chosen_reach": pick["reach"],
-                           "rule": FALLBACK_RULE}
+        cands = []
+        for c in same:
+            ratios = [per_group[c][g][j] / floor[g][j] for g in groups
+                      if j in per_group[c].get(g, {}) and j in floor[g] and floor[g][j] > 0]
+            if j in prim[c] and math.isfinite(prim[c][j]):
+                cands.append((c, prim[c][j], max(ratios) if ratios else float("nan")))
+        if not cands:
+            continue
+        known = [x for x in cands if math.isfinite(x[2])]
+        if not known:                 # the fallback folds have no truth for this joint: the primary's choice
+            pick = next((x for x in cands if x[0] == chosen), min(cands, key=lambda x: x[1]))
+        else:
+            feasible = [x for x in known if x[2] <= 1 + TOLERANCE]
+            if feasible:
+                best = min(x[1] for x in feasible)
+                pick = min((x for x in feasible if x[1] <= best * (1 + TOLERANCE)),
+                           key=lambda x: (-x[0].shrink, x[0].reach))
+            else:
+                pick = min(known, key=lambda x: (x[2], -x[0].shrink, x[0].reach))
+        c, err, worst = pick
+        gates[j] = (c.shrink, c.reach)
+        picked[j] = c
+        rows[j] = {"shrink": "inf" if math.isinf(c.shrink) else c.shrink, "reach": c.reach,
+                   "primary_cm": round(err, 4), "worst_over_floor": round(worst, 4),
+                   "feasible": bool(worst <= 1 + TOLERANCE)}
+    idx = {j: joints.index(j) for j in picked}
+    combo_primary = _joint_errors_of_many({idx[j]: primary.pooled[c] for j, c in picked.items()})
+    combo_groups = {g: round(_joint_errors_of_many({idx[j]: fb.groups[c][g] for j, c in picked.items()
+                                                     if g in fb.groups[c]}), 4) for g in groups}
+    info = {"group_by": how, "groups": len(groups), "floor_cm": fb.floor_pooled.mean_cm,
+            "floor_per_group_cm": {g: round(fb.floor_groups[g].mean_cm, 4) for g in groups},
+            "per_group_cm": combo_groups, "primary_cm": round(combo_primary, 4),
+            "primary_uncalibrated_cm": round(primary.pooled[chosen].mean_cm, 4),
+            "joints": rows, "rule": FALLBACK_RULE}
+    return gates, info
+
+
+def _joint_errors_of_many(picks: dict[int, ErrorStats]) -> float:
+    """The mean error (cm) of a combination: joint ``j``'s errors from ``picks[j]``."""
+    sums = sum(float(st.sums[j]) for j, st in picks.items())
+    counts = sum(int(st.counts[j]) for j, st in picks.items())
+    return 100.0 * sums / counts if counts else float("nan")
 
 
 @dataclass
@@ -383,11 +417,13 @@ class Selection:
     output_table: list[dict[str, Any]] = dataclasses.field(default_factory=list)
     sensor_recordings: list[str] = dataclasses.field(default_factory=list)
     fallback_calibration: dict[str, Any] = dataclasses.field(default_factory=dict)
+    #: Per joint ``(shrink, reach)`` where it differs from the chosen candidate's.
+    joint_gates: dict[str, tuple[float, float]] = dataclasses.field(default_factory=dict)
 
     @property
     def fallback(self) -> tuple[str, ...]:
         """The joints whose correction is the floor (the cross-validation preferred it there)."""
-        return tuple(self.floor_joints)
+        return tuple(j for j, (s, _) in self.joint_gates.items() if math.isinf(s))
 
     def summary(self) -> dict[str, Any]:
         return {"chosen": self.chosen.as_dict(), "rule": f"lowest cross-validated mean error; within "
@@ -398,6 +434,8 @@ class Selection:
                            "rule": ENERGY_RULE + " (kinect_recon.tune.choose)",
                            "sensor_recordings": self.sensor_recordings},
                 "fallback": self.fallback_calibration,
+                "joint_gates": {j: {"shrink": "inf" if math.isinf(s) else s, "reach": r}
+                                for j, (s, r) in self.joint_gates.items()},
                 "output": {"skeleton_fit": bool(self.energy.get("skeleton_fit", False)), "table": self.output_table,
                            "rule": f"the skeleton fit (constant bones) unless it is more than {TOLERANCE:.1%} "
                                    f"less accurate than the free output"},
@@ -428,15 +466,14 @@ class Selection:
                      f"floor mean-offset {self.floors['mean-offset']['mean_cm']:.2f} cm")
         fb = self.fallback_calibration
         if fb:
-            pick = next(r for r in fb["table"] if r["shrink"] == fb["chosen_shrink"]
-                        and r.get("reach", 1.0) == fb.get("chosen_reach", 1.0))
-            ok = sum(r["feasible"] for r in fb["table"])
-            lines.append(f"fallback calibrated on {len(fb['floor_per_group_cm'])} held-out {fb['group_by']} groups: "
-                         f"{ok} of {len(fb['table'])} (shrink, reach) keep every group within {TOLERANCE:.1%} of the "
-                         f"floor; chosen shrink {fb['chosen_shrink']} reach {pick.get('reach', 1.0):g} "
-                         f"(worst group {pick['worst_over_floor']:.3f} x the floor; {pick['mean_cm']:.2f} cm on them "
-                         f"against the floor's {_pooled_floor(fb):.2f} cm; {pick['primary_cm']:.2f} cm on the "
-                         f"primary folds)")
+            rows = fb["joints"]
+            ok = sum(r["feasible"] for r in rows.values())
+            groups = ", ".join(f"{g} {v:.2f}/{fb['floor_per_group_cm'][g]:.2f}" for g, v in fb["per_group_cm"].items())
+            lines.append(f"fallback calibrated per joint on {fb['groups']} held-out {fb['group_by']} groups "
+                         f"(gp/floor cm: {groups}): {ok} of {len(rows)} joints kept within {TOLERANCE:.1%} of the "
+                         f"floor in every group; {fb['primary_cm']:.2f} cm on the primary folds "
+                         f"({fb['primary_uncalibrated_cm']:.2f} uncalibrated). Per joint (shrink/reach): " + ", ".join(
+                             f"{j} {r['shrink']}/{r['reach']:g}" for j, r in rows.items()))
         if self.floor_joints:
             lines.append("per joint, the floor (gate 0) where it cross-validated lower: " + ", ".join(
                 f"{j} ({b:.2f} against {a:.2f} cm)" for j, (a, b) in self.floor_joints.items()))
@@ -533,28 +570,28 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         else:
             fb = _fold_scores(fb_split, {id(p): k for p, k in zip(pairs, fb_keys)}, config, energy, mine, gates,
                               (chosen.solver,), fold_fit_frames, joints, bar)
-        chosen, fallback = _calibrate_shrink(chosen, scores, pooled, fb, fb_how)
     if bar is not None:
         bar.close()
     table = [{**c.as_dict(), "label": c.label, "folds_cm": [round(v, 4) for v in v_], "mean_cm": pooled(v_)}
              for c, v_ in scores.items()]
-    # Per joint (the closed form is separable by joint), the floor where the pooled held-out error
-    # of the chosen predictor with gate 0 is lower by more than the tolerance, on the primary
-    # folds or on the fallback's.
-    floor_joints: dict[str, tuple[float, float]] = {}
+    has_gp = {joints[j] for j, gp in enumerate(chosen_models[(chosen.inputs, chosen.kernel)][0].gps)
+              if gp is not None}
     floor_cand = dataclasses.replace(chosen, shrink=math.inf, reach=1.0)
-    if floor_cand in pooled_stats and not math.isinf(chosen.shrink):
-        has_gp = {joints[j] for j, gp in enumerate(chosen_models[(chosen.inputs, chosen.kernel)][0].gps)
-                  if gp is not None}
-        for stats in (pooled_stats, fb.pooled if fb is not None else {}):
-            if chosen not in stats or floor_cand not in stats:
-                continue
-            mine, floor = stats[chosen].per_joint_cm(), stats[floor_cand].per_joint_cm()
-            for j in joints:
-                if (j in has_gp and j in mine and j in floor and floor[j] < mine[j] * (1 - TOLERANCE)
-                        and j not in floor_joints):
-                    floor_joints[j] = (round(mine[j], 4), round(floor[j], 4))
-    fold_models = [with_floor(with_shrink(m, chosen.shrink, chosen.reach), tuple(floor_joints)) for m in
+    joint_gates: dict[str, tuple[float, float]] = {}
+    if fb is not None:
+        # Per joint, the fallback calibrated where the GP meets what it never saw (above).
+        joint_gates, fallback = _calibrate_joints(chosen, primary, fb, fb_how, joints, has_gp)
+    elif floor_cand in pooled_stats and not math.isinf(chosen.shrink):
+        # No fallback folds: per joint (the closed form is separable by joint), the floor where the
+        # pooled held-out error of the chosen predictor with gate 0 is lower by more than the tolerance.
+        mine, floor = pooled_stats[chosen].per_joint_cm(), pooled_stats[floor_cand].per_joint_cm()
+        joint_gates = {j: (math.inf, 1.0) for j in joints
+                       if j in has_gp and j in mine and j in floor and floor[j] < mine[j] * (1 - TOLERANCE)}
+    floor_joints = {j: (round(pooled_stats[chosen].per_joint_cm().get(j, float("nan")), 4),
+                        round(pooled_stats[floor_cand].per_joint_cm().get(j, float("nan")), 4)
+                        if floor_cand in pooled_stats else float("nan"))
+                    for j, (s, _) in joint_gates.items() if math.isinf(s) and not math.isinf(chosen.shrink)}
+    fold_models = [with_gates(with_shrink(m, chosen.shrink, chosen.reach), joint_gates) for m in
                    chosen_models[(chosen.inputs, chosen.kernel)]]
     fold_models = [dataclasses.replace(m, energy=m.energy.replace(**SOLVER_OPTIONS[chosen.solver])) for m in fold_models]
     energy_choice: dict[str, Any] = {}
@@ -579,7 +616,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         energy_choice = {**energy_choice, "skeleton_fit":
                          bool(fit["heldout_error_cm"] <= free["heldout_error_cm"] * (1 + TOLERANCE))}
     return Selection(chosen=chosen, table=table, floors=floors, groups=len(set(keys)), floor_joints=floor_joints,
-                     fallback_calibration=fallback,
+                     fallback_calibration=fallback, joint_gates=joint_gates,
                      energy=energy_choice, energy_table=energy_table, output_table=output_table,
                      sensor_recordings=[name for name, _ in sensor],
                      folds=[sorted({k for p, k in zip(pairs, keys) if any(p is h for h in held)}) for _, held in split],
@@ -591,4 +628,5 @@ def selected_config(config: TrainConfig, selection: Selection) -> tuple[TrainCon
     """The training config and the energy options of the chosen candidate."""
     c = selection.chosen
     return (dataclasses.replace(config, inputs=c.inputs, kernel=c.kernel, shrink=c.shrink, reach=c.reach,
-                                floor_joints=selection.fallback), {**SOLVER_OPTIONS[c.solver], **selection.energy})
+                                joint_gates=tuple((j, s, r) for j, (s, r) in selection.joint_gates.items())),
+            {**SOLVER_OPTIONS[c.solver], **selection.energy})

@@ -73,6 +73,7 @@ class TrainConfig:
     shrink: float = 0.0              # fallback of the mean to the mean offset, max(0, 1 - r/reach)^shrink (0: none, inf: the floor)
     reach: float = 1.0               # the fallback's reach: the relative variance r at which it is complete, (0, 1]
     floor_joints: tuple[str, ...] = ()   # joints whose GP mean is the floor (shrink inf; set by the selection)
+    joint_gates: tuple[tuple[str, float, float], ...] = ()   # per joint (name, shrink, reach): the selection's calibration
     t1_scale: float = 1.0            # multiplies the fitted t1 (> 1: shorter length scale)
     noise_scale: float = 1.0         # multiplies the fitted noise variance 1/beta
     seed: int = 0
@@ -87,6 +88,10 @@ class TrainConfig:
         if not 0 < self.reach <= 1:
             raise KinectReconError(f"TrainConfig.reach must be in (0, 1], got {self.reach!r}")
         object.__setattr__(self, "floor_joints", tuple(self.floor_joints))
+        object.__setattr__(self, "joint_gates", tuple((str(j), float(s), float(r)) for j, s, r in self.joint_gates))
+        for j, s, r in self.joint_gates:
+            if not (s >= 0 and 0 < r <= 1):
+                raise KinectReconError(f"TrainConfig.joint_gates: {j} needs shrink >= 0 and reach in (0, 1], got {s!r}, {r!r}")
         if self.kernel not in KERNELS:
             raise KinectReconError(f"unknown kernel {self.kernel!r} (known: {', '.join(KERNELS)})")
 
@@ -286,7 +291,8 @@ def _posterior_rows(j: int, n: int, config: TrainConfig) -> np.ndarray:
     return _subset(rng, n, config.posterior_frames)
 
 
-def _fit_joint(j: int, X: np.ndarray, Y: np.ndarray, config: TrainConfig, shrink: float) -> SparseGPModel:
+def _fit_joint(j: int, X: np.ndarray, Y: np.ndarray, config: TrainConfig, shrink: float,
+               reach: float = 1.0) -> SparseGPModel:
     """One joint's GP: hyper-parameters on a subset, then the posterior on (up to) all frames."""
     rng = np.random.default_rng([config.seed, j])
     fit_rows = _subset(rng, len(X), config.fit_frames)
@@ -297,7 +303,7 @@ def _fit_joint(j: int, X: np.ndarray, Y: np.ndarray, config: TrainConfig, shrink
     params = scaled_params(fitted.params, config.t1_scale, config.noise_scale)
     return build_sparse_gp(X[post_rows], Y[post_rows], fitted.Z, params, config.method,
                            prior_mean=config.prior_mean, n_iter=fitted.n_iter,
-                           input_scale=fitted.input_scale, shrink=shrink, reach=config.reach)
+                           input_scale=fitted.input_scale, shrink=shrink, reach=reach)
 
 
 def rescaled_model(model: Model, ts: TrainingSet, config: TrainConfig, t1_scale: float,
@@ -345,10 +351,14 @@ def train_model(pairs: list[Pair], config: TrainConfig | None = None,
         bar = tqdm(total=len(todo), desc="training joint GPs", unit="joint")
     seconds: dict[int, float] = {}
 
+    gates = {name: (s, r) for name, s, r in config.joint_gates}
+
     def work(j: int) -> SparseGPModel:
         t0 = _time.perf_counter()
-        shrink = float("inf") if skel.joints[j] in config.floor_joints else config.shrink
-        gp = _fit_joint(j, ts.inputs[j], ts.targets[j], config, shrink)
+        shrink, reach = gates.get(skel.joints[j], (config.shrink, config.reach))
+        if skel.joints[j] in config.floor_joints:
+            shrink = float("inf")
+        gp = _fit_joint(j, ts.inputs[j], ts.targets[j], config, shrink, reach)
         seconds[j] = _time.perf_counter() - t0
         if bar is not None:
             bar.update(1)
@@ -377,7 +387,12 @@ def train_model(pairs: list[Pair], config: TrainConfig | None = None,
                            "mean_offset_cm": float(np.linalg.norm(Yj.mean(0)) * 100)}
     # The floor (the mean-offset baseline): each joint's mean training offset, 0 without truth.
     mean_offset = np.array([Y.mean(0) if len(Y) >= MIN_FRAMES else np.zeros(3) for Y in ts.targets])
-    train_cfg = {k: (str(v) if isinstance(v, float) and not np.isfinite(v) else v) for k, v in config.__dict__.items()}
+    def plain(v: Any) -> Any:     # JSON has no infinity
+        if isinstance(v, tuple):
+            return [plain(x) for x in v]
+        return str(v) if isinstance(v, float) and not np.isfinite(v) else v
+
+    train_cfg = {k: plain(v) for k, v in config.__dict__.items()}
     summary = {"pairs": [p.name for p in pairs], "frames": ts.frames, "train": train_cfg, "absent": list(ts.absent),
                "per_joint": per_joint, "wall_seconds": round(_time.perf_counter() - t_start, 2)}
     return Model(skeleton=skel, ref_lengths=ts.ref_lengths, ref_pose=ts.ref_pose, gps=gps,
