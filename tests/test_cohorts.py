@@ -166,7 +166,7 @@ def test_fallback_rule_keeps_every_joint_at_or_below_the_floor_on_every_unseen_m
         fb.pooled[cands[s]] = _stats(list((np.array(m1) + m2) / 2))
         primary.pooled[cands[s]] = _stats(primary_cm[s])
     gates, info = _calibrate_joints(cands[0.25], primary, fb, "motion", ("a", "b"), {"a", "b"})
-    assert gates == {"a": (1.0, 1.0), "b": (0.25, 1.0)}
+    assert gates == {"a": (1.0, 1.0, 1.0), "b": (0.25, 1.0, 1.0)}
     assert info["joints"]["a"]["worst_over_floor"] == pytest.approx(4.9 / 5.0)
     assert info["joints"]["b"]["feasible"] is True
     assert info["primary_cm"] == pytest.approx((2.5 + 2.0) / 2)
@@ -175,7 +175,7 @@ def test_fallback_rule_keeps_every_joint_at_or_below_the_floor_on_every_unseen_m
     fb.groups[cands[1.0]]["m2"] = _stats([5.8, 4.5])
     fb.groups[cands[math.inf]]["m2"] = _stats([5.3, 5.0])
     gates, info = _calibrate_joints(cands[0.25], primary, fb, "motion", ("a", "b"), {"a", "b"})
-    assert gates["a"] == (math.inf, 1.0) and info["joints"]["a"]["feasible"] is False
+    assert gates["a"] == (math.inf, 1.0, 1.0) and info["joints"]["a"]["feasible"] is False
 
 
 def test_selection_on_people_calibrates_the_fallback_on_motions() -> None:
@@ -190,6 +190,6 @@ def test_selection_on_people_calibrates_the_fallback_on_motions() -> None:
                                  if gp is not None}
     assert all(r["shrink"] in (1.0, "inf") for r in fb["joints"].values())
     assert "fallback calibrated per joint on 2 held-out motion groups" in sel.format()
-    for j, (shrink, reach) in sel.joint_gates.items():      # the fold models carry the calibration
+    for j, gate in sel.joint_gates.items():      # the fold models carry the calibration
         gp = sel.fold_models[0].gps[pairs[0].kinect.skeleton.index(j)]
-        assert (gp.shrink, gp.reach) == (shrink, reach)
+        assert (gp.shrink, gp.reach, gp.knee) == gate

@@ -29,7 +29,7 @@ from kinect_recon.reference.reconstructor import Reconstructor as Reference  # n
 from kinect_recon.reference.reconstructor import mean_gradient  # noqa: E402
 from kinect_recon.reference.sparse_gp import (GPParams, _evaluate, build_sparse_gp,  # noqa: E402
                                               fit_sparse_gp, kmeans_inducing)
-from kinect_recon.select import (SHRINKS, SOLVERS, TOLERANCE, TRAINED, Candidate, candidate_order,  # noqa: E402
+from kinect_recon.select import (KNEES, REACHES, SHRINKS, SOLVERS, TOLERANCE, TRAINED, Candidate, candidate_order,  # noqa: E402
                                  group_keys, grouped_folds, select_predictor, with_shrink)
 from kinect_recon.train import TrainConfig, build_training_set, train_model  # noqa: E402
 
@@ -114,10 +114,11 @@ def test_ard_fit_beats_isotropic_on_dimensions_of_different_scales() -> None:
     assert ard.input_scale[2] * 0.1 < ard.input_scale[0] * 1.0
 
 
-@pytest.mark.parametrize("reach", [1.0, 0.3])
-def test_rust_gp_with_scale_and_shrink_matches_the_reference(reach: float) -> None:
+@pytest.mark.parametrize("reach,knee", [(1.0, 1.0), (0.3, 1.0), (0.3, 2.0)])
+def test_rust_gp_with_scale_and_shrink_matches_the_reference(reach: float, knee: float) -> None:
     X, Y = _data()
-    gp = dataclasses.replace(fit_sparse_gp(X, Y, M=15, max_iter=20, kernel="ard"), shrink=3.0, reach=reach)
+    gp = dataclasses.replace(fit_sparse_gp(X, Y, M=15, max_iter=20, kernel="ard"), shrink=3.0, reach=reach,
+                             knee=knee)
     rust = _gp(gp)
     assert rust is not None
     Xq = np.random.default_rng(5).normal(size=(25, 4)) * 3
@@ -133,7 +134,7 @@ def test_rust_gp_with_scale_and_shrink_matches_the_reference(reach: float) -> No
         np.testing.assert_allclose(rust.mean_gradient(x), mean_gradient(gp, x, g), atol=1e-9)
     assert min(gates) < 0.99                 # the queries reach where the fallback acts
     r = gp.relative_variance(gp.predict(Xq)[1])
-    np.testing.assert_allclose(gp.gate(gp.predict(Xq)[1]), np.maximum(1 - r / reach, 0) ** 3.0)
+    np.testing.assert_allclose(gp.gate(gp.predict(Xq)[1]), np.maximum(1 - (r / reach) ** knee, 0) ** 3.0)
     if reach < 1:                            # beyond the reach the mean is the prior exactly
         far = r >= reach
         assert far.any() and np.all(got_m[far] == gp.prior)
@@ -308,12 +309,14 @@ def test_train_cli_selects_by_default_and_none_keeps_the_paper(tmp_path, capsys)
     assert sel["group_by"] == "motion"
     assert len([r for r in sel["table"] if r["reach"] == 1.0]) == len(TRAINED) * len(SHRINKS) * len(SOLVERS)
     # the chosen predictor's shorter reaches, scored for the fallback's calibration
-    assert len(sel["table"]) == len(TRAINED) * len(SHRINKS) * len(SOLVERS) + (len(SHRINKS) - 1) * 3
+    assert len(sel["table"]) == (len(TRAINED) * len(SHRINKS) * len(SOLVERS)
+                                 + (len(SHRINKS) - 1) * (len(REACHES) - 1) * len(KNEES))
     chosen = float(sel["chosen"]["shrink"])
     for name, gp in zip(model.skeleton.joints, model.gps):
         if gp is not None:       # the per-joint calibration, else the chosen candidate's fallback
-            gate = sel["joint_gates"].get(name, {"shrink": chosen, "reach": float(sel["chosen"]["reach"])})
-            assert (gp.shrink, gp.reach) == (float(gate["shrink"]), gate["reach"])
+            gate = sel["joint_gates"].get(name, {"shrink": chosen, "reach": sel["chosen"]["reach"],
+                                                 "knee": sel["chosen"]["knee"]})
+            assert (gp.shrink, gp.reach, gp.knee) == (float(gate["shrink"]), gate["reach"], gate["knee"])
     assert model.energy.solver == sel["chosen"]["solver"]
     energy = sel["energy"]["chosen"]
     assert set(energy) == {"w_temporal", "w_reliability", "w_continuity", "skeleton_fit"}
@@ -394,7 +397,7 @@ def test_per_joint_floor_is_what_the_cross_validation_preferred() -> None:
     model = train_model(pairs, cfg, progress=False)
     for name, gp in zip(model.skeleton.joints, model.gps):
         if gp is not None:
-            assert (gp.shrink, gp.reach) == sel.joint_gates.get(name, (sel.chosen.shrink, sel.chosen.reach))
+            assert (gp.shrink, gp.reach, gp.knee) == sel.joint_gates.get(name, sel.chosen.gate)
             assert (gp.shrink == np.inf) == (name in sel.fallback or np.isinf(sel.chosen.shrink))
     # a floor GP predicts its prior exactly, in both engines
     gp = next(g for g in with_shrink(model, np.inf).gps if g is not None)

@@ -34,6 +34,7 @@ class SparseGP:
         input_scale: npt.NDArray[np.float64] | None = None,
         shrink: float = 0.0,
         reach: float = 1.0,
+        knee: float = 1.0,
     ) -> SparseGP: ...
     @property
     def n_inducing(self) -> int: ...

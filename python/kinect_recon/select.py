@@ -66,9 +66,12 @@ TRAINED: tuple[tuple[str, str], ...] = (("neighbours", "iso"), ("neighbours", "a
 #: ``inf`` is the floor itself (the gate is 0: the mean training offset under the energy).
 SHRINKS: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, math.inf)
 SOLVERS: tuple[str, ...] = ("closed", "gauss-newton")
-#: The fallback's reaches tried in its calibration (:func:`_calibrate_shrink`): the relative
+#: The fallback's reaches tried in its calibration (:func:`_calibrate_joints`): the relative
 #: variance at which the correction is the floor; 1 is only far from every training input.
 REACHES: tuple[float, ...] = (1.0, 0.5, 0.25, 0.125)
+#: The fallback's knees tried in its calibration (with a reach below 1): 1, the gate falls from
+#: the start; 2, it stays near 1 close to the training data and falls to the floor at the reach.
+KNEES: tuple[float, ...] = (1.0, 2.0)
 #: The energy options of each solver candidate: the Gauss-Newton one is the paper's coupled
 #: variant (GP inputs from the estimate); uncoupled, it is the closed form exactly.
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {"closed": {"solver": "closed"},
@@ -89,11 +92,18 @@ class Candidate:
     shrink: float
     solver: str
     reach: float = 1.0
+    knee: float = 1.0
+
+    @property
+    def gate(self) -> tuple[float, float, float]:
+        """``(shrink, reach, knee)``: the fallback's gate ``max(0, 1 - (r / reach)^knee)^shrink``."""
+        return (self.shrink, self.reach, self.knee)
 
     @property
     def label(self) -> str:
         reach = "" if self.reach == 1.0 else f" reach {self.reach:g}"
-        return f"{self.inputs}/{self.kernel}/shrink {self.shrink:g}{reach}/{self.solver}"
+        knee = "" if self.knee == 1.0 else f" knee {self.knee:g}"
+        return f"{self.inputs}/{self.kernel}/shrink {self.shrink:g}{reach}{knee}/{self.solver}"
 
     def as_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -101,10 +111,10 @@ class Candidate:
         return d
 
 
-def candidate_order(c: Candidate) -> tuple[int, int, float, float]:
+def candidate_order(c: Candidate) -> tuple[int, int, float, float, float]:
     """Simplest first: the closed form, then fewer trained parameters, then a stronger fallback
     (the floor itself, ``shrink`` inf, the simplest of all; then a shorter reach)."""
-    return (SOLVERS.index(c.solver), TRAINED.index((c.inputs, c.kernel)), -c.shrink, c.reach)
+    return (SOLVERS.index(c.solver), TRAINED.index((c.inputs, c.kernel)), -c.shrink, c.reach, c.knee)
 
 
 #: ``group_by`` values that name a tag of the pairs (``# subject:`` / ``# motion:`` comments).
@@ -225,18 +235,18 @@ def grouped_folds(pairs: list[Pair], keys: list[str], folds: int, seed: int
              [p for p, key in zip(pairs, keys) if fold_of[key] == f]) for f in range(k)]
 
 
-def with_shrink(model: Model, shrink: float, reach: float = 1.0) -> Model:
-    """``model`` with every GP's fallback exponent set to ``shrink`` and its reach to ``reach``
-    (nothing is refitted)."""
-    gps = [None if gp is None else dataclasses.replace(gp, shrink=shrink, reach=reach) for gp in model.gps]
+def with_shrink(model: Model, shrink: float, reach: float = 1.0, knee: float = 1.0) -> Model:
+    """``model`` with every GP's fallback exponent set to ``shrink``, its reach to ``reach`` and
+    its knee to ``knee`` (nothing is refitted)."""
+    gps = [None if gp is None else dataclasses.replace(gp, shrink=shrink, reach=reach, knee=knee) for gp in model.gps]
     return dataclasses.replace(model, gps=gps)
 
 
-def with_gates(model: Model, gates: dict[str, tuple[float, float]]) -> Model:
-    """``model`` with the GP of every joint of ``gates`` given its ``(shrink, reach)``."""
+def with_gates(model: Model, gates: dict[str, tuple[float, float, float]]) -> Model:
+    """``model`` with the GP of every joint of ``gates`` given its ``(shrink, reach, knee)``."""
     names = model.skeleton.joints
     gps = [gp if gp is None or names[j] not in gates else
-           dataclasses.replace(gp, shrink=gates[names[j]][0], reach=gates[names[j]][1])
+           dataclasses.replace(gp, shrink=gates[names[j]][0], reach=gates[names[j]][1], knee=gates[names[j]][2])
            for j, gp in enumerate(model.gps)]
     return dataclasses.replace(model, gps=gps)
 
@@ -276,11 +286,11 @@ class _FoldScores:
 
 
 def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, str], config: TrainConfig,
-                 energy: EnergyConfig, trained: tuple[tuple[str, str], ...], gates: list[tuple[float, float]],
+                 energy: EnergyConfig, trained: tuple[tuple[str, str], ...], gates: list[tuple[float, float, float]],
                  solvers: tuple[str, ...], fold_fit_frames: int, joints: tuple[str, ...], bar: Any,
                  out: _FoldScores | None = None) -> _FoldScores:
     """Train a fold model per (trained candidate, fold) and score every fallback ``(shrink,
-    reach)`` of ``gates`` and solver on the fold's held-out pairs, with the floors ``raw`` and
+    reach, knee)`` of ``gates`` and solver on the fold's held-out pairs, with the floors ``raw`` and
     ``mean-offset`` beside them; ``key_of``: each pair's group, by ``id``. With ``out`` (what an
     earlier call on the same folds returned), its fold models are scored on more gates, into it."""
     from .baselines.mean_offset import make_mean_offset
@@ -310,12 +320,12 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
                 model = train_model(rest, cfg, energy=energy, progress=False)
                 out.models[(inputs, kernel)].append(model)
             floor_model = floor_model or model
-            for shrink, reach in gates:
-                shrunk = with_shrink(model, shrink, reach)
+            for shrink, reach, knee in gates:
+                shrunk = with_shrink(model, shrink, reach, knee)
                 for solver in solvers:
                     def run(held: list[Pair], m: Model = shrunk, s: str = solver) -> list[np.ndarray]:
                         return run_many(m, [p.kinect for p in held], **SOLVER_OPTIONS[s])
-                    cand = Candidate(inputs, kernel, shrink, solver, reach)
+                    cand = Candidate(inputs, kernel, shrink, solver, reach, knee)
                     out.scores.setdefault(cand, []).append(add(run, held, out.pooled.setdefault(cand, ErrorStats(joints)),
                                                                out.groups.setdefault(cand, {})))
             if bar is not None and not again:
@@ -331,15 +341,16 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
 
 
 #: How the fallback's calibration chooses (the model summaries record it).
-FALLBACK_RULE = (f"per joint, the fallback (exponent and reach) with the lowest error on the primary folds among "
+FALLBACK_RULE = (f"per joint, the fallback (exponent, reach and knee) with the lowest error on the primary folds among "
                  f"those that keep the joint at most {TOLERANCE:.1%} above the floor mean-offset in every held-out "
                  f"group of the fallback folds (whole motions, or posture clusters); where none does, the one "
                  f"whose worst group is closest to the floor")
 
 
 def _calibrate_joints(chosen: Candidate, primary: _FoldScores, fb: _FoldScores, how: str,
-                      joints: tuple[str, ...], has_gp: set[str]) -> tuple[dict[str, tuple[float, float]], dict[str, Any]]:
-    """Per joint, the fallback ``(shrink, reach)`` of :data:`FALLBACK_RULE` for the chosen
+                      joints: tuple[str, ...], has_gp: set[str]
+                      ) -> tuple[dict[str, tuple[float, float, float]], dict[str, Any]]:
+    """Per joint, the fallback ``(shrink, reach, knee)`` of :data:`FALLBACK_RULE` for the chosen
     predictor (the closed form is separable by joint, so each joint's error depends on its own
     GP alone), and the table that led to it."""
     same = [c for c in fb.groups if (c.inputs, c.kernel, c.solver) == (chosen.inputs, chosen.kernel, chosen.solver)
@@ -348,7 +359,7 @@ def _calibrate_joints(chosen: Candidate, primary: _FoldScores, fb: _FoldScores, 
     prim = {c: primary.pooled[c].per_joint_cm() for c in same}
     per_group = {c: {g: fb.groups[c][g].per_joint_cm() for g in groups if g in fb.groups[c]} for c in same}
     floor = {g: fb.floor_groups[g].per_joint_cm() for g in groups}
-    gates: dict[str, tuple[float, float]] = {}
+    gates: dict[str, tuple[float, float, float]] = {}
     rows: dict[str, Any] = {}
     picked: dict[str, Candidate] = {}
     for j in joints:
@@ -370,13 +381,13 @@ def _calibrate_joints(chosen: Candidate, primary: _FoldScores, fb: _FoldScores, 
             if feasible:
                 best = min(x[1] for x in feasible)
                 pick = min((x for x in feasible if x[1] <= best * (1 + TOLERANCE)),
-                           key=lambda x: (-x[0].shrink, x[0].reach))
+                           key=lambda x: (-x[0].shrink, x[0].reach, -x[0].knee))
             else:
-                pick = min(known, key=lambda x: (x[2], -x[0].shrink, x[0].reach))
+                pick = min(known, key=lambda x: (x[2], -x[0].shrink, x[0].reach, -x[0].knee))
         c, err, worst = pick
-        gates[j] = (c.shrink, c.reach)
+        gates[j] = c.gate
         picked[j] = c
-        rows[j] = {"shrink": "inf" if math.isinf(c.shrink) else c.shrink, "reach": c.reach,
+        rows[j] = {"shrink": "inf" if math.isinf(c.shrink) else c.shrink, "reach": c.reach, "knee": c.knee,
                    "primary_cm": round(err, 4), "worst_over_floor": round(worst, 4),
                    "feasible": bool(worst <= 1 + TOLERANCE)}
     idx = {j: joints.index(j) for j in picked}
@@ -417,13 +428,13 @@ class Selection:
     output_table: list[dict[str, Any]] = dataclasses.field(default_factory=list)
     sensor_recordings: list[str] = dataclasses.field(default_factory=list)
     fallback_calibration: dict[str, Any] = dataclasses.field(default_factory=dict)
-    #: Per joint ``(shrink, reach)`` where it differs from the chosen candidate's.
-    joint_gates: dict[str, tuple[float, float]] = dataclasses.field(default_factory=dict)
+    #: Per joint ``(shrink, reach, knee)`` where it differs from the chosen candidate's.
+    joint_gates: dict[str, tuple[float, float, float]] = dataclasses.field(default_factory=dict)
 
     @property
     def fallback(self) -> tuple[str, ...]:
         """The joints whose correction is the floor (the cross-validation preferred it there)."""
-        return tuple(j for j, (s, _) in self.joint_gates.items() if math.isinf(s))
+        return tuple(j for j, (s, _, _) in self.joint_gates.items() if math.isinf(s))
 
     def summary(self) -> dict[str, Any]:
         return {"chosen": self.chosen.as_dict(), "rule": f"lowest cross-validated mean error; within "
@@ -434,8 +445,8 @@ class Selection:
                            "rule": ENERGY_RULE + " (kinect_recon.tune.choose)",
                            "sensor_recordings": self.sensor_recordings},
                 "fallback": self.fallback_calibration,
-                "joint_gates": {j: {"shrink": "inf" if math.isinf(s) else s, "reach": r}
-                                for j, (s, r) in self.joint_gates.items()},
+                "joint_gates": {j: {"shrink": "inf" if math.isinf(s) else s, "reach": r, "knee": k}
+                                for j, (s, r, k) in self.joint_gates.items()},
                 "output": {"skeleton_fit": bool(self.energy.get("skeleton_fit", False)), "table": self.output_table,
                            "rule": f"the skeleton fit (constant bones) unless it is more than {TOLERANCE:.1%} "
                                    f"less accurate than the free output"},
@@ -472,8 +483,8 @@ class Selection:
             lines.append(f"fallback calibrated per joint on {fb['groups']} held-out {fb['group_by']} groups "
                          f"(gp/floor cm: {groups}): {ok} of {len(rows)} joints kept within {TOLERANCE:.1%} of the "
                          f"floor in every group; {fb['primary_cm']:.2f} cm on the primary folds "
-                         f"({fb['primary_uncalibrated_cm']:.2f} uncalibrated). Per joint (shrink/reach): " + ", ".join(
-                             f"{j} {r['shrink']}/{r['reach']:g}" for j, r in rows.items()))
+                         f"({fb['primary_uncalibrated_cm']:.2f} uncalibrated). Per joint (shrink/reach/knee): " + ", ".join(
+                             f"{j} {r['shrink']}/{r['reach']:g}/{r.get('knee', 1.0):g}" for j, r in rows.items()))
         if self.floor_joints:
             lines.append("per joint, the floor (gate 0) where it cross-validated lower: " + ", ".join(
                 f"{j} ({b:.2f} against {a:.2f} cm)" for j, (a, b) in self.floor_joints.items()))
@@ -499,7 +510,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
                      group_by: str | None = None, paths: dict[str, Any] | None = None,
                      folds: int = FOLDS, trained: tuple[tuple[str, str], ...] = TRAINED,
                      shrinks: tuple[float, ...] = SHRINKS, solvers: tuple[str, ...] = SOLVERS,
-                     reaches: tuple[float, ...] = REACHES,
+                     reaches: tuple[float, ...] = REACHES, knees: tuple[float, ...] = KNEES,
                      fold_fit_frames: int = FOLD_FIT_FRAMES, tune_energy: bool = True,
                      choose_output: bool = True, progress: bool = True,
                      sensor_recordings: list[tuple[str, Sequence]] | None = None) -> Selection:
@@ -540,7 +551,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         bar = tqdm(total=len(trained) * len(split) + (len(fb_split) if calibrate and fb_split is not split else 0),
                    desc="selecting predictor (fold models)", unit="model")
     key_of = {id(p): k for p, k in zip(pairs, keys)}
-    primary = _fold_scores(split, key_of, config, energy, trained, [(s, 1.0) for s in shrinks], solvers,
+    primary = _fold_scores(split, key_of, config, energy, trained, [(s, 1.0, 1.0) for s in shrinks], solvers,
                            fold_fit_frames, joints, bar)
     scores, pooled_stats, chosen_models = primary.scores, primary.pooled, primary.models
     weights = np.array([sum(p.kinect.n_frames for p in held) for _, held in split], dtype=float)
@@ -559,8 +570,9 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     fallback: dict[str, Any] = {}
     fb: _FoldScores | None = None
     if calibrate:
-        gates = [(s, c) for s in shrinks for c in reaches if not (math.isinf(s) and c != 1.0)]
-        extra = [g for g in gates if g[1] != 1.0]
+        gates = [(s, c, k) for s in shrinks for c in reaches for k in knees
+                 if (k == 1.0 or c < 1.0) and not (math.isinf(s) and (c, k) != (1.0, 1.0))]
+        extra = [g for g in gates if g[1:] != (1.0, 1.0)]
         mine = ((chosen.inputs, chosen.kernel),)
         if extra:     # the chosen predictor's fold models on the primary folds, with the shorter reaches
             _fold_scores(split, key_of, config, energy, mine, extra, (chosen.solver,), fold_fit_frames, joints,
@@ -576,7 +588,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
              for c, v_ in scores.items()]
     has_gp = {joints[j] for j, gp in enumerate(chosen_models[(chosen.inputs, chosen.kernel)][0].gps)
               if gp is not None}
-    floor_cand = dataclasses.replace(chosen, shrink=math.inf, reach=1.0)
+    floor_cand = dataclasses.replace(chosen, shrink=math.inf, reach=1.0, knee=1.0)
     joint_gates: dict[str, tuple[float, float]] = {}
     if fb is not None:
         # Per joint, the fallback calibrated where the GP meets what it never saw (above).
@@ -585,13 +597,13 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         # No fallback folds: per joint (the closed form is separable by joint), the floor where the
         # pooled held-out error of the chosen predictor with gate 0 is lower by more than the tolerance.
         mine, floor = pooled_stats[chosen].per_joint_cm(), pooled_stats[floor_cand].per_joint_cm()
-        joint_gates = {j: (math.inf, 1.0) for j in joints
+        joint_gates = {j: (math.inf, 1.0, 1.0) for j in joints
                        if j in has_gp and j in mine and j in floor and floor[j] < mine[j] * (1 - TOLERANCE)}
     floor_joints = {j: (round(pooled_stats[chosen].per_joint_cm().get(j, float("nan")), 4),
                         round(pooled_stats[floor_cand].per_joint_cm().get(j, float("nan")), 4)
                         if floor_cand in pooled_stats else float("nan"))
-                    for j, (s, _) in joint_gates.items() if math.isinf(s) and not math.isinf(chosen.shrink)}
-    fold_models = [with_gates(with_shrink(m, chosen.shrink, chosen.reach), joint_gates) for m in
+                    for j, (s, _, _) in joint_gates.items() if math.isinf(s) and not math.isinf(chosen.shrink)}
+    fold_models = [with_gates(with_shrink(m, *chosen.gate), joint_gates) for m in
                    chosen_models[(chosen.inputs, chosen.kernel)]]
     fold_models = [dataclasses.replace(m, energy=m.energy.replace(**SOLVER_OPTIONS[chosen.solver])) for m in fold_models]
     energy_choice: dict[str, Any] = {}
@@ -628,5 +640,5 @@ def selected_config(config: TrainConfig, selection: Selection) -> tuple[TrainCon
     """The training config and the energy options of the chosen candidate."""
     c = selection.chosen
     return (dataclasses.replace(config, inputs=c.inputs, kernel=c.kernel, shrink=c.shrink, reach=c.reach,
-                                joint_gates=tuple((j, s, r) for j, (s, r) in selection.joint_gates.items())),
+                                knee=c.knee, joint_gates=tuple((j, *g) for j, g in selection.joint_gates.items())),
             {**SOLVER_OPTIONS[c.solver], **selection.energy})

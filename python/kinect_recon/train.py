@@ -72,8 +72,9 @@ class TrainConfig:
     kernel: str = "iso"              # "iso" (paper: one length scale) or "ard" (one per input dimension)
     shrink: float = 0.0              # fallback of the mean to the mean offset, max(0, 1 - r/reach)^shrink (0: none, inf: the floor)
     reach: float = 1.0               # the fallback's reach: the relative variance r at which it is complete, (0, 1]
+    knee: float = 1.0                # the fallback's knee: max(0, 1 - (r/reach)^knee)^shrink, >= 1
     floor_joints: tuple[str, ...] = ()   # joints whose GP mean is the floor (shrink inf; set by the selection)
-    joint_gates: tuple[tuple[str, float, float], ...] = ()   # per joint (name, shrink, reach): the selection's calibration
+    joint_gates: tuple[tuple[str, float, float, float], ...] = ()   # per joint (name, shrink, reach, knee): the selection's
     t1_scale: float = 1.0            # multiplies the fitted t1 (> 1: shorter length scale)
     noise_scale: float = 1.0         # multiplies the fitted noise variance 1/beta
     seed: int = 0
@@ -88,10 +89,12 @@ class TrainConfig:
         if not 0 < self.reach <= 1:
             raise KinectReconError(f"TrainConfig.reach must be in (0, 1], got {self.reach!r}")
         object.__setattr__(self, "floor_joints", tuple(self.floor_joints))
-        object.__setattr__(self, "joint_gates", tuple((str(j), float(s), float(r)) for j, s, r in self.joint_gates))
-        for j, s, r in self.joint_gates:
-            if not (s >= 0 and 0 < r <= 1):
-                raise KinectReconError(f"TrainConfig.joint_gates: {j} needs shrink >= 0 and reach in (0, 1], got {s!r}, {r!r}")
+        object.__setattr__(self, "joint_gates", tuple((str(j), float(s), float(r), float(k))
+                                                      for j, s, r, k in self.joint_gates))
+        for j, s, r, k in (("(all)", self.shrink, self.reach, self.knee), *self.joint_gates):
+            if not (s >= 0 and 0 < r <= 1 and 1 <= k < float("inf")):
+                raise KinectReconError(f"TrainConfig: the fallback of {j} needs shrink >= 0, reach in (0, 1] and "
+                                       f"knee >= 1, got {s!r}, {r!r}, {k!r}")
         if self.kernel not in KERNELS:
             raise KinectReconError(f"unknown kernel {self.kernel!r} (known: {', '.join(KERNELS)})")
 
@@ -292,7 +295,7 @@ def _posterior_rows(j: int, n: int, config: TrainConfig) -> np.ndarray:
 
 
 def _fit_joint(j: int, X: np.ndarray, Y: np.ndarray, config: TrainConfig, shrink: float,
-               reach: float = 1.0) -> SparseGPModel:
+               reach: float = 1.0, knee: float = 1.0) -> SparseGPModel:
     """One joint's GP: hyper-parameters on a subset, then the posterior on (up to) all frames."""
     rng = np.random.default_rng([config.seed, j])
     fit_rows = _subset(rng, len(X), config.fit_frames)
@@ -303,7 +306,7 @@ def _fit_joint(j: int, X: np.ndarray, Y: np.ndarray, config: TrainConfig, shrink
     params = scaled_params(fitted.params, config.t1_scale, config.noise_scale)
     return build_sparse_gp(X[post_rows], Y[post_rows], fitted.Z, params, config.method,
                            prior_mean=config.prior_mean, n_iter=fitted.n_iter,
-                           input_scale=fitted.input_scale, shrink=shrink, reach=reach)
+                           input_scale=fitted.input_scale, shrink=shrink, reach=reach, knee=knee)
 
 
 def rescaled_model(model: Model, ts: TrainingSet, config: TrainConfig, t1_scale: float,
@@ -323,7 +326,7 @@ def rescaled_model(model: Model, ts: TrainingSet, config: TrainConfig, t1_scale:
         rows = _posterior_rows(j, len(X), config)
         gps.append(build_sparse_gp(X[rows], Y[rows], gp.Z, scaled_params(gp.params, t1_scale, noise_scale),
                                    config.method, prior_mean=config.prior_mean, n_iter=gp.n_iter,
-                                   input_scale=gp.input_scale, shrink=gp.shrink, reach=gp.reach))
+                                   input_scale=gp.input_scale, shrink=gp.shrink, reach=gp.reach, knee=gp.knee))
     return dataclasses.replace(model, gps=gps)
 
 
@@ -351,14 +354,14 @@ def train_model(pairs: list[Pair], config: TrainConfig | None = None,
         bar = tqdm(total=len(todo), desc="training joint GPs", unit="joint")
     seconds: dict[int, float] = {}
 
-    gates = {name: (s, r) for name, s, r in config.joint_gates}
+    gates = {name: (s, r, k) for name, s, r, k in config.joint_gates}
 
     def work(j: int) -> SparseGPModel:
         t0 = _time.perf_counter()
-        shrink, reach = gates.get(skel.joints[j], (config.shrink, config.reach))
+        shrink, reach, knee = gates.get(skel.joints[j], (config.shrink, config.reach, config.knee))
         if skel.joints[j] in config.floor_joints:
             shrink = float("inf")
-        gp = _fit_joint(j, ts.inputs[j], ts.targets[j], config, shrink, reach)
+        gp = _fit_joint(j, ts.inputs[j], ts.targets[j], config, shrink, reach, knee)
         seconds[j] = _time.perf_counter() - t0
         if bar is not None:
             bar.update(1)

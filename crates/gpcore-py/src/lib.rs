@@ -136,7 +136,7 @@ struct PySparseGp {
 #[pymethods]
 impl PySparseGp {
     #[new]
-    #[pyo3(signature = (t0, t1, t2, beta, z, alpha, w, prior, input_scale = None, shrink = 0.0, reach = 1.0))]
+    #[pyo3(signature = (t0, t1, t2, beta, z, alpha, w, prior, input_scale = None, shrink = 0.0, reach = 1.0, knee = 1.0))]
     #[allow(clippy::too_many_arguments)] // the stored arrays, one argument each
     fn new(
         t0: f64,
@@ -150,6 +150,7 @@ impl PySparseGp {
         input_scale: Option<PyReadonlyArray1<'_, f64>>,
         shrink: f64,
         reach: f64,
+        knee: f64,
     ) -> PyResult<Self> {
         let prior = prior.as_slice().map_err(|_| PyValueError::new_err("prior must be a contiguous float64 array"))?;
         let scale = match &input_scale {
@@ -158,7 +159,7 @@ impl PySparseGp {
         };
         let gp = SparseGp::new([t0, t1, t2, beta], mat_view(&z, "Z")?, mat_view(&alpha, "alpha")?, mat_view(&w, "W")?, prior)
             .and_then(|gp| gp.with_refinements(scale, shrink))
-            .and_then(|gp| gp.with_reach(reach))
+            .and_then(|gp| gp.with_reach(reach, knee))
             .map_err(map_err)?;
         Ok(Self { inner: Arc::new(gp) })
     }

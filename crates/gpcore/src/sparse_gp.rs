@@ -12,9 +12,10 @@
 //! an input scale `s` (D) that the input is multiplied by where it is gathered
 //! ([`Self::scale_input`]; an ARD kernel, `Z` stored in the scaled space), and a fallback of
 //! the mean to the prior far from the data: `mean = prior + g (k alpha)`,
-//! `g = max(0, 1 - r / reach)^shrink`, `r = clamp(var_latent / var_far, 0, 1)`,
+//! `g = max(0, 1 - (r / reach)^knee)^shrink`, `r = clamp(var_latent / var_far, 0, 1)`,
 //! `var_far = t0 + t2 - t2^2 1' W 1` (the latent variance where `k(x, Z) = t2`); `reach` in
-//! (0, 1] is the relative variance at which the mean is the prior (1: only far from the data).
+//! (0, 1] is the relative variance at which the mean is the prior (1: only far from the data),
+//! `knee` >= 1 how flat the gate stays near the data (1: it falls from the start).
 //!
 //! Training stays in Python; this is the per-frame path, so nothing here allocates: the caller
 //! passes scratch slices of length `M`. The arrays are stored for the loops of [`crate::simd`]:
@@ -56,6 +57,8 @@ pub struct SparseGp {
     shrink: f64,
     /// The relative variance at which the fallback reaches the prior, in (0, 1].
     reach: f64,
+    /// The power of `r / reach` in the gate (>= 1; 1: the gate falls from the start).
+    knee: f64,
     /// Latent variance far from the data (floored), what `r` is relative to.
     far_var: f64,
 }
@@ -101,7 +104,7 @@ impl SparseGp {
         // The reference's sum(W) of the symmetrised matrix, in row-major order.
         let w_sum: f64 = (0..m).map(|i| (0..m).map(|j| if i == j { w[(i, i)] } else { 0.5 * (w[(i, j)] + w[(j, i)]) }).sum::<f64>()).sum();
         let far_var = ((t0 + t2) - t2 * t2 * w_sum).max(VARIANCE_FLOOR * (t0 + t2));
-        Ok(Self { t0, t1, t2, beta, zt: dim_major(z), alpha_t: dim_major(alpha), w_packed, prior: [prior[0], prior[1], prior[2]], m, d, scale: None, shrink: 0.0, reach: 1.0, far_var })
+        Ok(Self { t0, t1, t2, beta, zt: dim_major(z), alpha_t: dim_major(alpha), w_packed, prior: [prior[0], prior[1], prior[2]], m, d, scale: None, shrink: 0.0, reach: 1.0, knee: 1.0, far_var })
     }
 
     /// This GP with the input scale `scale` (D values, finite and > 0; all ones is the
@@ -129,11 +132,15 @@ impl SparseGp {
 
     /// This GP with the fallback's reach: the relative variance `r` at which the mean is the
     /// prior (in (0, 1]; 1, the default: only far from every training input).
-    pub fn with_reach(mut self, reach: f64) -> Result<Self, CoreError> {
+    pub fn with_reach(mut self, reach: f64, knee: f64) -> Result<Self, CoreError> {
         if !(reach > 0.0 && reach <= 1.0) {
             return Err(CoreError::InvalidParameter { what: "GP reach must be in (0, 1]" });
         }
+        if !(knee >= 1.0 && knee.is_finite()) {
+            return Err(CoreError::InvalidParameter { what: "GP knee must be finite and >= 1" });
+        }
         self.reach = reach;
+        self.knee = knee;
         Ok(self)
     }
 
@@ -147,15 +154,18 @@ impl SparseGp {
         }
     }
 
-    /// The fallback weight `max(0, 1 - r / reach)^shrink` for a latent variance (floored), 1
-    /// without shrink.
+    /// The fallback weight `max(0, 1 - (r / reach)^knee)^shrink` for a latent variance
+    /// (floored), 1 without shrink.
     #[inline]
+    #[allow(clippy::float_cmp)] // knee exactly 1: the plain ratio (the same bits as before knees)
     pub fn gate(&self, latent: f64) -> f64 {
         if self.shrink == 0.0 {
             return 1.0;
         }
         let r = (latent / self.far_var).clamp(0.0, 1.0);
-        (1.0 - r / self.reach).max(0.0).powf(self.shrink)
+        let x = r / self.reach;
+        let x = if self.knee == 1.0 { x } else { x.powf(self.knee) };
+        (1.0 - x).max(0.0).powf(self.shrink)
     }
 
     /// `r = latent / var_far` in [0, 1]: how far an input lies from the training data.

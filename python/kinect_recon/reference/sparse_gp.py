@@ -451,12 +451,14 @@ class SparseGPModel:
             kernel with length scales ``1 / (sqrt(t1) s_d)``; ones for the paper's isotropic
             kernel). ``Z`` is stored in the scaled space.
         shrink: exponent ``p`` of the fallback to the prior mean: the mean is
-            ``prior + max(0, 1 - r(x) / reach)^p (mean(x) - prior)``, ``r`` the
+            ``prior + max(0, 1 - (r(x) / reach)^knee)^p (mean(x) - prior)``, ``r`` the
             :meth:`relative_variance` (0: no fallback, the paper's GP; inf: the mean is the
             prior, the floor).
         reach: the relative variance in (0, 1] at which the mean is the prior (1: only far
             from every training input; smaller: the fallback is complete already where an
             input is only somewhat novel).
+        knee: the power of ``r / reach`` in the gate, >= 1 (1: the gate falls from the start;
+            2: it stays near 1 close to the training data, then falls to the reach).
     """
 
     method: str
@@ -475,6 +477,7 @@ class SparseGPModel:
     input_scale: Array | None = None
     shrink: float = 0.0
     reach: float = 1.0
+    knee: float = 1.0
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -513,6 +516,10 @@ class SparseGPModel:
         if not 0.0 < reach <= 1.0:
             raise ModelError(f"reach must be in (0, 1], got {self.reach!r}")
         object.__setattr__(self, "reach", reach)
+        knee = float(self.knee)
+        if not (knee >= 1.0 and math.isfinite(knee)):
+            raise ModelError(f"knee must be finite and >= 1, got {self.knee!r}")
+        object.__setattr__(self, "knee", knee)
         for name, arr in arrays.items():
             object.__setattr__(self, name, arr)
         # Latent variance far from every inducing input, where k(x, Z) = t2: what r(x) is
@@ -557,10 +564,11 @@ class SparseGPModel:
         return np.clip(np.asarray(latent) / self.far_variance, 0.0, 1.0)
 
     def gate(self, latent: Array) -> Array:
-        """The fallback weight ``max(0, 1 - r / reach)^shrink`` of the mean's departure from the prior."""
+        """The fallback weight ``max(0, 1 - (r / reach)^knee)^shrink`` of the mean's departure from the prior."""
         if self.shrink == 0.0:
             return np.ones_like(np.asarray(latent, dtype=np.float64))
-        return np.maximum(1.0 - self.relative_variance(latent) / self.reach, 0.0) ** self.shrink
+        x = self.relative_variance(latent) / self.reach
+        return np.maximum(1.0 - (x if self.knee == 1.0 else x ** self.knee), 0.0) ** self.shrink
 
     def _scaled(self, xq: Array) -> Array:
         return xq * self.input_scale
@@ -615,6 +623,7 @@ class SparseGPModel:
             "input_scale": self.input_scale.copy(),  # type: ignore[union-attr]
             "shrink": np.array(self.shrink),
             **({"reach": np.array(self.reach)} if self.reach != 1.0 else {}),
+            **({"knee": np.array(self.knee)} if self.knee != 1.0 else {}),
         }
 
     @classmethod
@@ -656,13 +665,13 @@ class SparseGPModel:
                    W=np.asarray(d["W"]), prior=np.asarray(d["prior"]), n_train=integer("n_train"),
                    lml=scalar("lml"), n_iter=integer("n_iter"), jitter=scalar("jitter"),
                    input_scale=scale, shrink=scalar("shrink") if "shrink" in d else 0.0,
-                   reach=scalar("reach") if "reach" in d else 1.0)
+                   reach=scalar("reach") if "reach" in d else 1.0, knee=scalar("knee") if "knee" in d else 1.0)
 
 
 def build_sparse_gp(X: npt.ArrayLike, Y: npt.ArrayLike, Z: npt.ArrayLike, params: GPParams,
                     method: Method = "fitc", *, prior_mean: bool = True,
                     n_iter: int = 0, input_scale: npt.ArrayLike | None = None,
-                    shrink: float = 0.0, reach: float = 1.0) -> SparseGPModel:
+                    shrink: float = 0.0, reach: float = 1.0, knee: float = 1.0) -> SparseGPModel:
     """The posterior of the sparse GP for given hyper-parameters and inducing inputs.
 
     ``Y`` is the raw target; with ``prior_mean`` its per-output mean is the prior mean, which is
@@ -678,7 +687,7 @@ def build_sparse_gp(X: npt.ArrayLike, Y: npt.ArrayLike, Z: npt.ArrayLike, params
     return SparseGPModel(method=method, t0=params.t0, t1=params.t1, t2=params.t2,
                          beta=params.beta, Z=z, alpha=ev.alpha, W=ev.W, prior=prior,
                          n_train=x.shape[0], lml=ev.lml.value, n_iter=n_iter,
-                         jitter=ev.lml.jitter, input_scale=scale, shrink=shrink, reach=reach)
+                         jitter=ev.lml.jitter, input_scale=scale, shrink=shrink, reach=reach, knee=knee)
 
 
 # ------------------------------------------------------------------------------------------------
