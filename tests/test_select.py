@@ -307,10 +307,14 @@ def test_train_cli_selects_by_default_and_none_keeps_the_paper(tmp_path, capsys)
     assert sel["energy"]["sensor_recordings"] == ["s0", "s1"]
     assert all(0.0 <= row["sensor_not_worse"] <= 1.0 for row in sel["energy"]["table"])
     assert sel["group_by"] == "motion"
-    assert len([r for r in sel["table"] if r["reach"] == 1.0]) == len(TRAINED) * len(SHRINKS) * len(SOLVERS)
-    # the chosen predictor's shorter reaches, scored for the fallback's calibration
-    assert len(sel["table"]) == (len(TRAINED) * len(SHRINKS) * len(SOLVERS)
-                                 + (len(SHRINKS) - 1) * (len(REACHES) - 1) * len(KNEES))
+    plain = [r for r in sel["table"] if (r["reach"], r["knee"]) == (1.0, 1.0)]
+    # every trained candidate with the closed form; Gauss-Newton refines the best of them
+    assert len([r for r in plain if r["solver"] == "closed"]) == len(TRAINED) * len(SHRINKS)
+    gn = [r for r in plain if r["solver"] == "gauss-newton"]
+    assert len(gn) == len(SHRINKS) and len({(r["inputs"], r["kernel"]) for r in gn}) == 1
+    # the chosen predictor's shorter reaches and knees, scored for the fallback's calibration
+    calib = [r for r in sel["table"] if (r["reach"], r["knee"]) != (1.0, 1.0)]
+    assert calib and {r["reach"] for r in calib} == set(REACHES) - {1.0} and {r["knee"] for r in calib} == set(KNEES)
     chosen = float(sel["chosen"]["shrink"])
     for name, gp in zip(model.skeleton.joints, model.gps):
         if gp is not None:       # the per-joint calibration, else the chosen candidate's fallback

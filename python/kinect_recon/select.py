@@ -65,10 +65,12 @@ TRAINED: tuple[tuple[str, str], ...] = (("neighbours", "iso"), ("neighbours", "a
 #: Fallback exponents tried on every fold model (all > 0: the floor holds by construction);
 #: ``inf`` is the floor itself (the gate is 0: the mean training offset under the energy).
 SHRINKS: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, math.inf)
+#: The exponents of the fallback's calibration (with every reach and knee; the floor among them).
+CALIBRATION_SHRINKS: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0, 8.0, math.inf)
 SOLVERS: tuple[str, ...] = ("closed", "gauss-newton")
 #: The fallback's reaches tried in its calibration (:func:`_calibrate_joints`): the relative
 #: variance at which the correction is the floor; 1 is only far from every training input.
-REACHES: tuple[float, ...] = (1.0, 0.5, 0.25, 0.125)
+REACHES: tuple[float, ...] = (1.0, 0.5, 0.25)
 #: The fallback's knees tried in its calibration (with a reach below 1): 1, the gate falls from
 #: the start; 2, it stays near 1 close to the training data and falls to the floor at the reach.
 KNEES: tuple[float, ...] = (1.0, 2.0)
@@ -283,6 +285,13 @@ class _FoldScores:
     floor_groups: dict[str, ErrorStats]
     floor_pooled: ErrorStats
     models: dict[tuple[str, str], list[Model]]
+
+
+def _pooled_by(split: list[tuple[list[Pair], list[Pair]]], values: list[float]) -> float:
+    """Per-fold errors pooled with the folds' frame counts as weights (NaN folds left out)."""
+    weights = np.array([sum(p.kinect.n_frames for p in held) for _, held in split], dtype=float)
+    ok = np.isfinite(values)
+    return float(np.average(np.asarray(values)[ok], weights=weights[ok])) if ok.any() else float("nan")
 
 
 def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, str], config: TrainConfig,
@@ -551,14 +560,19 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         bar = tqdm(total=len(trained) * len(split) + (len(fb_split) if calibrate and fb_split is not split else 0),
                    desc="selecting predictor (fold models)", unit="model")
     key_of = {id(p): k for p, k in zip(pairs, keys)}
-    primary = _fold_scores(split, key_of, config, energy, trained, [(s, 1.0, 1.0) for s in shrinks], solvers,
-                           fold_fit_frames, joints, bar)
+    plain = [(s, 1.0, 1.0) for s in shrinks]
+    first, rest_solvers = solvers[:1], solvers[1:]
+    primary = _fold_scores(split, key_of, config, energy, trained, plain, first, fold_fit_frames, joints, bar)
     scores, pooled_stats, chosen_models = primary.scores, primary.pooled, primary.models
-    weights = np.array([sum(p.kinect.n_frames for p in held) for _, held in split], dtype=float)
+    if rest_solvers:
+        # The other solvers (Gauss-Newton: several times the closed form's cost with coupled
+        # posture inputs) refine the best predictor of the first solver, on its fold models.
+        lead = min(scores, key=lambda c: (_pooled_by(split, scores[c]), candidate_order(c)))
+        _fold_scores(split, key_of, config, energy, ((lead.inputs, lead.kernel),), plain, rest_solvers,
+                     fold_fit_frames, joints, None, out=primary)
 
     def pooled(v: list[float]) -> float:
-        ok = np.isfinite(v)
-        return float(np.average(np.asarray(v)[ok], weights=weights[ok])) if ok.any() else float("nan")
+        return _pooled_by(split, v)
 
     floors = {k: {"folds_cm": [round(x, 4) for x in v], "mean_cm": pooled(v)} for k, v in primary.floors.items()}
     best = min(pooled(v) for v in scores.values())
@@ -570,7 +584,8 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     fallback: dict[str, Any] = {}
     fb: _FoldScores | None = None
     if calibrate:
-        gates = [(s, c, k) for s in shrinks for c in reaches for k in knees
+        gates = [(s, c, k) for s in sorted({*CALIBRATION_SHRINKS, chosen.shrink} & {*shrinks, math.inf})
+                 for c in reaches for k in knees
                  if (k == 1.0 or c < 1.0) and not (math.isinf(s) and (c, k) != (1.0, 1.0))]
         extra = [g for g in gates if g[1:] != (1.0, 1.0)]
         mine = ((chosen.inputs, chosen.kernel),)
