@@ -193,3 +193,39 @@ def test_selection_on_people_calibrates_the_fallback_on_motions() -> None:
     for j, gate in sel.joint_gates.items():      # the fold models carry the calibration
         gp = sel.fold_models[0].gps[pairs[0].kinect.skeleton.index(j)]
         assert (gp.shrink, gp.reach, gp.knee) == gate
+
+
+# ------------------------------------------------------------------------------------------------
+# End to end on REAL UI-PRMD: import, train with the defaults, evaluate (a small subset)
+
+UIPRMD = Path(__file__).resolve().parents[2] / "shared" / "data" / "ui_prmd"
+
+
+@pytest.mark.skipif(not UIPRMD.is_dir(), reason=f"UI-PRMD is not at {UIPRMD} (the shared data)")
+def test_uiprmd_trains_by_person_without_hands_through_the_cli(tmp_path, capsys) -> None:
+    import shutil
+
+    assert main(["import-uiprmd", str(UIPRMD), "-o", str(tmp_path / "all"), "--subjects", "s02,s04,s07", "-q"]) == 0
+    small = tmp_path / "pairs"
+    small.mkdir()
+    for subject in ("s02", "s04", "s07"):          # two movements, two repetitions each
+        for motion in ("m01", "m07"):
+            for f in sorted((tmp_path / "all").glob(f"{motion}_{subject}_e0[12].*.csv")):
+                shutil.copy(f, small / f.name)
+    assert len(list(small.glob("*.kinect.csv"))) == 12
+    out = tmp_path / "m.npz"
+    assert main(["train", str(small), "-o", str(out), "--inducing", "8", "--fit-frames", "60",
+                 "--max-iter", "3"]) == 0
+    text = capsys.readouterr().out
+    assert "over 3 groups (subject)" in text
+    assert "fallback calibrated per joint on 2 held-out motion groups" in text
+    assert "HandLeft" in text and "passed through" in text
+    model = load_model(out)
+    assert set(model.absent) == {"HandLeft", "HandRight", "HandTipLeft", "HandTipRight", "ThumbLeft", "ThumbRight"}
+    assert model.summary["selection"]["group_by"] == "subject"
+    assert main(["evaluate", str(small), "--model", str(out), "--methods", "raw,mean-offset,gp",
+                 "--json", str(tmp_path / "e.json")]) == 0
+    import json
+    doc = json.loads((tmp_path / "e.json").read_text())["methods"]
+    assert "HandLeft" not in doc["gp"]["per_joint_cm"] or not np.isfinite(doc["gp"]["per_joint_cm"]["HandLeft"])
+    assert doc["gp"]["mean_error_cm"] < doc["raw"]["mean_error_cm"]      # on its training pairs
