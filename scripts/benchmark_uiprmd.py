@@ -103,7 +103,8 @@ class Tally:
 
 
 def run_protocol(pairs: list[Pair], key: str, folds: list[list[str]], baselines: bool,
-                 only: int | None) -> dict[str, Any]:
+                 only: int | None, after_fold: Any = None) -> dict[str, Any]:
+    """Train and test every fold; ``after_fold(partial result)`` after each (to save it)."""
     names = METHODS if baselines else CORE
     tally = Tally(pairs[0].kinect.skeleton.joints, names)
     seconds, choices = {}, {}
@@ -125,7 +126,9 @@ def run_protocol(pairs: list[Pair], key: str, folds: list[list[str]], baselines:
         fold_row = {n: tally.by["fold"][label][n].mean_cm for n in names}
         print(f"fold {label}: " + ", ".join(f"{n} {v:.2f}" for n, v in fold_row.items())
               + f" cm; trained in {secs['total_s']:.0f} s", flush=True)
-    return {"folds": folds, "seconds": seconds, "choices": choices, **tally.summary()}
+        if after_fold is not None:
+            after_fold({"folds": folds, "folds_run": f + 1, "seconds": seconds, "choices": choices, **tally.summary()})
+    return {"folds": folds, "folds_run": len(seconds), "seconds": seconds, "choices": choices, **tally.summary()}
 
 
 def markdown(title: str, res: dict[str, Any], names: tuple[str, ...]) -> str:
@@ -188,16 +191,21 @@ def main() -> int:
         if args.protocol not in (proto, "both"):
             continue
         folds = deal(sorted({p.tags[key] for p in pairs}), k)
-        res = run_protocol(pairs, key, folds, not args.no_baselines, args.folds_only)
-        results[proto] = res
-        title = (f"REAL UI-PRMD, {'people held out' if proto == 'people' else 'movements held out'} "
-                 f"({len(folds)} folds{'' if not args.folds_only else f', first {args.folds_only} run'})")
-        md.append(markdown(title, res, names))
+
+        def save(res: dict[str, Any], proto: str = proto, folds: list[list[str]] = folds) -> None:
+            results[proto] = res
+            title = (f"REAL UI-PRMD, {'people held out' if proto == 'people' else 'movements held out'} "
+                     f"({res['folds_run']} of {len(folds)} folds)")
+            text = markdown(title, res, names)
+            if args.json:
+                args.json.write_text(json.dumps(results, indent=1, default=float))
+            if args.md:
+                args.md.write_text("\n\n".join([*md, text]) + "\n")
+            save.text = text  # type: ignore[attr-defined]
+
+        save(run_protocol(pairs, key, folds, not args.no_baselines, args.folds_only, after_fold=save))
+        md.append(save.text)  # type: ignore[attr-defined]
         print("\n" + md[-1], flush=True)
-        if args.json:
-            args.json.write_text(json.dumps(results, indent=1, default=float))
-        if args.md:
-            args.md.write_text("\n\n".join(md) + "\n")
     if tmp is not None:
         tmp.cleanup()
     return 0
