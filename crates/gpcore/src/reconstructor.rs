@@ -1051,7 +1051,53 @@ mod tests {
 #[cfg(test)]
 mod run_tests {
     use super::*;
-    use crate::synthetic::{kinect_v1_model, kinect_v1_sequence};
+    use crate::synthetic::{kinect_v1_model, kinect_v1_model_without, kinect_v1_sequence};
+
+    /// A model whose training sensor never gave the hands: whatever the hands do (tracked, lost,
+    /// thrown about), every other joint's output is the same, and the hands pass through.
+    #[test]
+    fn absent_joints_move_no_other_joint_and_pass_through() {
+        const HANDS: [usize; 2] = [7, 11];
+        let t = 90;
+        let model = kinect_v1_model_without(16, 2, UpMode::Camera, &HANDS);
+        let (pos, states, _) = kinect_v1_sequence(t, 4);
+        let times: Vec<f64> = (0..t).map(|i| i as f64 / 30.0).collect();
+        let mut wild = pos.clone();
+        let mut lost = states.clone();
+        for i in 0..t {
+            for &h in &HANDS {
+                for c in 0..3 {
+                    wild[3 * (20 * i + h) + c] += 0.3 * ((i * 7 + h * 3 + c) as f64).sin();
+                }
+                lost[20 * i + h] = NOT_TRACKED;
+            }
+        }
+        let mut outs = Vec::new();
+        for (p, s) in [(&pos, &states), (&wild, &states), (&pos, &lost)] {
+            let mut rec = Reconstructor::new(model.clone(), EnergyConfig::default()).unwrap();
+            let mut out = vec![0.0; p.len()];
+            rec.run(p, s, &times, &mut out).unwrap();
+            outs.push(out);
+        }
+        for i in 0..t {
+            for j in (0..20).filter(|j| !HANDS.contains(j)) {
+                for c in 0..3 {
+                    let k = 3 * (20 * i + j) + c;
+                    assert_eq!(outs[0][k].to_bits(), outs[1][k].to_bits(), "frame {i} joint {j}");
+                    assert_eq!(outs[0][k].to_bits(), outs[2][k].to_bits(), "frame {i} joint {j}");
+                }
+            }
+            for &h in &HANDS {
+                let k = 3 * (20 * i + h);
+                if states[20 * i + h] != NOT_TRACKED && wild[k..k + 3].iter().all(|v| v.is_finite()) {
+                    assert_eq!(&outs[1][k..k + 3], &wild[k..k + 3], "frame {i}: the hand passes through");
+                }
+            }
+        }
+        // A joint with a GP, or in another joint's input, cannot be absent.
+        let full = kinect_v1_model(16, 2, UpMode::Camera);
+        assert!((*full).clone().with_absent(&[7]).is_err());
+    }
 
     /// `run` (blocked where the mode allows) against `step` frame by frame: the same bits, the
     /// same state after, the same error at the same frame, across block boundaries, resets,

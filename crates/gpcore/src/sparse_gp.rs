@@ -354,6 +354,33 @@ mod tests {
         }
     }
 
+    /// The gate `max(0, 1 - (r / reach)^knee)^shrink`: reach 1 and knee 1 are the plain
+    /// `(1 - r)^shrink` (the same bits); beyond the reach the mean is the prior exactly.
+    #[test]
+    fn gate_reach_and_knee() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let (gp, ..) = random_gp(&mut rng, 12, 6);
+        let plain = gp.clone().with_refinements(None, 2.0).unwrap();
+        let same = plain.clone().with_reach(1.0, 1.0).unwrap();
+        let short = plain.clone().with_reach(0.4, 1.0).unwrap();
+        let kneed = plain.clone().with_reach(0.4, 2.0).unwrap();
+        for i in 0..=20 {
+            let latent = plain.far_var * f64::from(i) / 20.0;
+            let r = f64::from(i) / 20.0;
+            assert_eq!(same.gate(latent).to_bits(), plain.gate(latent).to_bits());
+            assert!((plain.gate(latent) - (1.0 - r).powi(2)).abs() < 1e-12);
+            assert!((short.gate(latent) - (1.0 - r / 0.4).max(0.0).powi(2)).abs() < 1e-12);
+            assert!((kneed.gate(latent) - (1.0 - (r / 0.4).powi(2)).max(0.0).powi(2)).abs() < 1e-12);
+            assert!(kneed.gate(latent) >= short.gate(latent));
+            if r > 0.41 {
+                assert_eq!(short.gate(latent), 0.0);
+            }
+        }
+        assert!(plain.clone().with_reach(0.0, 1.0).is_err());
+        assert!(plain.clone().with_reach(1.5, 1.0).is_err());
+        assert!(plain.with_reach(0.5, 0.5).is_err());
+    }
+
     #[test]
     fn variance_floor_applies_before_noise() {
         // W = Kmm^-1-like huge values push the latent variance negative: the floor catches it.

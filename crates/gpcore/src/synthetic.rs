@@ -54,6 +54,15 @@ impl SplitMix {
 /// # Panics
 /// Never for `m >= 1` (the arrays are consistent by construction); `m == 0` panics.
 pub fn kinect_v1_model(m: usize, seed: u64, up: UpMode) -> Arc<Model> {
+    kinect_v1_model_without(m, seed, up, &[])
+}
+
+/// [`kinect_v1_model`] trained as if its sensor never gave the joints `absent`: no GP for them,
+/// in no other joint's input, marked with [`Model::with_absent`].
+///
+/// # Panics
+/// For `m == 0` or an `absent` index out of range.
+pub fn kinect_v1_model_without(m: usize, seed: u64, up: UpMode, absent: &[usize]) -> Arc<Model> {
     let sk = Skeleton::kinect_v1();
     let n = sk.n_joints();
     let mut rng = SplitMix::new(seed);
@@ -61,7 +70,11 @@ pub fn kinect_v1_model(m: usize, seed: u64, up: UpMode) -> Arc<Model> {
     let dirs = reference_directions(&sk, &BASE_POSE);
     let mut ref_pose = vec![ZERO; n];
     retarget(&BASE_POSE, &sk, &ref_lengths, &dirs, &mut ref_pose);
-    let inputs = Model::neighbour_inputs(&sk);
+    let inputs: Vec<Vec<usize>> = Model::neighbour_inputs(&sk)
+        .into_iter()
+        .enumerate()
+        .map(|(j, inp)| inp.into_iter().filter(|&q| q == j || !absent.contains(&q)).collect())
+        .collect();
     let (t0, t1, t2, beta) = (1e-3, 20.0, 1e-4, 1.0 / 4e-5);
     let gps = (0..n)
         .map(|j| {
@@ -76,13 +89,18 @@ pub fn kinect_v1_model(m: usize, seed: u64, up: UpMode) -> Arc<Model> {
             let alpha = &inv * &y;
             let w = Mat::from_fn(m, m, |a, b| 0.45 * (inv[(a, b)] + inv[(b, a)]));
             let prior = [rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02)];
-            SparseGp::new([t0, t1, t2, beta], z.as_ref(), alpha.as_ref(), w.as_ref(), &prior).ok()
+            let gp = SparseGp::new([t0, t1, t2, beta], z.as_ref(), alpha.as_ref(), w.as_ref(), &prior).ok();
+            gp.filter(|_| !absent.contains(&j))
         })
         .collect();
     let flat: Vec<f64> = ref_pose.iter().flatten().copied().collect();
     let arrays = ModelArrays { ref_lengths: &ref_lengths, ref_pose: &flat, var_temporal: &vec![2e-6; n], var_offset: &vec![4e-4; n] };
     // The arrays above are consistent by construction; an error here is a bug in this module.
-    Arc::new(Model::new(sk, inputs, gps, arrays, up).unwrap_or_else(|e| panic!("synthetic model: {e}")))
+    Arc::new(
+        Model::new(sk, inputs, gps, arrays, up)
+            .and_then(|m| m.with_absent(absent))
+            .unwrap_or_else(|e| panic!("synthetic model: {e}")),
+    )
 }
 
 /// A sequence (positions (T, J, 3), states (T, J), times (T)) of the figure swinging its arms,
