@@ -13,7 +13,8 @@ import pytest
 from kinect_recon import uiprmd
 from kinect_recon.cli import main
 from kinect_recon.io import find_pairs, load_pairs
-from kinect_recon.report import _comment_lines, data_source
+from kinect_recon.io import comment_lines
+from kinect_recon.report import data_source
 from kinect_recon.select import group_keys
 from kinect_recon.skeletons import get_skeleton
 
@@ -262,7 +263,7 @@ def test_real_end_to_end_cli(real_dir: Path, tmp_path: Path, capsys) -> None:
     assert [n for n, _, _ in found] == sorted(REAL_TAKES[:5])
     pairs = load_pairs(out)
     for (name, kpath, mpath), p in zip(found, pairs):
-        comments = _comment_lines(kpath)
+        comments = comment_lines(kpath)
         assert "subject: s04" in comments and f"motion: {name[:3]}" in comments
         assert any(c.startswith("sync: ") and "lag" in c for c in comments)
         assert any(c.startswith("registration: ") and "RMS" in c for c in comments)

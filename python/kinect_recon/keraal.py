@@ -80,6 +80,7 @@ from .errors import FormatError
 from .io import read_number_rows, write_pair
 from .sequence import NOT_TRACKED, TRACKED, Sequence
 from .skeletons import get_skeleton
+from .sync import estimate_lag
 
 FPS = 30.0
 MAX_LAG_S = 0.5
@@ -208,29 +209,6 @@ def _motion_signal(pos: np.ndarray, valid: np.ndarray) -> np.ndarray:
     if SMOOTH_FRAMES > 1 and s.size >= SMOOTH_FRAMES:
         s = np.convolve(s, np.ones(SMOOTH_FRAMES) / SMOOTH_FRAMES, mode="same")
     return s
-
-
-def _corr(a: np.ndarray, b: np.ndarray) -> float:
-    a, b = a - a.mean(), b - b.mean()
-    den = np.sqrt((a * a).sum() * (b * b).sum())
-    return float((a * b).sum() / den) if den > 0 else 0.0
-
-
-def estimate_lag(sig_kinect: np.ndarray, sig_vicon: np.ndarray, max_lag: int) -> tuple[float, float]:
-    """``(lag, peak)``: ``sig_kinect[t]`` best matches ``sig_vicon[t + lag]``; sub-frame lag."""
-    n = min(sig_kinect.size, sig_vicon.size)
-    max_lag = max(0, min(max_lag, n - 3))
-    lags = np.arange(-max_lag, max_lag + 1)
-    cs = np.array([_corr(sig_kinect[max(0, -L):n - max(0, L)], sig_vicon[max(0, L):n - max(0, -L)])
-                   for L in lags])
-    k = int(np.argmax(cs))
-    lag = float(lags[k])
-    if 0 < k < len(cs) - 1:
-        y0, y1, y2 = cs[k - 1], cs[k], cs[k + 1]
-        den = y0 - 2 * y1 + y2
-        if den < 0:
-            lag += float(np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5))
-    return lag, float(cs[k])
 
 
 # ---------------------------------------------------------------- import

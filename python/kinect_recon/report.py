@@ -30,7 +30,7 @@ import numpy as np
 
 from .errors import FormatError, KinectReconError
 from .evaluate import DEFINITION_FREE_LABEL, ErrorStats, definition_free_errors, joint_errors, motion_of
-from .io import SUFFIXES, Pair, find_pairs, read_pair, read_sequence
+from .io import SUFFIXES, Pair, comment_lines, find_pairs, read_pair, read_sequence
 from .metrics import SmoothnessStats, bone_names
 from .model import Model
 from .options import ABLATION
@@ -118,19 +118,6 @@ def _load_pairs(folder: Path) -> list[Clip]:
     return clips
 
 
-def _comment_lines(path: Path, limit: int = 50) -> list[str]:
-    """The leading ``#`` lines of a CSV file (an NPZ file carries none)."""
-    if path.suffix.lower() != ".csv":
-        return []
-    lines: list[str] = []
-    with open(path, encoding="utf-8-sig") as fh:
-        for line in fh:
-            if not line.startswith("#") or len(lines) >= limit:
-                break
-            lines.append(line[1:].strip())
-    return lines
-
-
 @dataclass(frozen=True)
 class DataSource:
     """What the files say about where the data comes from."""
@@ -149,7 +136,7 @@ def data_source(paths: list[Path]) -> DataSource:
     found: dict[str, list[str]] = {"SIMULATED": [], "REAL": []}
     for path in paths:
         for label in found:
-            hit = next((c for c in _comment_lines(path) if label in c), None)
+            hit = next((c for c in comment_lines(path) if label in c), None)
             if hit is not None:
                 found[label].append(hit)
                 break

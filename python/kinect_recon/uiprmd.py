@@ -55,6 +55,7 @@ from .errors import FormatError
 from .io import write_pair
 from .sequence import NOT_TRACKED, TRACKED, Sequence
 from .skeletons import get_skeleton
+from .sync import estimate_lag
 
 KINECT_FPS = 30.0
 VICON_HZ = 100.0
@@ -422,29 +423,6 @@ def motion_signal(points: np.ndarray) -> np.ndarray:
     return step
 
 
-def _corr(a: np.ndarray, b: np.ndarray) -> float:
-    a, b = a - a.mean(), b - b.mean()
-    den = np.sqrt((a * a).sum() * (b * b).sum())
-    return float((a * b).sum() / den) if den > 0 else 0.0
-
-
-def estimate_lag(sig_kinect: np.ndarray, sig_mocap: np.ndarray, max_lag: int) -> tuple[float, float]:
-    """``(lag, peak)``: ``sig_kinect[t]`` best matches ``sig_mocap[t + lag]`` (sub-frame lag)."""
-    n = min(sig_kinect.size, sig_mocap.size)
-    max_lag = max(0, min(max_lag, n - 4))
-    lags = np.arange(-max_lag, max_lag + 1)
-    cs = np.array([_corr(sig_kinect[max(0, -L):n - max(0, L)], sig_mocap[max(0, L):n - max(0, -L)])
-                   for L in lags.tolist()])
-    k = int(np.argmax(cs))
-    lag = float(lags[k])
-    if 0 < k < len(cs) - 1:
-        y0, y1, y2 = cs[k - 1], cs[k], cs[k + 1]
-        den = y0 - 2 * y1 + y2
-        if den < 0:
-            lag += float(np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5))
-    return lag, float(cs[k])
-
-
 def sync_signals(kinect: np.ndarray, mocap: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The summed speed of the ``SYNC_TOP`` points that move most in the mocap (``(T, P, 3)`` each,
     the same points in the same order): a repetition moves few joints, and the Kinect's jitter on
@@ -571,7 +549,7 @@ def _synchronise(ld: _Loaded, leg_length: float, session_scale: float) -> _Synce
     for label, scale in (("own", own), ("session", session_scale)):
         m0, _ = resample(mc[:, idx], T, scale)
         sk, sm = sync_signals(ld.kinect[:, idx], m0)
-        lag, peak = estimate_lag(sk, sm, int(round(MAX_LAG_S * KINECT_FPS)))
+        lag, peak = estimate_lag(sk, sm, int(round(MAX_LAG_S * KINECT_FPS)), min_overlap=4)
         if peak > best[0]:
             best = (peak, lag, label, scale)
     peak, lag, label, scale = best
