@@ -178,6 +178,20 @@ def test_fallback_rule_keeps_every_joint_at_or_below_the_floor_on_every_unseen_m
     assert gates["a"] == (math.inf, 1.0, 1.0) and info["joints"]["a"]["feasible"] is False
 
 
+def test_fallback_none_chooses_on_the_primary_folds_only(tmp_path, capsys) -> None:
+    pairs = _handless(6, frames=60, tags=True)
+    sel = select_predictor(pairs, SMALL, trained=(("neighbours", "iso"),), shrinks=(1.0, math.inf),
+                           solvers=("closed",), tune_energy=False, choose_output=False, progress=False,
+                           fallback="none")
+    assert sel.fallback_calibration == {} and all(r["reach"] == 1.0 for r in sel.table)
+    assert all(math.isinf(g[0]) for g in sel.joint_gates.values())     # only floors, from the primary folds
+    with pytest.raises(Exception, match="--fallback"):
+        select_predictor(pairs, SMALL, progress=False, fallback="sometimes")
+    write_pair(tmp_path, pairs[0].name, pairs[0].kinect, pairs[0].mocap)
+    assert main(["train", str(tmp_path), "--select", "none", "--fallback", "none", "-o", str(tmp_path / "m.npz")]) == 2
+    assert "--fallback is calibrated by --select auto" in capsys.readouterr().err
+
+
 def test_selection_on_people_calibrates_the_fallback_on_motions() -> None:
     pairs = _handless(6, frames=60, tags=True)
     sel = select_predictor(pairs, SMALL, trained=(("neighbours", "iso"),), shrinks=(1.0, math.inf),

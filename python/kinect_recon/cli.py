@@ -80,13 +80,15 @@ def _cmd_train(args: argparse.Namespace) -> int:
         if args.sensor_recordings:
             from .report import load_clips
             sensor = [(c.name, c.kinect) for d in args.sensor_recordings for c in load_clips(d, truth=False)]
-        selection = select_predictor(pairs, config, group_by=args.group_by, paths=paths,
+        selection = select_predictor(pairs, config, group_by=args.group_by, paths=paths, fallback=args.fallback,
                                      progress=not args.quiet, sensor_recordings=sensor)
         config, energy_options = selected_config(config, selection)
         if not args.quiet:
             print(selection.format())
     elif args.group_by is not None:
         raise KinectReconError("--group-by groups the folds of --select auto; it has no effect with --select none")
+    elif args.fallback != "auto":
+        raise KinectReconError("--fallback is calibrated by --select auto; it has no effect with --select none")
     elif args.sensor_recordings:
         raise KinectReconError("--sensor-recordings is used by --select auto's energy choice; it has no effect "
                                "with --select none")
@@ -539,6 +541,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "recording a group, anything else is a regular expression whose first group (or "
                         "match) in the pair name is the group. The fallback to the floor is calibrated on "
                         "folds of whole motions (or posture clusters where no motion is named)")
+    p.add_argument("--fallback", choices=["auto", "none"], default="auto",
+                   help="with --select auto: auto (default): calibrate the fallback to the floor per joint on "
+                        "folds that hold out whole motions (or posture clusters), so that joints stay at the "
+                        "floor on motions never trained on; none: choose it on the primary folds only (best "
+                        "for the motions trained on, no guard for others)")
     p.add_argument("--sensor-recordings", action="append", default=None, metavar="DIR",
                    help="with --select auto: a folder of recordings from the sensor the model is for, "
                         "without ground truth (repeatable); the energy weights must also leave 95%% of "

@@ -85,6 +85,9 @@ TOLERANCE = 0.005        # relative score difference within which the simpler ca
 FOLD_FIT_FRAMES = 500
 FOLDS = 3
 SELECT_MODES = ("auto", "none")
+#: ``auto``: the fallback calibrated per joint on folds of whole motions (or posture clusters);
+#: ``none``: chosen on the primary folds only (the best for the motions trained on, no guard for others).
+FALLBACK_MODES = ("auto", "none")
 
 
 @dataclass(frozen=True)
@@ -521,7 +524,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
                      shrinks: tuple[float, ...] = SHRINKS, solvers: tuple[str, ...] = SOLVERS,
                      reaches: tuple[float, ...] = REACHES, knees: tuple[float, ...] = KNEES,
                      fold_fit_frames: int = FOLD_FIT_FRAMES, tune_energy: bool = True,
-                     choose_output: bool = True, progress: bool = True,
+                     choose_output: bool = True, progress: bool = True, fallback: str = "auto",
                      sensor_recordings: list[tuple[str, Sequence]] | None = None) -> Selection:
     """Cross-validate every candidate on the training ``pairs`` (module docstring);
     ``sensor_recordings``: ``(name, sequence)`` of recordings without ground truth from the sensor
@@ -551,9 +554,12 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     split = grouped_folds(pairs, keys, folds, config.seed)
     joints = pairs[0].kinect.skeleton.joints
     group_how = auto_group(pairs, paths) if group_by in (None, "auto") else group_by
+    if fallback not in FALLBACK_MODES:
+        raise KinectReconError(f"--fallback {fallback!r}: expected one of {', '.join(FALLBACK_MODES)}")
     fb_how, fb_keys = fallback_keys(pairs, group_how or "recording", folds, config.seed, paths)
     fb_split = split if fb_keys == keys else grouped_folds(pairs, fb_keys, folds, config.seed)
-    calibrate = len(set(fb_keys)) >= 2
+    # fallback "none": no calibration folds; the shrink and the per-joint floors from the primary folds
+    calibrate = fallback == "auto" and len(set(fb_keys)) >= 2
     bar = None
     if progress:
         from tqdm import tqdm
