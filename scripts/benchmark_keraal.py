@@ -54,13 +54,14 @@ def exercise_of(name: str) -> str:
 
 
 def run(train: list[Pair], test: list[Pair], baselines: bool, tune: bool = False, tune_gp: bool = False,
-        tune_inputs: bool = False, select: str = "auto", group_by: str | None = None) -> dict[str, dict[str, float]]:
+        tune_inputs: bool = False, select: str = "auto", group_by: str | None = None,
+        fallback: str = "auto") -> dict[str, dict[str, float]]:
     """Mean error (cm) per exercise and overall, per method."""
     config = TrainConfig()
     energy = EnergyConfig()
     if select == "auto":
         from kinect_recon.select import select_predictor, selected_config
-        sel = select_predictor(train, config, group_by=group_by, progress=False)
+        sel = select_predictor(train, config, group_by=group_by, progress=False, fallback=fallback)
         config, options = selected_config(config, sel)
         energy = energy.replace(**options)
         print(sel.format(top=5), flush=True)
@@ -110,6 +111,9 @@ def main() -> int:
     ap.add_argument("--select", choices=["auto", "none"], default="auto",
                     help="auto (default, as `kinect-recon train`): predictor selection on the training "
                          "recordings; none: the paper's configuration")
+    ap.add_argument("--fallback", choices=["auto", "none"], default="auto",
+                    help="as train --fallback (auto: calibrated on folds of whole exercises)")
+    ap.add_argument("--protocol", choices=["heldout", "lomo", "both"], default="both")
     args = ap.parse_args()
     shared = ROOT.parent / "shared" / "data"
     if not (shared / "keraal").is_dir():
@@ -119,25 +123,29 @@ def main() -> int:
     results = {}
     train = [p for p in pairs if not p.name.endswith("C-2")]
     test = [p for p in pairs if p.name.endswith("C-2")]
-    opts = {"tune": args.tune, "tune_gp": args.tune_gp, "tune_inputs": args.tune_inputs, "select": args.select}
+    opts = {"tune": args.tune, "tune_gp": args.tune_gp, "tune_inputs": args.tune_inputs, "select": args.select,
+            "fallback": args.fallback}
     tag = " (gp: train --tune" + (" --tune-gp" if args.tune_gp else "") \
         + (" with input modes" if args.tune_inputs else "") + ")" \
         if args.tune or args.tune_gp or args.tune_inputs else ""
     tag += "" if args.select == "auto" else " (gp: --select none, the paper's configuration)"
-    print("held-out repetition", flush=True)
-    title = "held-out repetition (train C-0, C-1; test C-2)"
-    results[title] = run(train, test, baselines, **opts)
-    show(f"REAL KERAAL, {title}; mean joint error, cm{tag}", results[title])
+    tag += "" if args.fallback == "auto" else " (gp: --fallback none)"
+    if args.protocol in ("heldout", "both"):
+        print("held-out repetition", flush=True)
+        title = "held-out repetition (train C-0, C-1; test C-2)"
+        results[title] = run(train, test, baselines, **opts)
+        show(f"REAL KERAAL, {title}; mean joint error, cm{tag}", results[title])
     lomo: dict[str, dict[str, float]] = {}
-    for ex in EXERCISES:
+    for ex in EXERCISES if args.protocol in ("lomo", "both") else ():
         print(f"unseen exercise {ex}", flush=True)
         t = run([p for p in pairs if exercise_of(p.name) != ex],
                 [p for p in pairs if exercise_of(p.name) == ex], baselines, **opts)
         lomo[ex] = t[ex]
         show(f"REAL KERAAL, unseen {ex}; mean joint error, cm{tag}", {ex: t[ex]})
-    title = "leave one exercise out (each row: trained on the other two)"
-    results[title] = lomo
-    show(f"REAL KERAAL, {title}; mean joint error, cm{tag}", lomo)
+    if lomo:
+        title = "leave one exercise out (each row: trained on the other two)"
+        results[title] = lomo
+        show(f"REAL KERAAL, {title}; mean joint error, cm{tag}", lomo)
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
     return 0
