@@ -40,7 +40,7 @@ def _handless(n: int = 4, frames: int = 90, tags: bool = False) -> list[Pair]:
         for j in HANDS:
             p.kinect.states[:, j] = 0
             p.kinect.positions[:, j] = 0.0
-        out.append(Pair(p.name, p.kinect, p.mocap, {"subject": f"s{i // 2}", "motion": f"m{i % 2}"} if tags else {}))
+        out.append(Pair(p.name, p.kinect, p.mocap, {"subject": f"s{i // 2}", "motion": f"m{i % 4}"} if tags else {}))
     return out
 
 
@@ -127,7 +127,7 @@ def test_auto_groups_by_person_and_falls_back_to_recordings() -> None:
     untagged = _handless(6, frames=30)
     assert auto_group(untagged) == "recording"
     how, keys = fallback_keys(untagged, "recording", 3, 0)
-    assert how == "posture clusters" and len(keys) == 6 and 2 <= len(set(keys)) <= 3
+    assert how == "posture clusters" and len(keys) == 6 and 2 <= len(set(keys)) <= 4
 
 
 def test_posture_clusters_separate_different_postures() -> None:
@@ -199,11 +199,17 @@ def test_selection_on_people_calibrates_the_fallback_on_motions() -> None:
     assert sel.group_by == "subject" and sel.groups == 3
     assert sorted(sum(sel.folds, [])) == ["s0", "s1", "s2"]
     fb = sel.summary()["fallback"]
-    assert fb["group_by"] == "motion" and set(fb["floor_per_group_cm"]) == {"m0", "m1"}
+    assert fb["group_by"] == "motion" and set(fb["floor_per_group_cm"]) == {"m0", "m1", "m2", "m3"}
     assert set(fb["joints"]) == {j for j, gp in zip(pairs[0].kinect.skeleton.joints, sel.fold_models[0].gps)
                                  if gp is not None}
     assert all(r["shrink"] in (1.0, "inf") for r in fb["joints"].values())
-    assert "fallback calibrated per joint on 2 held-out motion groups" in sel.format()
+    assert "fallback calibrated per joint on 4 held-out motion groups" in sel.format()
+    # with fewer motions than MIN_FALLBACK_GROUPS, no calibration (said so)
+    few = [Pair(p.name, p.kinect, p.mocap, {**p.tags, "motion": p.tags["motion"][:1] + str(int(p.tags["motion"][1:]) % 2)})
+           for p in pairs]
+    sel2 = select_predictor(few, SMALL, trained=(("neighbours", "iso"),), shrinks=(1.0, math.inf),
+                            solvers=("closed",), tune_energy=False, choose_output=False, progress=False)
+    assert "skipped" in sel2.fallback_calibration and "fallback not calibrated" in sel2.format()
     for j, gate in sel.joint_gates.items():      # the fold models carry the calibration
         gp = sel.fold_models[0].gps[pairs[0].kinect.skeleton.index(j)]
         assert (gp.shrink, gp.reach, gp.knee) == gate
@@ -223,8 +229,8 @@ def test_uiprmd_trains_by_person_without_hands_through_the_cli(tmp_path, capsys)
     small = tmp_path / "pairs"
     small.mkdir()
     for subject in ("s02", "s04", "s07"):          # two movements, two repetitions each
-        for motion in ("m01", "m07"):
-            for f in sorted((tmp_path / "all").glob(f"{motion}_{subject}_e0[12].*.csv")):
+        for motion in ("m01", "m05", "m07", "m10"):
+            for f in sorted((tmp_path / "all").glob(f"{motion}_{subject}_e02.*.csv")):
                 shutil.copy(f, small / f.name)
     assert len(list(small.glob("*.kinect.csv"))) == 12
     out = tmp_path / "m.npz"
@@ -232,7 +238,7 @@ def test_uiprmd_trains_by_person_without_hands_through_the_cli(tmp_path, capsys)
                  "--max-iter", "3"]) == 0
     text = capsys.readouterr().out
     assert "over 3 groups (subject)" in text
-    assert "fallback calibrated per joint on 2 held-out motion groups" in text
+    assert "fallback calibrated per joint on 4 held-out motion groups" in text
     assert "HandLeft" in text and "passed through" in text
     model = load_model(out)
     assert set(model.absent) == {"HandLeft", "HandRight", "HandTipLeft", "HandTipRight", "ThumbLeft", "ThumbRight"}

@@ -29,7 +29,7 @@ from kinect_recon.reference.reconstructor import Reconstructor as Reference  # n
 from kinect_recon.reference.reconstructor import mean_gradient  # noqa: E402
 from kinect_recon.reference.sparse_gp import (GPParams, _evaluate, build_sparse_gp,  # noqa: E402
                                               fit_sparse_gp, kmeans_inducing)
-from kinect_recon.select import (KNEES, REACHES, SHRINKS, SOLVERS, TOLERANCE, TRAINED, Candidate, candidate_order,  # noqa: E402
+from kinect_recon.select import (SHRINKS, SOLVERS, TOLERANCE, TRAINED, Candidate, candidate_order,  # noqa: E402
                                  group_keys, grouped_folds, select_predictor, with_shrink)
 from kinect_recon.train import TrainConfig, build_training_set, train_model  # noqa: E402
 
@@ -312,9 +312,9 @@ def test_train_cli_selects_by_default_and_none_keeps_the_paper(tmp_path, capsys)
     assert len([r for r in plain if r["solver"] == "closed"]) == len(TRAINED) * len(SHRINKS)
     gn = [r for r in plain if r["solver"] == "gauss-newton"]
     assert len(gn) == len(SHRINKS) and len({(r["inputs"], r["kernel"]) for r in gn}) == 1
-    # the chosen predictor's shorter reaches and knees, scored for the fallback's calibration
-    calib = [r for r in sel["table"] if (r["reach"], r["knee"]) != (1.0, 1.0)]
-    assert calib and {r["reach"] for r in calib} == set(REACHES) - {1.0} and {r["knee"] for r in calib} == set(KNEES)
+    # two motions are too few to calibrate the fallback on (it says so): no shorter reaches scored
+    assert "needs 4" in sel["fallback"]["skipped"]
+    assert not [r for r in sel["table"] if (r["reach"], r["knee"]) != (1.0, 1.0)]
     chosen = float(sel["chosen"]["shrink"])
     for name, gp in zip(model.skeleton.joints, model.gps):
         if gp is not None:       # the per-joint calibration, else the chosen candidate's fallback

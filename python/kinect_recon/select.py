@@ -88,6 +88,11 @@ SELECT_MODES = ("auto", "none")
 #: ``auto``: the fallback calibrated per joint on folds of whole motions (or posture clusters);
 #: ``none``: chosen on the primary folds only (the best for the motions trained on, no guard for others).
 FALLBACK_MODES = ("auto", "none")
+#: Fewest held-out groups (motions, or posture clusters) the fallback is calibrated on. With fewer,
+#: each fold model has seen one or two motions and is unlike the final model: on REAL KERAAL
+#: (3 exercises) the calibration cost the held-out repetitions 2.0 -> 4.8 cm and still left an
+#: unseen exercise above the floor (docs/method.md), so it is not applied there.
+MIN_FALLBACK_GROUPS = 4
 
 
 @dataclass(frozen=True)
@@ -225,7 +230,7 @@ def fallback_keys(pairs: list[Pair], group_by: str, folds: int, seed: int,
     values = [_tag(p, "motion", paths) for p in pairs]
     if all(v is not None for v in values) and len(set(values)) >= 2:
         return "motion", [str(v) for v in values]
-    return "posture clusters", posture_clusters(pairs, folds, seed)
+    return "posture clusters", posture_clusters(pairs, max(folds, MIN_FALLBACK_GROUPS), seed)
 
 
 def grouped_folds(pairs: list[Pair], keys: list[str], folds: int, seed: int
@@ -488,7 +493,9 @@ class Selection:
         lines.append(f"chosen: {self.chosen.label} ({chosen['mean_cm']:.2f} cm): {why}; "
                      f"floor mean-offset {self.floors['mean-offset']['mean_cm']:.2f} cm")
         fb = self.fallback_calibration
-        if fb:
+        if fb.get("skipped"):
+            lines.append(f"fallback not calibrated on held-out motions: {fb['skipped']} (chosen on the folds above)")
+        elif fb:
             rows = fb["joints"]
             ok = sum(r["feasible"] for r in rows.values())
             groups = ", ".join(f"{g} {v:.2f}/{fb['floor_per_group_cm'][g]:.2f}" for g, v in fb["per_group_cm"].items())
@@ -558,8 +565,8 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         raise KinectReconError(f"--fallback {fallback!r}: expected one of {', '.join(FALLBACK_MODES)}")
     fb_how, fb_keys = fallback_keys(pairs, group_how or "recording", folds, config.seed, paths)
     fb_split = split if fb_keys == keys else grouped_folds(pairs, fb_keys, folds, config.seed)
-    # fallback "none": no calibration folds; the shrink and the per-joint floors from the primary folds
-    calibrate = fallback == "auto" and len(set(fb_keys)) >= 2
+    # fallback "none", or too few groups: the shrink and the per-joint floors from the primary folds
+    calibrate = fallback == "auto" and len(set(fb_keys)) >= MIN_FALLBACK_GROUPS
     bar = None
     if progress:
         from tqdm import tqdm
@@ -587,7 +594,8 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     # The fallback, calibrated where the GP meets what it never saw: the chosen predictor's fold
     # models on folds that hold out whole motions (or posture clusters), every shrink scored per
     # held-out group against the floor; the shrink must keep every group at or below the floor.
-    fallback: dict[str, Any] = {}
+    fallback: dict[str, Any] = {} if calibrate or fallback == "none" else {
+        "skipped": f"{len(set(fb_keys))} {fb_how} groups; the calibration needs {MIN_FALLBACK_GROUPS}"}
     fb: _FoldScores | None = None
     if calibrate:
         gates = [(s, c, k) for s in sorted({*CALIBRATION_SHRINKS, chosen.shrink} & {*shrinks, math.inf})
