@@ -261,14 +261,6 @@ def with_gates(model: Model, gates: dict[str, tuple[float, float, float]]) -> Mo
     return dataclasses.replace(model, gps=gps)
 
 
-def with_floor(model: Model, joints: tuple[str, ...]) -> Model:
-    """``model`` with the GPs of ``joints`` set to the floor (gate 0: their mean is the prior)."""
-    names = model.skeleton.joints
-    gps = [gp if gp is None or names[j] not in joints else dataclasses.replace(gp, shrink=math.inf)
-           for j, gp in enumerate(model.gps)]
-    return dataclasses.replace(model, gps=gps)
-
-
 def _errors(run: Callable[[Pair], np.ndarray], held: list[Pair], joints: tuple[str, ...],
             pooled: ErrorStats | None = None) -> ErrorStats:
     """The errors of ``run`` on ``held``; also added to ``pooled`` (over the folds) if given."""

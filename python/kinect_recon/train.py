@@ -73,7 +73,7 @@ class TrainConfig:
     shrink: float = 0.0              # fallback of the mean to the mean offset, max(0, 1 - r/reach)^shrink (0: none, inf: the floor)
     reach: float = 1.0               # the fallback's reach: the relative variance r at which it is complete, (0, 1]
     knee: float = 1.0                # the fallback's knee: max(0, 1 - (r/reach)^knee)^shrink, >= 1
-    floor_joints: tuple[str, ...] = ()   # joints whose GP mean is the floor (shrink inf; set by the selection)
+    floor_joints: tuple[str, ...] = ()   # joints whose GP mean is the floor (shrink inf; the selection sets joint_gates)
     joint_gates: tuple[tuple[str, float, float, float], ...] = ()   # per joint (name, shrink, reach, knee): the selection's
     t1_scale: float = 1.0            # multiplies the fitted t1 (> 1: shorter length scale)
     noise_scale: float = 1.0         # multiplies the fitted noise variance 1/beta
