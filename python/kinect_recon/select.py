@@ -193,7 +193,7 @@ def posture_clusters(pairs: list[Pair], k: int, seed: int = 0) -> list[str]:
     per pair."""
     from .train import pair_body_frames
 
-    feats = []
+    feats: list[np.ndarray | None] = []
     for p in pairs:
         idx, Xl, _ = pair_body_frames(p, "camera")     # cached: the training of the folds reuses it
         if idx.size == 0:
@@ -584,9 +584,9 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     near = [c for c, v in scores.items() if pooled(v) <= best * (1 + TOLERANCE)]
     chosen = min(near, key=candidate_order)
     # The fallback, calibrated where the GP meets what it never saw: the chosen predictor's fold
-    # models on folds that hold out whole motions (or posture clusters), every shrink scored per
-    # held-out group against the floor; the shrink must keep every group at or below the floor.
-    fallback: dict[str, Any] = {} if calibrate or fallback == "none" else {
+    # models on folds that hold out whole motions (or posture clusters), every gate scored per
+    # held-out group against the floor and on the primary folds; chosen per joint below.
+    calibration: dict[str, Any] = {} if calibrate or fallback == "none" else {
         "skipped": f"{len(set(fb_keys))} {fb_how} groups; the calibration needs {MIN_FALLBACK_GROUPS}"}
     fb: _FoldScores | None = None
     if calibrate:
@@ -594,15 +594,15 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
                  for c in reaches for k in knees
                  if (k == 1.0 or c < 1.0) and not (math.isinf(s) and (c, k) != (1.0, 1.0))]
         extra = [g for g in gates if g[1:] != (1.0, 1.0)]
-        mine = ((chosen.inputs, chosen.kernel),)
+        lead_only = ((chosen.inputs, chosen.kernel),)
         if extra:     # the chosen predictor's fold models on the primary folds, with the shorter reaches
-            _fold_scores(split, key_of, config, energy, mine, extra, (chosen.solver,), fold_fit_frames, joints,
-                         None, out=primary)
+            _fold_scores(split, key_of, config, energy, lead_only, extra, (chosen.solver,), fold_fit_frames,
+                         joints, None, out=primary)
         if fb_split is split:
             fb = primary
         else:
-            fb = _fold_scores(fb_split, {id(p): k for p, k in zip(pairs, fb_keys)}, config, energy, mine, gates,
-                              (chosen.solver,), fold_fit_frames, joints, bar)
+            fb = _fold_scores(fb_split, {id(p): k for p, k in zip(pairs, fb_keys)}, config, energy, lead_only,
+                              gates, (chosen.solver,), fold_fit_frames, joints, bar)
     if bar is not None:
         bar.close()
     table = [{**c.as_dict(), "label": c.label, "folds_cm": [round(v, 4) for v in v_], "mean_cm": pooled(v_)}
@@ -610,10 +610,10 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     has_gp = {joints[j] for j, gp in enumerate(chosen_models[(chosen.inputs, chosen.kernel)][0].gps)
               if gp is not None}
     floor_cand = dataclasses.replace(chosen, shrink=math.inf, reach=1.0, knee=1.0)
-    joint_gates: dict[str, tuple[float, float]] = {}
+    joint_gates: dict[str, tuple[float, float, float]] = {}
     if fb is not None:
         # Per joint, the fallback calibrated where the GP meets what it never saw (above).
-        joint_gates, fallback = _calibrate_joints(chosen, primary, fb, fb_how, joints, has_gp)
+        joint_gates, calibration = _calibrate_joints(chosen, primary, fb, fb_how, joints, has_gp)
     elif floor_cand in pooled_stats and not math.isinf(chosen.shrink):
         # No fallback folds: per joint (the closed form is separable by joint), the floor where the
         # pooled held-out error of the chosen predictor with gate 0 is lower by more than the tolerance.
@@ -649,7 +649,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         energy_choice = {**energy_choice, "skeleton_fit":
                          bool(fit["heldout_error_cm"] <= free["heldout_error_cm"] * (1 + TOLERANCE))}
     return Selection(chosen=chosen, table=table, floors=floors, groups=len(set(keys)), floor_joints=floor_joints,
-                     fallback_calibration=fallback, joint_gates=joint_gates,
+                     fallback_calibration=calibration, joint_gates=joint_gates,
                      energy=energy_choice, energy_table=energy_table, output_table=output_table,
                      sensor_recordings=[name for name, _ in sensor],
                      folds=[sorted({k for p, k in zip(pairs, keys) if any(p is h for h in held)}) for _, held in split],
