@@ -129,7 +129,6 @@ def candidate_order(c: Candidate) -> tuple[int, int, float, float, float]:
 
 #: ``group_by`` values that name a tag of the pairs (``# subject:`` / ``# motion:`` comments).
 TAG_GROUPS = ("subject", "motion")
-GROUP_MODES = ("auto", "subject", "motion", "recording")
 
 
 def _tag(pair: Pair, key: str, paths: dict[str, Any] | None) -> str | None:

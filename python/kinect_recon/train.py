@@ -86,8 +86,6 @@ class TrainConfig:
                 raise KinectReconError(f"TrainConfig.{name} must be finite and > 0, got {v!r}")
         if not self.shrink >= 0:
             raise KinectReconError(f"TrainConfig.shrink must be >= 0 (inf: the floor), got {self.shrink!r}")
-        if not 0 < self.reach <= 1:
-            raise KinectReconError(f"TrainConfig.reach must be in (0, 1], got {self.reach!r}")
         object.__setattr__(self, "floor_joints", tuple(self.floor_joints))
         object.__setattr__(self, "joint_gates", tuple((str(j), float(s), float(r), float(k))
                                                       for j, s, r, k in self.joint_gates))
