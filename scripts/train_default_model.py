@@ -1,42 +1,52 @@
-"""Train the bundled default models (kinect_v1, kinect_v2, nite2) and write the SIMULATED samples.
+"""Train the bundled default models (kinect_v1, kinect_v2, nite2), each after a held-out check on REAL people.
 
-    python scripts/train_default_model.py                     # all three joint sets
-    python scripts/train_default_model.py --skeleton kinect_v2
+    python scripts/train_default_model.py                          # all three joint sets
+    python scripts/train_default_model.py --skeleton kinect_v2     # one
+    python scripts/train_default_model.py --skeleton kinect_v1 --source uiprmd --check-only
 
 One command, seeded (seed 0 for the simulator and the trainer), so the files under
 ``python/kinect_recon/data/`` can be rebuilt; only the timings in each model's training summary
-differ from run to run. It prints, per joint set, what it simulated and trained and how long it
-took (about 2-3 min per joint set on 2 busy cores; most of it the simulation of ~290 clips).
+differ from run to run. What each joint set's model learns from is :data:`SOURCE` (``--source``
+overrides it):
 
-Per joint set (``kinect_recon.default.MODEL_FILES``):
+- ``uiprmd``, REAL: UI-PRMD's seven people (Kinect v2 + Vicon Plug-in Gait joint centres, through
+  ``kinect_recon.uiprmd``, as ``kinect-recon import-uiprmd`` writes them), mapped onto the joint
+  set where it is not kinect_v2 (:func:`v2_pair_as`). The sensor gives no hands, hand tips or
+  thumbs there: the model passes those joints through (``Model.absent``).
+- ``sim``, SIMULATED: the calibrated sensor of that joint set (``SimulatorConfig.for_sensor``) on
+  every shared mocap clip but the held-out style ``HELD_OUT_STYLE`` (Bandai-Namco datasets 1-2,
+  CMU 131; locomotion with the camera following the subject).
 
-1. Simulates SIMULATED pairs with the calibrated sensor of that joint set
-   (``SimulatorConfig.for_sensor``, ``scripts/sim_realism.py`` checks it against REAL MSR Action3D
-   and KERAAL) from every shared mocap clip but the held-out style: Bandai-Namco dataset 1 (all
-   contents, locomotion with the camera following the subject, ``follow=1``) and dataset 2, every
-   style but ``HELD_OUT_STYLE``, and the three CMU clips (also followed).
-2. Trains on them as ``kinect-recon train`` does, with the predictor selected by cross-validation
-   (``kinect_recon.select``) holding out whole *motions* (``GROUP_BY``: a default model meets
-   motions it was not trained on), over the candidates ``CANDIDATES`` (the paper's neighbour
-   inputs, isotropic or ARD: the whole-posture inputs would make the bundled files several times
-   larger), with the trainer's defaults except ``TRAIN_CONFIG`` (FITC, M = 64 inducing inputs per
-   joint, keeping the bundled files small).
-   For kinect_v1 the energy's do-no-harm rule is also asked of REAL recordings of that sensor
-   without ground truth (``train --sensor-recordings``): MSR Action3D's odd subjects
-   (``MSR_SENSOR_SUBJECTS``, the training half of its cross-subject protocol); the even subjects
-   are never seen, and ``scripts/do_no_harm.py`` reports them apart. The simulated folds alone
-   do not show what a real Kinect v1 at 15 fps needs: on them every setting left the jitter of
-   100% of held-out clips at most the input's, while the chosen one left 8% of MSR's recordings
-   more jittery.
-3. Simulates the held-out clip ``SAMPLE_CLIP`` (style ``tired``, in no training pair) with the same
-   sensor and seed and writes it as the joint set's bundled sample (``default.SAMPLE_FILES``): the
-   demo's error table is measured on held-out data.
+Per joint set:
 
-Real pairs are not mixed in: the only ones shared, KERAAL's, have Vicon/ART targets that sit 4-25
-cm beside the joint centres (``kinect_recon.keraal``), which would teach the model those offsets.
+1. **The held-out check.** A model is trained exactly as the bundled one will be, but without
+   the REAL people :data:`CHECK_PEOPLE` (``uiprmd``; a SIMULATED model never sees a real pair,
+   so it is checked on all seven), and run as ``kinect-recon reconstruct`` runs it, no options,
+   on those people. The script prints raw, the floor ``mean-offset`` and gp per joint, and
+   **refuses** (writes nothing, exit status 1) where gp is worse than raw on any joint.
+2. **The bundled model**: the same training on all of its pairs. Training is
+   ``kinect-recon train``'s: the predictor selected by cross-validation (``kinect_recon.select``;
+   REAL pairs: folds of whole people, the fallback calibrated on folds of whole movements;
+   SIMULATED: folds of whole motions, ``GROUP_BY``) over the candidates ``CANDIDATES`` (the
+   paper's neighbour inputs, isotropic or ARD, keeping the files small), FITC with M = 64
+   inducing inputs per joint (``TRAIN_CONFIG``). For kinect_v1 the energy's do-no-harm rule is
+   also asked of REAL recordings of that sensor without ground truth (``train
+   --sensor-recordings``): MSR Action3D's odd subjects (``MSR_SENSOR_SUBJECTS``); the even
+   subjects are never seen, and ``scripts/do_no_harm.py`` reports them apart. The check's
+   figures go into the model's summary (``summary["default_model"]["held_out_check"]``).
+3. The SIMULATED sample of the joint set: the held-out clip ``SAMPLE_CLIP`` (style ``tired``, in
+   no training pair) with the calibrated sensor and seed 0 (``default.SAMPLE_FILES``), what
+   ``kinect-recon demo`` shows.
 
-Everything derived from the Bandai-Namco data carries its licence, CC BY-NC 4.0, and the CMU data
-its terms (see ``python/kinect_recon/data/ATTRIBUTION.md``).
+Why these sources (README, "Bundled models"): the models trained on SIMULATED Kinect v2 pairs made
+REAL Kinect v2 recordings worse (UI-PRMD 5.33 -> 7.82 cm); no real pairs of a Kinect v1 or a
+NiTE2 sensor exist here, so for those the choice between the simulator and UI-PRMD mapped onto
+their joints was measured with this script's check (``--check-only``), on REAL KERAAL
+(``kinect-recon evaluate``'s definition-free error) and on REAL MSR Action3D
+(``scripts/do_no_harm.py``).
+
+Licences: what is derived from the Bandai-Namco data carries CC BY-NC 4.0, the CMU data its
+terms, UI-PRMD is public domain (ODC-PDDL 1.0); see ``python/kinect_recon/data/ATTRIBUTION.md``.
 """
 
 from __future__ import annotations
@@ -62,6 +72,16 @@ SKELETONS = ("kinect_v1", "kinect_v2", "nite2")
 #: The motion of a clip: Bandai ``dataset-1_bow_...`` -> ``bow``; CMU ``131_01`` -> ``131``.
 GROUP_BY = r"^dataset-\d_([a-z-]+)_|^(\d+)_"
 CANDIDATES = (("neighbours", "iso"), ("neighbours", "ard"))
+#: What each joint set's bundled model is trained on (decided by measurement: the module docstring).
+SOURCE = {"kinect_v1": "sim", "kinect_v2": "uiprmd", "nite2": "sim"}
+DATA_LABEL = {"uiprmd": ("REAL UI-PRMD (Kinect v2 + Vicon Plug-in Gait joint centres, subjects s01-s07, "
+                         "ODC-PDDL 1.0) through kinect_recon.uiprmd, as {skeleton}"),
+              "sim": ("SIMULATED {skeleton} (SimulatorConfig.for_sensor) from Bandai-Namco-Research-"
+                      "Motiondataset datasets 1-2 (CC BY-NC 4.0) and CMU subject 131")}
+#: The REAL UI-PRMD people the held-out check keeps out of the checked model's training.
+CHECK_PEOPLE = ("s06", "s07")
+#: kinect_v1 joints taken from the kinect_v2 joint of another name (the others keep their names).
+V1_FROM_V2 = {"HipCenter": "SpineBase", "Spine": "SpineMid", "ShoulderCenter": "SpineShoulder"}
 #: REAL MSR Action3D subjects whose recordings (no ground truth) the kinect_v1 energy choice must
 #: not make more jittery: the odd ones, the training half of the cross-subject protocol.
 MSR_SENSOR_SUBJECTS = (1, 3, 5, 7, 9)
@@ -94,60 +114,169 @@ def training_clips(shared: Path = SHARED) -> tuple[list[Path], list[Path]]:
     return still, moving
 
 
-def train_one(skeleton: str, output: Path, inducing: int, shared: Path) -> None:
-    from kinect_recon.default import MODEL_FILES, SAMPLE_FILES
+def uiprmd_pairs(skeleton: str, shared: Path, tmp: Path) -> list:
+    """REAL UI-PRMD pairs (s01-s07, through ``kinect_recon.uiprmd``) as joint set ``skeleton``."""
     from kinect_recon.io import load_pairs
-    from kinect_recon.model import save_model
-    from kinect_recon.simulator import SimulatorConfig, simulate_paths
-    from kinect_recon.train import TrainConfig, train_model
+    from kinect_recon.uiprmd import import_uiprmd
 
-    t0 = time.perf_counter()
+    folder = tmp / "uiprmd"
+    if not folder.is_dir():
+        src = shared / "ui_prmd"
+        if not src.is_dir():
+            raise SystemExit(f"error: {src}: no UI-PRMD recordings (the shared data is needed)")
+        import_uiprmd(src, folder, progress=False)
+    return [v2_pair_as(skeleton, p) for p in load_pairs(folder)]
+
+
+def v2_pair_as(skeleton: str, pair):
+    """A kinect_v2 pair as joint set ``skeleton``: kinect_v1's joints are kinect_v2's of the same
+    name, with HipCenter = SpineBase, Spine = SpineMid and ShoulderCenter = SpineShoulder (the
+    simulator's rule, ``kinect_recon.simulator.joint_sets``, read backwards); NiTE2's are
+    kinect_v1's as ``capture.openni`` maps them (Neck = ShoulderCenter, Torso = Spine, the foot at
+    the ankle, the hand at the hand). Sensor and ground truth by the same rule, so a pair stays a pair."""
+    from dataclasses import replace as _replace
+
+    from kinect_recon.sequence import Sequence
+    from kinect_recon.simulator.joint_sets import v1_as
+    from kinect_recon.skeletons import KINECT_V1, KINECT_V2
+
+    if skeleton == "kinect_v2":
+        return pair
+    src = [KINECT_V2.index(V1_FROM_V2.get(j, j)) for j in KINECT_V1.joints]
+
+    def as_v1(seq: Sequence) -> Sequence:
+        return Sequence(seq.time.copy(), seq.positions[:, src].copy(), seq.states[:, src].copy(), KINECT_V1)
+    return _replace(pair, kinect=v1_as(skeleton, as_v1(pair.kinect)), mocap=v1_as(skeleton, as_v1(pair.mocap)),
+                    cache={})
+
+
+def simulated_pairs(skeleton: str, shared: Path, tmp: Path) -> list:
+    """SIMULATED pairs of ``skeleton``'s calibrated sensor from every shared mocap clip but the held-out style."""
+    from kinect_recon.io import load_pairs
+    from kinect_recon.simulator import SimulatorConfig, simulate_paths
+
+    folder = tmp / f"sim_{skeleton}"
     config = SimulatorConfig.for_sensor(skeleton)
     follow = replace(config, camera=replace(config.camera, follow=True))
     still, moving = training_clips(shared)
-    with tempfile.TemporaryDirectory() as tmp:
-        pairs_dir, sample_dir = Path(tmp) / "train", Path(tmp) / "sample"
-        simulate_paths(still, pairs_dir, seed=SEED, config=config, ext=".npz", progress=False)
-        simulate_paths(moving, pairs_dir, seed=SEED, config=follow, ext=".npz", progress=False)
-        pairs = load_pairs(pairs_dir)
+    simulate_paths(still, folder, seed=SEED, config=config, ext=".npz", progress=False)
+    simulate_paths(moving, folder, seed=SEED, config=follow, ext=".npz", progress=False)
+    return load_pairs(folder)
+
+
+def train_default(pairs: list, skeleton: str, inducing: int, shared: Path, real: bool):
+    """``kinect-recon train``'s selection and final model with the bundled models' settings."""
+    from kinect_recon.options import EnergyConfig
+    from kinect_recon.select import select_predictor, selected_config
+    from kinect_recon.train import TrainConfig, train_model
+
+    base = TrainConfig(**{**TRAIN_CONFIG, "inducing": inducing})
+    sensor = sensor_recordings(skeleton, shared)
+    # REAL pairs: folds of whole people (the files name them), the fallback calibrated on whole
+    # movements; SIMULATED: folds of whole motions (GROUP_BY).
+    sel = select_predictor(pairs, base, group_by=None if real else GROUP_BY, trained=CANDIDATES,
+                           progress=False, sensor_recordings=sensor)
+    cfg, options = selected_config(base, sel)
+    model = train_model(pairs, cfg, energy=EnergyConfig().replace(**options), progress=False)
+    model.summary["selection"] = sel.summary()
+    return model, sel
+
+
+def held_out_check(model, held: list, label: str) -> tuple[list[str], dict]:
+    """Per joint, the model (as ``reconstruct`` runs it, no options) against raw and the floor
+    ``mean-offset`` on the held-out REAL pairs; prints the table and returns the joints where
+    the model is worse than raw, and the figures."""
+    from kinect_recon.evaluate import evaluate_methods
+    from kinect_recon.methods import make_method
+
+    methods = {m: make_method(m, model) for m in ("raw", "mean-offset", "gp")}
+    overall, _ = evaluate_methods(held, methods)
+    per = {m: overall[m].per_joint_cm() for m in methods}
+    raw = overall["raw"].mean_cm
+    print(f"held-out check ({label}; {len(held)} REAL pairs never trained on), mean joint error, cm:", file=sys.stderr)
+    print(f"  {'joint':<15}{'raw':>8}{'mean-offset':>13}{'gp':>8}", file=sys.stderr)
+    worse = []
+    for j in per["raw"]:
+        flag = "  WORSE than raw" if per["gp"][j] > per["raw"][j] else ""
+        if flag:
+            worse.append(j)
+        print(f"  {j:<15}{per['raw'][j]:>8.2f}{per['mean-offset'][j]:>13.2f}{per['gp'][j]:>8.2f}{flag}",
+              file=sys.stderr)
+    print(f"  {'(all)':<15}{raw:>8.2f}{overall['mean-offset'].mean_cm:>13.2f}{overall['gp'].mean_cm:>8.2f}"
+          f"   gp {100 * (1 - overall['gp'].mean_cm / raw):.0f}% below raw, mean-offset "
+          f"{100 * (1 - overall['mean-offset'].mean_cm / raw):.0f}%", file=sys.stderr)
+    figures = {"held_out": label, "pairs": len(held),
+               **{f"{m}_cm": round(overall[m].mean_cm, 3) for m in methods},
+               "per_joint_cm": {m: {j: round(v, 3) for j, v in per[m].items()} for m in methods},
+               "worse_than_raw": worse}
+    return worse, figures
+
+
+def train_one(skeleton: str, output: Path, inducing: int, shared: Path, source: str, check_only: bool) -> bool:
+    """Train joint set ``skeleton``'s bundled model on ``source`` (``uiprmd``: REAL; ``sim``:
+    SIMULATED) after the held-out check; False (nothing written) where the check fails."""
+    from kinect_recon.default import MODEL_FILES, SAMPLE_FILES
+    from kinect_recon.model import save_model
+    from kinect_recon.simulator import SimulatorConfig, simulate_paths
+
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        real = uiprmd_pairs(skeleton, shared, tmp)
+        check = [p for p in real if p.tags.get("subject") in CHECK_PEOPLE]
+        if source == "uiprmd":
+            pairs = real
+            fit_on = [p for p in real if p.tags.get("subject") not in CHECK_PEOPLE]
+            label = f"REAL UI-PRMD people {', '.join(CHECK_PEOPLE)} held out; trained on the other {len(fit_on)} pairs"
+        else:
+            pairs = simulated_pairs(skeleton, shared, tmp)
+            fit_on, check = pairs, real      # the SIMULATED model never sees a real pair: all are held out
+            label = f"REAL UI-PRMD, all {len(real)} pairs (s01-s07 as {skeleton}); trained on SIMULATED pairs only"
         frames = sum(p.kinect.n_frames for p in pairs)
-        t_sim = time.perf_counter() - t0
-        print(f"{skeleton}: simulated {len(pairs)} SIMULATED training pairs ({frames} frames; "
-              f"{len(still)} in-place clips, {len(moving)} followed) in {t_sim:.0f} s", file=sys.stderr)
-        from kinect_recon.options import EnergyConfig
-        from kinect_recon.select import select_predictor, selected_config
-        base = TrainConfig(**{**TRAIN_CONFIG, "inducing": inducing})
-        sensor = sensor_recordings(skeleton, shared)
-        sel = select_predictor(pairs, base, group_by=GROUP_BY, trained=CANDIDATES, progress=False,
-                               sensor_recordings=sensor)
+        print(f"{skeleton}: {len(pairs)} {'REAL UI-PRMD' if source == 'uiprmd' else 'SIMULATED'} training pairs "
+              f"({frames} frames) ready in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+        checked, sel = train_default(fit_on, skeleton, inducing, shared, real=source == "uiprmd")
+        worse, figures = held_out_check(checked, check, label)
+        figures["trained_on_pairs"] = len(fit_on)
+        if worse:
+            print(f"{skeleton}: REFUSED: the model is worse than raw on {', '.join(worse)} of held-out REAL "
+                  f"people; nothing written", file=sys.stderr)
+            return False
+        print(f"{skeleton}: held-out check passed (no joint worse than raw)", file=sys.stderr)
+        if check_only:
+            return True
+        model = checked
+        if fit_on is not pairs:      # the bundled model: the same training on every REAL pair
+            model, sel = train_default(pairs, skeleton, inducing, shared, real=True)
         print(sel.format(top=6), file=sys.stderr)
-        cfg, options = selected_config(base, sel)
-        model = train_model(pairs, cfg, energy=EnergyConfig().replace(**options), progress=False)
-        model.summary["selection"] = sel.summary()
         model.summary["default_model"] = {
-            "script": "scripts/train_default_model.py", "seed": SEED, "skeleton": skeleton,
+            "script": "scripts/train_default_model.py", "seed": SEED, "skeleton": skeleton, "source": source,
             "held_out_style": HELD_OUT_STYLE, "sample_clip": SAMPLE_CLIP, "pairs": len(pairs),
-            "frames": frames, "sensor_recordings": ("REAL MSR Action3D subjects "
-                                                    f"{', '.join(map(str, MSR_SENSOR_SUBJECTS))}, "
-                                                    f"{len(sensor)} recordings, no ground truth")
-            if sensor else None,
-            "data": (f"SIMULATED {skeleton} (SimulatorConfig.for_sensor) from Bandai-Namco-Research-"
-                     "Motiondataset datasets 1-2 (CC BY-NC 4.0) and CMU subject 131")}
+            "frames": frames, "held_out_check": figures,
+            "sensor_recordings": (f"REAL MSR Action3D subjects {', '.join(map(str, MSR_SENSOR_SUBJECTS))}, "
+                                  "no ground truth") if skeleton == "kinect_v1" else None,
+            "data": DATA_LABEL[source].format(skeleton=skeleton)}
         out = output / MODEL_FILES[skeleton]
         save_model(model, out)
+        sample_dir = tmp / "sample"
+        config = SimulatorConfig.for_sensor(skeleton)
         simulate_paths([shared / "bandai" / "dataset-1" / f"{SAMPLE_CLIP}.bvh"], sample_dir, seed=SEED,
                        config=config, ext=".npz", progress=False)
         for role, name in zip(("kinect", "mocap"), SAMPLE_FILES[skeleton]):
             (output / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(sample_dir / f"{SAMPLE_CLIP}.{role}.npz", output / name)
     print(f"{skeleton}: trained M={inducing} on {len(pairs)} pairs in {time.perf_counter() - t0:.0f} s "
-          f"(simulation {t_sim:.0f} s) -> {out} ({out.stat().st_size / 1e6:.2f} MB); "
-          f"sample {SAMPLE_CLIP} (held out)", file=sys.stderr)
+          f"-> {out} ({out.stat().st_size / 1e6:.2f} MB); sample {SAMPLE_CLIP} (SIMULATED, held out)",
+          file=sys.stderr)
+    return True
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--skeleton", choices=SKELETONS + ("all",), default="all")
+    ap.add_argument("--source", choices=("default", *DATA_LABEL), default="default",
+                    help="what to train on: uiprmd (REAL), sim (SIMULATED), default: SOURCE's choice per joint set")
+    ap.add_argument("--check-only", action="store_true", help="run the held-out check only; write nothing")
     ap.add_argument("--output", type=Path, default=DATA, help="folder to write (python/kinect_recon/data)")
     ap.add_argument("--shared", type=Path, default=SHARED, help="the shared data folder (../shared/data)")
     ap.add_argument("--inducing", type=int, default=TRAIN_CONFIG["inducing"],
@@ -155,10 +284,12 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     args.output.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    ok = True
     for skeleton in SKELETONS if args.skeleton == "all" else (args.skeleton,):
-        train_one(skeleton, args.output, args.inducing, args.shared)
+        source = SOURCE[skeleton] if args.source == "default" else args.source
+        ok &= train_one(skeleton, args.output, args.inducing, args.shared, source, args.check_only)
     print(f"done in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    return 0
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":
