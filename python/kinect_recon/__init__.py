@@ -2,22 +2,29 @@
 
 The public API: the skeleton data model (:mod:`kinect_recon.skeletons`,
 :class:`~kinect_recon.sequence.Sequence`), the interchange formats (:mod:`kinect_recon.io`),
-motion-capture import (:mod:`kinect_recon.bvh`, :mod:`kinect_recon.mocap`) and the Kinect simulator
-(:mod:`kinect_recon.simulator`). The numeric hot path is the Rust extension ``kinect_recon._gpcore``.
+motion-capture import (:mod:`kinect_recon.io.bvh`, :mod:`kinect_recon.io.mocap`) and the Kinect
+simulator (:mod:`kinect_recon.simulator`). The numeric hot path is the Rust extension
+``kinect_recon._gpcore``. The subpackages, by job and in their import order, are in
+docs/layout.md; the module paths from before that layout still import (:mod:`._aliases`).
 """
 
 from __future__ import annotations
 
+from . import _aliases
+
+_aliases.install()
+
 from .errors import (BVHError, FormatError, KinectReconError, ModelError, NumericalError,
                      SkeletonError)
-from .engine import Reconstructor
 from .io import Pair, load_pairs, read_sequence, write_sequence
-from .model import load_model
-from .default import default_model_path, load_default_model  # bundled model (issue 6)
+from .io.bvh import read_bvh
+from .method.bvh_export import write_bvh  # BVH export of the skeleton fit (issue 16)
+from .method.default import default_model_path, load_default_model  # bundled model (issue 6)
+from .method.engine import Reconstructor
+from .method.model import load_model
+from .method.skeleton_fit import FittedMotion, SkeletonFit, fit_sequence
 from .sequence import INFERRED, NOT_TRACKED, TRACKED, Sequence
 from .skeletons import KINECT_V1, KINECT_V2, NITE2, Skeleton, get_skeleton
-from .bvh import read_bvh, write_bvh  # BVH export of the skeleton fit (issue 16)
-from .skeleton_fit import FittedMotion, SkeletonFit, fit_sequence
 
 __version__ = "0.1.0"
 

@@ -39,7 +39,7 @@ def _count(minimum: int) -> Callable[[str], int]:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from .mocap import list_bvh
+    from .io.mocap import list_bvh
     from .simulator import CameraConfig, SimulatorConfig, simulate_paths
 
     inputs = list_bvh(args.inputs)
@@ -56,9 +56,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_train(args: argparse.Namespace) -> int:
     import time
 
-    from .io import load_pairs
-    from .model import save_model
-    from .train import TrainConfig, train_model
+    from .io.csv_npz import load_pairs
+    from .method.model import save_model
+    from .method.train import TrainConfig, train_model
 
     pairs = load_pairs(*args.pairs_dirs)
     config = TrainConfig(inducing=args.inducing, method=args.gp, fit_frames=args.fit_frames,
@@ -74,11 +74,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
         if fixed:
             raise KinectReconError(f"{', '.join(fixed)} fix what --select auto chooses; add --select none "
                                    f"to train exactly that configuration")
-        from .io import find_pairs
-        from .select import select_predictor, selected_config
+        from .io.csv_npz import find_pairs
+        from .selection.select import select_predictor, selected_config
         paths = {name: kp for d in args.pairs_dirs for name, kp, _ in find_pairs(d)}
         if args.sensor_recordings:
-            from .report import load_clips
+            from .evaluation.collect import load_clips
             sensor = [(c.name, c.kinect) for d in args.sensor_recordings for c in load_clips(d, truth=False)]
         selection = select_predictor(pairs, config, group_by=args.group_by, paths=paths, fallback=args.fallback,
                                      progress=not args.quiet, sensor_recordings=sensor)
@@ -95,7 +95,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     # --select auto already chooses the energy weights on its folds (--tune is implied);
     # --tune-gp adds the GP scales (with their own folds), --tune alone is the old stage 2.
     if args.tune_gp or (args.tune and selection is None):
-        from .tune import HYPER_GRID, tune_and_train
+        from .selection.tune import HYPER_GRID, tune_and_train
         model = tune_and_train(pairs, config, progress=not args.quiet,
                                hyper_grid=HYPER_GRID if args.tune_gp else None, sensor_recordings=sensor)
         solver = {k: energy_options[k] for k in ("solver", "coupled_inputs") if k in energy_options}
@@ -109,7 +109,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         model.summary["selection"] = selection.summary()
     baselines = None
     if args.baselines:
-        from .baselines.learned import fit_baselines
+        from .evaluation.baselines.learned import fit_baselines
         baselines = fit_baselines(model, pairs, seed=args.seed, progress=not args.quiet)
     save_model(model, args.output)
     if not args.quiet:
@@ -128,13 +128,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
             if args.tune_gp:
                 print("tuned GP scales:", model.summary["tuning"]["gp"]["chosen"])
         if baselines is not None:
-            from .baselines.learned import format_baselines
+            from .evaluation.baselines.learned import format_baselines
             print(format_baselines(baselines))
     return 0
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    from .model import load_model
+    from .method.model import load_model
 
     model = load_model(args.model)
     print(model.describe())
@@ -168,21 +168,21 @@ def _load_model(arg: str | None, skeleton: str | None):
     """The model named on the command line (``--model``), checked against the data's joint set;
     without ``--model`` the bundled default model of that joint set (``kinect_recon.default``;
     kinect_v1 where the joint set is not known beforehand, as in ``live``)."""
-    from .model import load_model
+    from .method.model import load_model
     if arg is not None:
         return load_model(arg, skeleton=skeleton)
-    from .default import load_default_model
+    from .method.default import load_default_model
     return load_default_model(skeleton)
 
 
 def _reconstruct_fn(model, method: str, engine: str, **options):
-    from .methods import make_method
+    from .evaluation.methods import make_method
     return make_method(method, model, engine=engine, **options)
 
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
-    from .batch import is_batch_input, output_comment
-    from .io import read_sequence, write_sequence
+    from .apps.batch import is_batch_input, output_comment
+    from .io.csv_npz import read_sequence, write_sequence
 
     if is_batch_input(args.inputs) or Path(args.output).is_dir():
         return _reconstruct_batch(args)
@@ -205,7 +205,7 @@ def _warn_novel(model, seqs: list, what: str, model_arg: str | None) -> None:
     """One line on stderr when the input lies mostly outside the model's training data."""
     import numpy as np
 
-    from .novelty import WARN_FRAMES, novelty, warning
+    from .method.novelty import WARN_FRAMES, novelty, warning
     per = max(5, WARN_FRAMES // max(len(seqs), 1))
     values = np.concatenate([novelty(model, s, max_frames=per) for s in seqs]) if seqs else np.zeros(0)
     line = warning(model, values, what, model_arg or "the bundled default model")
@@ -216,10 +216,10 @@ def _warn_novel(model, seqs: list, what: str, model_arg: str | None) -> None:
 def _write_fitted(seq, model, args: argparse.Namespace) -> int:
     """``reconstruct -o X.bvh`` / ``--skeleton-fit``: the constant-bone fit, as BVH or as CSV/NPZ
     positions (docs/animation.md)."""
-    from .batch import output_comment
-    from .bvh import write_bvh
-    from .io import write_sequence
-    from .skeleton_fit import fit_sequence, model_weights
+    from .apps.batch import output_comment
+    from .method.bvh_export import write_bvh
+    from .io.csv_npz import write_sequence
+    from .method.skeleton_fit import fit_sequence, model_weights
 
     fitted = fit_sequence(seq, weights=model_weights(model) if args.method != "raw" else None)
     if Path(args.output).suffix.lower() == ".bvh":
@@ -232,7 +232,7 @@ def _write_fitted(seq, model, args: argparse.Namespace) -> int:
 
 def _reconstruct_batch(args: argparse.Namespace) -> int:
     """``reconstruct`` over folders and patterns: a mirrored tree, a summary, exit 2 on failures."""
-    from .batch import DEFAULT_BACKEND, BatchSettings, first_skeleton, plan_batch, run_batch
+    from .apps.batch import DEFAULT_BACKEND, BatchSettings, first_skeleton, plan_batch, run_batch
 
     if args.skeleton_fit:
         raise KinectReconError("--skeleton-fit and .bvh output take one input file, not a batch")
@@ -264,8 +264,8 @@ def _reconstruct_batch(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     import json
 
-    from .evaluate import DEFINITION_FREE_LABEL, evaluate_methods, motion_of
-    from .report import load_clips, resolve_methods
+    from .evaluation.evaluate import DEFINITION_FREE_LABEL, evaluate_methods, motion_of
+    from .evaluation.collect import load_clips, resolve_methods
 
     clips = load_clips(args.pairs_dir, truth=not args.no_truth)
     model = _load_model(args.model, clips[0].kinect.skeleton.name)
@@ -274,24 +274,24 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if args.rrd:
         if not args.report:
             raise KinectReconError("--rrd writes its recording into the --report folder; add --report DIR")
-        from .viewer import import_rerun
+        from .viz.viewer import import_rerun
         import_rerun()                                             # a missing extra fails before the run
     if args.report or args.no_truth:
-        from .report import (ablation_methods, choose_joint, collect, data_source, no_truth_json,
+        from .apps.report import (ablation_methods, choose_joint, collect, data_source, no_truth_json,
                              smoothness_text, write_report)
         choose_joint(clips[0].kinect.skeleton, args.joint)         # a bad --joint fails before the run
         col = collect(clips, methods, ablation_methods(model, args.engine) if args.report else None,
                       clip=args.clip, progress=not args.quiet)
         col.skipped = skipped
         if args.report:
-            from .report import add_skeleton_fit
+            from .evaluation.collect import add_skeleton_fit
             add_skeleton_fit(col, methods, model)                  # with and without the skeleton fit
             meta = {"folder": args.pairs_dir, "model": args.model or "the bundled default model",
                     "engine": args.engine, "command": _evaluate_command(args)}
             write_report(col, args.report, data_source([c.path for c in clips]), joint=args.joint,
                          gif=not args.no_gif, meta=meta)
             if args.rrd:
-                from .viewer import save_worst
+                from .viz.viewer import save_worst
                 rrd, why = save_worst(col, methods, model, args.report, data_source([c.path for c in clips]).label,
                                       model_name=meta["model"])
                 if not args.quiet:
@@ -345,7 +345,7 @@ def _evaluate_command(args: argparse.Namespace) -> str:
 
 
 def _cmd_import_keraal(args: argparse.Namespace) -> int:
-    from .keraal import format_reports, import_keraal
+    from .io.keraal import format_reports, import_keraal
 
     reports = import_keraal(Path(args.source), Path(args.output), progress=not args.quiet,
                             registration=args.registration)
@@ -356,7 +356,7 @@ def _cmd_import_keraal(args: argparse.Namespace) -> int:
 def _cmd_import_uiprmd(args: argparse.Namespace) -> int:
     import time
 
-    from .uiprmd import format_summary, import_uiprmd
+    from .io.uiprmd import format_summary, import_uiprmd
 
     start = time.perf_counter()
     subjects = tuple(s.strip() for s in args.subjects.split(",")) if args.subjects else None
@@ -368,7 +368,7 @@ def _cmd_import_uiprmd(args: argparse.Namespace) -> int:
 
 
 def _cmd_import_msr(args: argparse.Namespace) -> int:
-    from .msr import format_summary, import_msr
+    from .io.msr import format_summary, import_msr
 
     reports = import_msr(Path(args.source), Path(args.output), ext=args.format, progress=not args.quiet)
     if not args.quiet:
@@ -378,7 +378,7 @@ def _cmd_import_msr(args: argparse.Namespace) -> int:
 
 def _cmd_live(args: argparse.Namespace) -> int:
     from .capture import open_source
-    from .live import LiveLoop
+    from .apps.live import LiveLoop
 
     if args.frames is not None and args.frames < 1:
         raise KinectReconError(f"--frames must be >= 1, got {args.frames}")
@@ -387,7 +387,7 @@ def _cmd_live(args: argparse.Namespace) -> int:
     skeleton = None
     if args.model is None and args.source.startswith("replay:"):
         # Without --model, a replayed recording picks the bundled model of its own joint set.
-        from .io import read_sequence
+        from .io.csv_npz import read_sequence
         first = next((a for a in args.source.partition(":")[2].split(",") if a), None)
         skeleton = read_sequence(first).skeleton.name if first else None
     model = _load_model(args.model, skeleton)
@@ -419,12 +419,12 @@ def _cmd_live(args: argparse.Namespace) -> int:
 
 def _live_view(target: str, model, source: str):
     """``live --view``: the Rerun stream, labelled by what the source is (docs/viewer.md)."""
-    from .viewer import LiveView
+    from .viz.viewer import LiveView
 
     if source.startswith("sim:"):
         label = "SIMULATED"
     elif source.startswith("replay:"):
-        from .report import data_source
+        from .evaluation.collect import data_source
         label = data_source([Path(f) for f in source.partition(":")[2].split(",") if f]).label
     else:
         label = "REAL"
@@ -434,10 +434,10 @@ def _live_view(target: str, model, source: str):
 def _record_bvh(csv_paths: dict[int, Path], target: str, model) -> None:
     """``live --record X.bvh``: each user's recorded CSV, fitted and written as BVH under the
     CSV recorder's naming (``X.bvh``, or ``X.user<ID>.bvh`` for several users)."""
-    from .bvh import write_bvh
-    from .io import read_sequence
-    from .live import user_path
-    from .skeleton_fit import model_weights
+    from .method.bvh_export import write_bvh
+    from .io.csv_npz import read_sequence
+    from .apps.live import user_path
+    from .method.skeleton_fit import model_weights
 
     for uid, csv in csv_paths.items():
         out = Path(target) if len(csv_paths) == 1 else user_path(target, uid)
@@ -445,8 +445,8 @@ def _record_bvh(csv_paths: dict[int, Path], target: str, model) -> None:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    from .report import resolve_methods
-    from .viewer import import_rerun, load_view_clips, view_clips
+    from .evaluation.collect import resolve_methods
+    from .viz.viewer import import_rerun, load_view_clips, view_clips
 
     import_rerun()                                   # a missing extra fails before any work
     clips = load_view_clips(args.inputs, args.truth)
@@ -461,7 +461,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from .demo import run_demo
+    from .apps.demo import run_demo
 
     run_demo(args.output, joint=args.joint, gif=not args.no_gif, engine=args.engine,
              stream=None if args.quiet else sys.stdout, skeleton=args.skeleton)

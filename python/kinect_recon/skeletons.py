@@ -161,6 +161,16 @@ KINECT_V2 = _build("kinect_v2", _V2, _V2_PARENT, "SpineBase", ("HipLeft", "HipRi
 NITE2 = _build("nite2", _NITE2, _NITE2_PARENT, "Torso", ("LeftHip", "RightHip"), "Neck",
                "Left", "Right")
 
+#: The NiTE2 name of each kinect_v1 joint that NiTE2 gives directly (the live source's mapping,
+#: :mod:`kinect_recon.capture.openni`, and the simulator's NiTE2 joint set share it).
+NITE2_OF_V1 = {
+    "Head": "Head", "ShoulderCenter": "Neck", "Spine": "Torso",
+    "ShoulderLeft": "LeftShoulder", "ElbowLeft": "LeftElbow", "HandLeft": "LeftHand",
+    "ShoulderRight": "RightShoulder", "ElbowRight": "RightElbow", "HandRight": "RightHand",
+    "HipLeft": "LeftHip", "KneeLeft": "LeftKnee", "AnkleLeft": "LeftFoot",
+    "HipRight": "RightHip", "KneeRight": "RightKnee", "AnkleRight": "RightFoot",
+}
+
 SKELETONS: dict[str, Skeleton] = {s.name: s for s in (KINECT_V1, KINECT_V2, NITE2)}
 DEFAULT_SKELETON = "kinect_v1"
 

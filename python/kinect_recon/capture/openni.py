@@ -29,7 +29,7 @@ from typing import Any, Iterable, Iterator
 import numpy as np
 
 from ..sequence import INFERRED, NOT_TRACKED, TRACKED
-from ..skeletons import NITE2, Skeleton, get_skeleton
+from ..skeletons import NITE2, NITE2_OF_V1, Skeleton, get_skeleton
 from .base import CaptureError, Frame, Source, UserSkeleton
 
 __all__ = ["NiteMapper", "OpenNISource", "nite2_dirs", "openni2_dirs", "openni_available"]
@@ -50,13 +50,7 @@ _SKELETON_TRACKED = 2
 # elbow-hand segment; the foot joint sits 7.5 cm below and 9 cm in front of the ankle.
 WRIST_FRACTION = 0.76
 FOOT_DOWN_M, FOOT_FORWARD_M = 0.075, 0.09
-_V1_DIRECT = {
-    "Head": "Head", "ShoulderCenter": "Neck", "Spine": "Torso",
-    "ShoulderLeft": "LeftShoulder", "ElbowLeft": "LeftElbow", "HandLeft": "LeftHand",
-    "ShoulderRight": "RightShoulder", "ElbowRight": "RightElbow", "HandRight": "RightHand",
-    "HipLeft": "LeftHip", "KneeLeft": "LeftKnee", "AnkleLeft": "LeftFoot",
-    "HipRight": "RightHip", "KneeRight": "RightKnee", "AnkleRight": "RightFoot",
-}
+_V1_DIRECT = NITE2_OF_V1
 
 
 def _multiarch_dirs() -> list[str]:

@@ -17,7 +17,7 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 
 from ..errors import SkeletonError
-from ..io import read_sequence
+from ..io.csv_npz import read_sequence
 from ..sequence import Sequence
 from .base import Frame, Source, UserSkeleton
 

@@ -34,7 +34,7 @@ class SyntheticSource(Source):
                  realtime: bool = True, speed: float = 1.0,
                  clock: Callable[[], float] = _time.perf_counter,
                  sleep: Callable[[float], None] = _time.sleep) -> None:
-        from ..mocap import load_mocap
+        from ..io.mocap import load_mocap
 
         path = Path(bvh)
         config = config or SimulatorConfig()

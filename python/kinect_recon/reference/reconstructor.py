@@ -30,7 +30,6 @@ from typing import Any
 import numpy as np
 
 from ..errors import FormatError
-from ..model import Model
 from ..sequence import NOT_TRACKED, TRACKED, real_array, state_array
 from . import normalize as nz
 from .reliability import reliability
@@ -76,7 +75,8 @@ class Reconstructor:
     :class:`kinect_recon.options.EnergyConfig`; reliability options may be given flat).
     """
 
-    def __init__(self, model: Model, **options: Any) -> None:
+    def __init__(self, model: Any, **options: Any) -> None:
+        # model: a kinect_recon.method.model.Model; not imported, as reference/ sits below method/ (docs/layout.md)
         self.model = model
         self.skeleton = model.skeleton
         self.config = model.energy_with(**options)
@@ -85,8 +85,7 @@ class Reconstructor:
         self._absent[list(model.absent_indices)] = True
         self._fit = None
         if self.config.skeleton_fit:
-            from ..skeleton_fit import OutputFit
-            self._fit = OutputFit(model, self.config, engine="reference")
+            self._fit = model.output_fit(self.config, engine="reference")
         self.reset()
 
     # ------------------------------------------------------------------ state

@@ -33,8 +33,8 @@ _V2_FROM_V1 = {"SpineBase": "HipCenter", "SpineMid": "Spine", "SpineShoulder": "
 
 
 def _nite2_from_v1() -> dict[str, str]:
-    from ..capture.openni import _V1_DIRECT
-    return {nite: v1 for v1, nite in _V1_DIRECT.items()}
+    from ..skeletons import NITE2_OF_V1
+    return {nite: v1 for v1, nite in NITE2_OF_V1.items()}
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

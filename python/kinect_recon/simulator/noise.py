@@ -22,7 +22,7 @@ from ..skeletons import Skeleton
 from .body import CapsuleBody, Visibility
 
 if TYPE_CHECKING:
-    from .simulate import SimulatorConfig
+    from .config import SimulatorConfig
 
 
 def joint_kind(name: str) -> str:

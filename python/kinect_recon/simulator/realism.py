@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.signal import welch
 
-from ..metrics import accelerations
+from ..evaluation.metrics import accelerations
 from ..sequence import INFERRED, NOT_TRACKED, TRACKED, Sequence
 
 SPECTRUM_SEGMENT = 32

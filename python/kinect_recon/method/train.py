@@ -1,0 +1,403 @@
+"""Training: from paired recordings to a :class:`~kinect_recon.model.Model`.
+
+1. The reference skeleton is the median bone lengths of the ground truth (the sensor's where a
+   joint has no ground truth).
+2. Every frame is put in the body frame the *sensor's* posture defines (online, that is all there
+   is), the joints the sensor lost are imputed as online
+   (:func:`~kinect_recon.reference.normalize.impute_lost`, frame after frame), the sensor posture
+   is retargeted to the reference skeleton, and per joint the GP input is the retargeted
+   positions of the joint and its neighbours; the target is the offset ``(mocap - kinect) / s``
+   in the body frame, ``s`` the subject's size against the reference. Every frame with ground
+   truth for the joint is a training row, whatever the sensor's states: the GPs learn to place
+   the joints the sensor loses (only frames without ground truth are left out).
+3. One sparse GP per joint (hyper-parameters on a random subset of ``fit_frames`` frames, then
+   the posterior on up to ``posterior_frames`` frames). ``t1_scale`` and ``noise_scale`` multiply
+   the fitted inverse squared length scale and noise variance before the posterior (1: the
+   marginal-likelihood optimum; ``train --tune`` chooses them by cross-validation, see
+   :mod:`kinect_recon.tune`). They change only the numbers stored, not what prediction computes.
+4. The calibrated energy's scales: per-joint variance of the ground truth's second difference
+   (motion prior) and of the offsets.
+"""
+
+from __future__ import annotations
+
+import os
+import time as _time
+import zlib
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..errors import KinectReconError
+from ..io.csv_npz import Pair
+from .model import Model, gp_input_joints
+from ..options import EnergyConfig
+from ..reference import normalize as nz
+from ..reference.sparse_gp import KERNELS, GPParams, SparseGPModel, build_sparse_gp, fit_sparse_gp
+from ..sequence import NOT_TRACKED, TRACKED
+from ..skeletons import Skeleton
+
+
+MIN_FRAMES = 10   # a joint with fewer training frames gets no GP (zero offset)
+#: Bone length (m) given to a bone that neither the sensor nor the ground truth ever shows (the
+#: hands of a data set whose sensor lacks them): it only places the joint in the reference
+#: posture; such joints have no GP and are in no other joint's input (:attr:`Model.absent`).
+NOMINAL_BONE_M = 0.08
+
+
+def absent_joints(pairs: list[Pair]) -> tuple[str, ...]:
+    """The joints the sensor of ``pairs`` never gives: tracked or inferred (with a finite
+    position) in fewer than :data:`MIN_FRAMES` frames of all of them together, in joint order."""
+    if not pairs:
+        return ()
+    skel = pairs[0].kinect.skeleton
+    seen = np.zeros(skel.n_joints, dtype=np.int64)
+    for p in pairs:
+        k = p.kinect
+        seen += ((k.states != NOT_TRACKED) & np.all(np.isfinite(k.positions), axis=2)).sum(0)
+    return tuple(skel.joints[j] for j in range(skel.n_joints) if seen[j] < MIN_FRAMES)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    inducing: int = 128              # M inducing inputs per joint
+    method: str = "fitc"             # "fitc" or "vfe"
+    fit_frames: int = 2000           # frames per joint for the hyper-parameter search
+    posterior_frames: int = 20000    # frames per joint for the final posterior
+    max_iter: int = 100              # L-BFGS-B iterations
+    prior_mean: bool = True          # learned mean offset per joint
+    up: str = "camera"               # "camera" or "auto" (vertical from the mean spine direction)
+    inputs: str = "neighbours"       # GP input joints: "neighbours" (paper), "extended" or "posture"
+    kernel: str = "iso"              # "iso" (paper: one length scale) or "ard" (one per input dimension)
+    shrink: float = 0.0              # fallback of the mean to the mean offset, max(0, 1 - r/reach)^shrink (0: none, inf: the floor)
+    reach: float = 1.0               # the fallback's reach: the relative variance r at which it is complete, (0, 1]
+    knee: float = 1.0                # the fallback's knee: max(0, 1 - (r/reach)^knee)^shrink, >= 1
+    floor_joints: tuple[str, ...] = ()   # joints whose GP mean is the floor (shrink inf; the selection sets joint_gates)
+    joint_gates: tuple[tuple[str, float, float, float], ...] = ()   # per joint (name, shrink, reach, knee): the selection's
+    t1_scale: float = 1.0            # multiplies the fitted t1 (> 1: shorter length scale)
+    noise_scale: float = 1.0         # multiplies the fitted noise variance 1/beta
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("t1_scale", "noise_scale"):
+            v = getattr(self, name)
+            if not (v > 0 and v < float("inf")):
+                raise KinectReconError(f"TrainConfig.{name} must be finite and > 0, got {v!r}")
+        if not self.shrink >= 0:
+            raise KinectReconError(f"TrainConfig.shrink must be >= 0 (inf: the floor), got {self.shrink!r}")
+        object.__setattr__(self, "floor_joints", tuple(self.floor_joints))
+        object.__setattr__(self, "joint_gates", tuple((str(j), float(s), float(r), float(k))
+                                                      for j, s, r, k in self.joint_gates))
+        for j, s, r, k in (("(all)", self.shrink, self.reach, self.knee), *self.joint_gates):
+            if not (s >= 0 and 0 < r <= 1 and 1 <= k < float("inf")):
+                raise KinectReconError(f"TrainConfig: the fallback of {j} needs shrink >= 0, reach in (0, 1] and "
+                                       f"knee >= 1, got {s!r}, {r!r}, {k!r}")
+        if self.kernel not in KERNELS:
+            raise KinectReconError(f"unknown kernel {self.kernel!r} (known: {', '.join(KERNELS)})")
+
+
+@dataclass
+class TrainingSet:
+    """Per-joint GP inputs and targets plus the statistics the energy needs."""
+
+    skeleton: Skeleton
+    ref_lengths: np.ndarray
+    ref_pose: np.ndarray
+    absent: tuple[str, ...] = ()                              # joints the sensor never gives
+    inputs: list[np.ndarray] = field(default_factory=list)    # per joint (N_j, D_j)
+    targets: list[np.ndarray] = field(default_factory=list)   # per joint (N_j, 3)
+    scales: list[np.ndarray] = field(default_factory=list)    # per joint (N_j,): s of each row
+    recordings: list[np.ndarray] = field(default_factory=list)  # per joint (N_j,): index of its pair
+    var_temporal: np.ndarray | None = None
+    frames: int = 0
+
+
+def _pair_up(pair: Pair, mode: str) -> np.ndarray:
+    if mode == "auto":
+        return nz.estimate_up(pair.kinect.positions, pair.kinect.states, pair.kinect.skeleton)
+    return nz.CAMERA_UP
+
+
+def reference_skeleton(pairs: list[Pair]) -> np.ndarray:
+    """Median ground-truth bone lengths (sensor's median for bones without ground truth)."""
+    skel = pairs[0].kinect.skeleton
+    mocap = np.concatenate([p.mocap.positions for p in pairs])
+    mstates = np.concatenate([p.mocap.states for p in pairs])
+    kin = np.concatenate([p.kinect.positions for p in pairs])
+    kstates = np.concatenate([p.kinect.states for p in pairs])
+    fallback = nz.robust_bone_lengths(kin, kstates, skel)
+    lengths = nz.robust_bone_lengths(mocap, mstates, skel, fallback=fallback)
+    # A bone neither system ever shows (its joint is absent from the sensor, and the mocap has
+    # no such point): a nominal length, so that the reference posture places it.
+    return np.where(np.isfinite(lengths), lengths, NOMINAL_BONE_M)
+
+
+def pair_body_frames(pair: Pair, mode: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_body_frames` of ``pair`` with the vertical of ``mode``, computed once per pair and
+    data (the cache is keyed by a checksum of the arrays, so a pair whose data changed is
+    computed anew). The arrays returned are read-only."""
+    k, m = pair.kinect, pair.mocap
+    key = ("body_frames", mode, zlib.crc32(k.positions.tobytes()), zlib.crc32(k.states.tobytes()),
+           zlib.crc32(m.positions.tobytes()), zlib.crc32(m.states.tobytes()))
+    hit = pair.cache.get("body_frames")
+    if hit is not None and hit[0] == key:
+        return hit[1]
+    out = _body_frames(pair, _pair_up(pair, mode))
+    for a in out:
+        a.flags.writeable = False
+    pair.cache["body_frames"] = (key, out)
+    return out
+
+
+def _body_frames(pair: Pair, up: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Indices of the frames whose sensor posture defines a body frame, and both postures in it."""
+    k, m = pair.kinect, pair.mocap
+    keep, Xl, Ml = [], [], []
+    for t in range(k.n_frames):
+        fr = nz.body_frame(k.positions[t], k.states[t], k.skeleton, up)
+        if fr is None:
+            continue
+        R, o = fr
+        keep.append(t)
+        Xl.append(nz.to_local(k.positions[t], R, o))
+        Ml.append(nz.to_local(m.positions[t], R, o))
+    J = k.skeleton.n_joints
+    if not keep:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, J, 3)), np.zeros((0, J, 3))
+    return np.array(keep, dtype=np.int64), np.array(Xl), np.array(Ml)
+
+
+def _mean_pose(frames: list[tuple[Pair, np.ndarray, np.ndarray, np.ndarray]], J: int) -> np.ndarray:
+    """Mean body-frame posture: ground truth where a joint has it, else the sensor's."""
+    sums, counts = np.zeros((2, J, 3)), np.zeros((2, J))
+    for pair, idx, Xl, Ml in frames:
+        for k, (pos, st) in enumerate(((Ml, pair.mocap.states[idx]), (Xl, pair.kinect.states[idx]))):
+            ok = (st == TRACKED) & np.all(np.isfinite(pos), axis=2)
+            sums[k] += np.where(ok[:, :, None], pos, 0.0).sum(0)
+            counts[k] += ok.sum(0)
+    mean = sums / np.maximum(counts, 1)[:, :, None]
+    pose = np.where(counts[0][:, None] > 0, mean[0], mean[1])
+    # A joint neither shows: continue its parent's bone (from the grandparent) by a nominal length.
+    skel = frames[0][0].kinect.skeleton
+    for j in skel.topological_order:
+        if counts[0, j] == 0 and counts[1, j] == 0 and skel.parents[j] >= 0:
+            par = skel.parents[j]
+            grand = skel.parents[par]
+            d = pose[par] - pose[grand] if grand >= 0 else np.array([0.0, -1.0, 0.0])
+            n = float(np.linalg.norm(d))
+            pose[j] = pose[par] + NOMINAL_BONE_M * (d / n if n > 1e-9 else np.array([0.0, -1.0, 0.0]))
+    return pose
+
+
+def _second_difference_variance(pairs: list[Pair], J: int) -> np.ndarray:
+    """Per-axis variance of the ground truth's second difference per joint, over regular steps."""
+    acc_sum, acc_n = np.zeros(J), np.zeros(J)
+    for pair in pairs:
+        mp, mst, tt = pair.mocap.positions, pair.mocap.states, pair.mocap.time
+        if mp.shape[0] < 3:
+            continue
+        dt = np.diff(tt)
+        regular = np.abs(dt[1:] - dt[:-1]) < 0.25 * dt[:-1]
+        acc = mp[2:] - 2 * mp[1:-1] + mp[:-2]
+        good = regular[:, None] & (mst[2:] == TRACKED) & (mst[1:-1] == TRACKED) & (mst[:-2] == TRACKED)
+        acc_sum += np.where(good, (acc * acc).sum(-1), 0.0).sum(0)
+        acc_n += good.sum(0)
+    var_t = np.where(acc_n > 0, acc_sum / np.maximum(acc_n, 1) / 3.0, np.nan)
+    fill = float(np.nanmedian(var_t)) if np.isfinite(var_t).any() else 1e-4
+    return np.maximum(np.where(np.isfinite(var_t), var_t, fill), 1e-10)
+
+
+def build_training_set(pairs: list[Pair], config: TrainConfig,
+                       reference: tuple[np.ndarray, np.ndarray] | None = None,
+                       absent: tuple[str, ...] | None = None) -> TrainingSet:
+    """GP inputs and targets of ``pairs``. ``reference`` (``ref_lengths``, ``ref_pose``) expresses
+    them on another training set's reference skeleton (to score a model on held-out pairs);
+    without it the reference is made from ``pairs`` (:func:`reference_skeleton`). ``absent``:
+    the joints to treat as never given by the sensor (default :func:`absent_joints` of ``pairs``):
+    no targets, in no joint's input."""
+    if not pairs:
+        raise KinectReconError("no training pairs")
+    skel = pairs[0].kinect.skeleton
+    for p in pairs:
+        if p.kinect.skeleton is not skel:
+            raise KinectReconError(f"pair {p.name!r} uses {p.kinect.skeleton.name}, others {skel.name}")
+    J = skel.n_joints
+    frames = [(pair, *pair_body_frames(pair, config.up)) for pair in pairs]
+    if reference is None:
+        ref_lengths = reference_skeleton(pairs)
+        mean_pose = _mean_pose(frames, J)
+        ref_pose = nz.retarget(mean_pose, skel, ref_lengths, mean_pose)
+    else:
+        ref_lengths, ref_pose = reference
+    absent = absent_joints(pairs) if absent is None else tuple(absent)
+    absent_idx = frozenset(skel.index(n) for n in absent)
+    inputs = [np.array(gp_input_joints(skel, j, config.inputs, absent_idx)) for j in range(J)]
+    xs: list[list[np.ndarray]] = [[] for _ in range(J)]
+    ys: list[list[np.ndarray]] = [[] for _ in range(J)]
+    ss: list[list[np.ndarray]] = [[] for _ in range(J)]
+    rs: list[list[np.ndarray]] = [[] for _ in range(J)]
+    for i, (pair, idx, Xl, Ml) in enumerate(frames):
+        if idx.size == 0:
+            continue
+        ks, ms = pair.kinect.states[idx], pair.mocap.states[idx]
+        kin_len = nz.robust_bone_lengths(pair.kinect.positions, pair.kinect.states, skel, fallback=ref_lengths)
+        s = nz.subject_scale(kin_len, ref_lengths)
+        Xl = impute_recording(Xl, ks, skel, s * ref_pose)
+        F = nz.retarget(Xl, skel, ref_lengths, ref_pose)
+        for j in range(J):
+            rows = (ms[:, j] == TRACKED) & np.all(np.isfinite(Ml[:, j]), axis=1)
+            if rows.any() and j not in absent_idx:
+                xs[j].append(F[rows][:, inputs[j]].reshape(int(rows.sum()), -1))
+                ys[j].append((Ml[rows, j] - Xl[rows, j]) / s)
+                ss[j].append(np.full(int(rows.sum()), s))
+                rs[j].append(np.full(int(rows.sum()), i))
+    ts = TrainingSet(skel, ref_lengths, ref_pose, absent=absent, frames=int(sum(f[1].size for f in frames)),
+                     var_temporal=_second_difference_variance(pairs, J))
+    for j in range(J):
+        ts.inputs.append(np.concatenate(xs[j]) if xs[j] else np.zeros((0, 3 * len(inputs[j]))))
+        ts.targets.append(np.concatenate(ys[j]) if ys[j] else np.zeros((0, 3)))
+        ts.scales.append(np.concatenate(ss[j]) if ss[j] else np.zeros(0))
+        ts.recordings.append(np.concatenate(rs[j]) if rs[j] else np.zeros(0, dtype=np.int64))
+    return ts
+
+
+def impute_recording(Xl: np.ndarray, states: np.ndarray, skeleton: Skeleton, first: np.ndarray) -> np.ndarray:
+    """A recording's body-frame postures (T,J,3) with the lost joints imputed frame after frame
+    as a Reconstructor does (``first``: the fill before any frame, the scaled reference pose);
+    a joint whose position is not finite counts as lost, as online."""
+    out = np.array(Xl, dtype=np.float64)
+    held = first
+    for t in range(out.shape[0]):
+        missing = (states[t] == NOT_TRACKED) | ~np.all(np.isfinite(out[t]), axis=1)
+        if missing.any():
+            nz.impute_lost(out[t], missing, held, skeleton)
+        held = out[t]
+    return out
+
+
+def _subset(rng: np.random.Generator, n: int, k: int) -> np.ndarray:
+    return np.sort(rng.choice(n, size=k, replace=False)) if n > k else np.arange(n)
+
+
+def scaled_params(params: GPParams, t1_scale: float, noise_scale: float) -> GPParams:
+    """``params`` with t1 times ``t1_scale`` and the noise variance times ``noise_scale``."""
+    return GPParams(params.t0, params.t1 * t1_scale, params.t2, params.beta / noise_scale)
+
+
+def _posterior_rows(j: int, n: int, config: TrainConfig) -> np.ndarray:
+    """The frames of joint j's posterior (the same draw as in :func:`_fit_joint`)."""
+    rng = np.random.default_rng([config.seed, j])
+    _subset(rng, n, config.fit_frames)
+    return _subset(rng, n, config.posterior_frames)
+
+
+def _fit_joint(j: int, X: np.ndarray, Y: np.ndarray, config: TrainConfig, shrink: float,
+               reach: float = 1.0, knee: float = 1.0) -> SparseGPModel:
+    """One joint's GP: hyper-parameters on a subset, then the posterior on (up to) all frames."""
+    rng = np.random.default_rng([config.seed, j])
+    fit_rows = _subset(rng, len(X), config.fit_frames)
+    fitted = fit_sparse_gp(X[fit_rows], Y[fit_rows], M=config.inducing, method=config.method,
+                           prior_mean=config.prior_mean, max_iter=config.max_iter, seed=config.seed + j,
+                           kernel=config.kernel)
+    post_rows = _subset(rng, len(X), config.posterior_frames)
+    params = scaled_params(fitted.params, config.t1_scale, config.noise_scale)
+    return build_sparse_gp(X[post_rows], Y[post_rows], fitted.Z, params, config.method,
+                           prior_mean=config.prior_mean, n_iter=fitted.n_iter,
+                           input_scale=fitted.input_scale, shrink=shrink, reach=reach, knee=knee)
+
+
+def rescaled_model(model: Model, ts: TrainingSet, config: TrainConfig, t1_scale: float,
+                   noise_scale: float) -> Model:
+    """``model`` (trained with ``config`` on the data of ``ts``) with every GP's posterior rebuilt
+    for its hyper-parameters scaled by ``t1_scale`` / ``noise_scale`` *relative to the model's*
+    (the same inducing inputs, no new marginal-likelihood fit): how ``train --tune`` scores the
+    scales cheaply on every fold."""
+    import dataclasses
+
+    gps: list[SparseGPModel | None] = []
+    for j, gp in enumerate(model.gps):
+        if gp is None:
+            gps.append(None)
+            continue
+        X, Y = ts.inputs[j], ts.targets[j]
+        rows = _posterior_rows(j, len(X), config)
+        gps.append(build_sparse_gp(X[rows], Y[rows], gp.Z, scaled_params(gp.params, t1_scale, noise_scale),
+                                   config.method, prior_mean=config.prior_mean, n_iter=gp.n_iter,
+                                   input_scale=gp.input_scale, shrink=gp.shrink, reach=gp.reach, knee=gp.knee))
+    return dataclasses.replace(model, gps=gps)
+
+
+def train_model(pairs: list[Pair], config: TrainConfig | None = None,
+                energy: EnergyConfig | None = None, progress: bool = True, jobs: int | None = None) -> Model:
+    """Train a model on ``pairs``; ``progress`` shows a tqdm bar over joints.
+
+    Joints are fitted ``jobs`` at a time (default: one per core) in threads, each with a
+    single-threaded BLAS: the O(N M^2) products release the GIL, and OpenBLAS's own threads
+    are several times slower on these small matrices than one thread per joint.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from threadpoolctl import threadpool_limits
+
+    config = config or TrainConfig()
+    t_start = _time.perf_counter()
+    ts = build_training_set(pairs, config)
+    skel = ts.skeleton
+    J = skel.n_joints
+    todo = [j for j in range(J) if len(ts.inputs[j]) >= MIN_FRAMES]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(todo), desc="training joint GPs", unit="joint")
+    seconds: dict[int, float] = {}
+
+    gates = {name: (s, r, k) for name, s, r, k in config.joint_gates}
+
+    def work(j: int) -> SparseGPModel:
+        t0 = _time.perf_counter()
+        shrink, reach, knee = gates.get(skel.joints[j], (config.shrink, config.reach, config.knee))
+        if skel.joints[j] in config.floor_joints:
+            shrink = float("inf")
+        gp = _fit_joint(j, ts.inputs[j], ts.targets[j], config, shrink, reach, knee)
+        seconds[j] = _time.perf_counter() - t0
+        if bar is not None:
+            bar.update(1)
+        return gp
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        with ThreadPoolExecutor(max_workers=jobs or min(len(todo), os.cpu_count() or 1) or 1) as pool:
+            fitted = dict(zip(todo, pool.map(work, todo)))
+    if bar is not None:
+        bar.close()
+    gps: list[SparseGPModel | None] = [fitted.get(j) for j in range(J)]
+    var_offset = np.full(J, 1e-4)  # (1 cm)^2 where there is no data: a weak pull to zero offset
+    per_joint: dict[str, Any] = {}
+    for j in range(J):
+        Yj, gp = ts.targets[j], gps[j]
+        name = skel.joints[j]
+        if gp is None:
+            per_joint[name] = {"frames": int(len(Yj)), "gp": None}
+            if name in ts.absent:
+                per_joint[name]["absent"] = True
+            continue
+        var_offset[j] = max(float((Yj * Yj).mean()), 1e-8)  # per-axis mean square offset
+        per_joint[name] = {"frames": int(len(Yj)), "seconds": round(seconds[j], 3),
+                           "iterations": gp.n_iter, "t0": gp.t0, "t1": gp.t1, "t2": gp.t2,
+                           "noise_sd_cm": 100 / np.sqrt(gp.beta),
+                           "mean_offset_cm": float(np.linalg.norm(Yj.mean(0)) * 100)}
+    # The floor (the mean-offset baseline): each joint's mean training offset, 0 without truth.
+    mean_offset = np.array([Y.mean(0) if len(Y) >= MIN_FRAMES else np.zeros(3) for Y in ts.targets])
+    def plain(v: Any) -> Any:     # JSON has no infinity
+        if isinstance(v, tuple):
+            return [plain(x) for x in v]
+        return str(v) if isinstance(v, float) and not np.isfinite(v) else v
+
+    train_cfg = {k: plain(v) for k, v in config.__dict__.items()}
+    summary = {"pairs": [p.name for p in pairs], "frames": ts.frames, "train": train_cfg, "absent": list(ts.absent),
+               "per_joint": per_joint, "wall_seconds": round(_time.perf_counter() - t_start, 2)}
+    return Model(skeleton=skel, ref_lengths=ts.ref_lengths, ref_pose=ts.ref_pose, gps=gps,
+                 var_temporal=ts.var_temporal, var_offset=var_offset,
+                 energy=energy or EnergyConfig(), up=config.up, inputs=config.inputs, summary=summary,
+                 absent=ts.absent,
+                 extras={"mean-offset/offset": mean_offset})

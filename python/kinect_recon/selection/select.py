@@ -1,0 +1,664 @@
+"""Predictor selection inside ``train``: honest grouped cross-validation on the training pairs.
+
+The paper fixes one predictor (the joint and its bone neighbours as input, one isotropic length
+scale, the closed-form solve). Which predictor carries best to new recordings depends on the
+data, and choosing it on the test recordings is not honest; choosing it by cross-validation over
+*whole training recordings* (or whole motions, ``group_by``) is, and it is what a user training
+on their own pairs needs. ``train`` does it by default (``--select none``: the paper's exact
+configuration).
+
+Candidates (:data:`TRAINED` x :data:`SHRINKS` x :data:`SOLVERS`):
+
+- trained: the GP input (``neighbours``: the paper's; ``extended``: two bones away;
+  ``posture``: every joint) and the kernel (``iso``: one length scale; ``ard``: one per input
+  dimension, fitted by marginal likelihood). One fold model per (candidate, fold).
+- post hoc, on each fold model (no retraining): the fallback exponent ``shrink`` of the mean
+  to the mean training offset, ``(1 - r)^shrink`` with ``r`` the GP's variance relative to its
+  value far from the data (:class:`~kinect_recon.reference.sparse_gp.SparseGPModel`), so that
+  far from the training data the correction is the floor, never an extrapolation; and the
+  solver (closed form, Gauss-Newton).
+
+Folds: the groups (a recording each by default; ``group_by="motion"`` reads a ``# motion: NAME``
+comment, any other value is a regular expression whose first group, or whole match, in the pair
+name is the group) are dealt into ``folds`` folds by a seeded permutation; each fold model is
+trained on the other folds and scored on its own, with the model's energy, by the Rust engine.
+The score is the mean joint error pooled over the folds. The choice: the lowest score; among
+candidates within :data:`TOLERANCE` of it, the first in the order of :func:`candidate_order`
+(simplest first). Then, per joint (the closed form is separable by joint), the floor (``shrink``
+inf) where its pooled error is lower by more than the tolerance; then the energy weights on the
+same folds and fold models (``train --tune``'s grid and rule, :func:`kinect_recon.tune.
+cross_validate`; with ``sensor_recordings``, recordings of the target sensor without ground
+truth, the do-no-harm rule asks of them too); then the output stage on the same folds: the free positions or the
+constant-bone skeleton fit (as ``reconstruct`` gives it: offline over each held-out recording,
+:func:`kinect_recon.skeleton_fit.fit_reconstruction`; a streaming ``Reconstructor`` fits the same
+online, :class:`kinect_recon.skeleton_fit.OutputFit`), the fit unless it is more than :data:`TOLERANCE` less accurate
+(constant bones are what animation needs, and a real sensor's bones hardly vary: the free
+correction made them vary 4x as much on REAL MSR Action3D). The floors ``raw`` and
+``mean-offset`` are scored on the same folds and shown beside the candidates. Deterministic for
+a seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+import time as _time
+from dataclasses import dataclass
+from itertools import product
+from typing import Any, Callable
+
+import numpy as np
+
+from ..errors import KinectReconError
+from ..evaluation.evaluate import ErrorStats, joint_errors
+from ..io.csv_npz import Pair, comment_tags
+from ..method.model import Model
+from ..options import EnergyConfig
+from ..sequence import Sequence
+from ..method.train import TrainConfig, train_model
+from .tune import ENERGY_RULE, sensor_sample
+
+#: (inputs, kernel) candidates that need a fold model each, simplest first.
+TRAINED: tuple[tuple[str, str], ...] = (("neighbours", "iso"), ("neighbours", "ard"), ("extended", "ard"),
+                                        ("posture", "iso"), ("posture", "ard"))
+#: Fallback exponents tried on every fold model (all > 0: the floor holds by construction);
+#: ``inf`` is the floor itself (the gate is 0: the mean training offset under the energy).
+SHRINKS: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, math.inf)
+#: The exponents of the fallback's calibration (with every reach and knee; the floor among them).
+CALIBRATION_SHRINKS: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0, 8.0, math.inf)
+SOLVERS: tuple[str, ...] = ("closed", "gauss-newton")
+#: The fallback's reaches tried in its calibration (:func:`_calibrate_joints`): the relative
+#: variance at which the correction is the floor; 1 is only far from every training input.
+REACHES: tuple[float, ...] = (1.0, 0.5, 0.25)
+#: The fallback's knees tried in its calibration (with a reach below 1): 1, the gate falls from
+#: the start; 2, it stays near 1 close to the training data and falls to the floor at the reach.
+KNEES: tuple[float, ...] = (1.0, 2.0)
+#: The energy options of each solver candidate: the Gauss-Newton one is the paper's coupled
+#: variant (GP inputs from the estimate); uncoupled, it is the closed form exactly.
+SOLVER_OPTIONS: dict[str, dict[str, Any]] = {"closed": {"solver": "closed"},
+                                            "gauss-newton": {"solver": "gauss-newton", "coupled_inputs": True}}
+TOLERANCE = 0.005        # relative score difference within which the simpler candidate wins
+#: Frames per joint for the fold models' hyper-parameters (the final model uses the config's):
+#: a quarter of the default 2000 makes a fold model 2-3x cheaper (REAL KERAAL, one fold model on
+#: the shared machine: posture/ARD 104 -> 36 s, neighbours/iso 9.8 -> 5.4 s); the folds only rank.
+FOLD_FIT_FRAMES = 500
+FOLDS = 3
+SELECT_MODES = ("auto", "none")
+#: ``auto``: the fallback calibrated per joint on folds of whole motions (or posture clusters);
+#: ``none``: chosen on the primary folds only (the best for the motions trained on, no guard for others).
+FALLBACK_MODES = ("auto", "none")
+#: Fewest held-out groups (motions, or posture clusters) the fallback is calibrated on. With fewer,
+#: each fold model has seen one or two motions and is unlike the final model: on REAL KERAAL
+#: (3 exercises) the calibration cost the held-out repetitions 2.0 -> 4.8 cm and still left an
+#: unseen exercise above the floor (docs/method.md), so it is not applied there.
+MIN_FALLBACK_GROUPS = 4
+
+
+@dataclass(frozen=True)
+class Candidate:
+    inputs: str
+    kernel: str
+    shrink: float
+    solver: str
+    reach: float = 1.0
+    knee: float = 1.0
+
+    @property
+    def gate(self) -> tuple[float, float, float]:
+        """``(shrink, reach, knee)``: the fallback's gate ``max(0, 1 - (r / reach)^knee)^shrink``."""
+        return (self.shrink, self.reach, self.knee)
+
+    @property
+    def label(self) -> str:
+        reach = "" if self.reach == 1.0 else f" reach {self.reach:g}"
+        knee = "" if self.knee == 1.0 else f" knee {self.knee:g}"
+        return f"{self.inputs}/{self.kernel}/shrink {self.shrink:g}{reach}{knee}/{self.solver}"
+
+    def as_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["shrink"] = "inf" if math.isinf(self.shrink) else self.shrink   # JSON has no infinity
+        return d
+
+
+def candidate_order(c: Candidate) -> tuple[int, int, float, float, float]:
+    """Simplest first: the closed form, then fewer trained parameters, then a stronger fallback
+    (the floor itself, ``shrink`` inf, the simplest of all; then a shorter reach)."""
+    return (SOLVERS.index(c.solver), TRAINED.index((c.inputs, c.kernel)), -c.shrink, c.reach, c.knee)
+
+
+#: ``group_by`` values that name a tag of the pairs (``# subject:`` / ``# motion:`` comments).
+TAG_GROUPS = ("subject", "motion")
+
+
+def _tag(pair: Pair, key: str, paths: dict[str, Any] | None) -> str | None:
+    """A pair's ``key`` tag: read with the pair, or from its sensor file's comments (``paths``)."""
+    if key in pair.tags:
+        return pair.tags[key]
+    if paths and pair.name in paths:
+        return comment_tags(paths[pair.name], (key,)).get(key)
+    return None
+
+
+def auto_group(pairs: list[Pair], paths: dict[str, Any] | None = None) -> str:
+    """What ``group_by="auto"`` groups the predictor's folds by: ``subject`` where every pair
+    names its person and there are at least two (a model for the next person is what a user
+    training on a cohort needs), else ``recording`` (the next recording of the people trained
+    on). Motions are not a primary grouping: the motions a user will record are mostly the ones
+    trained on; what an unseen motion needs, a fallback to the floor, is calibrated on folds of
+    whole motions (:func:`fallback_keys`)."""
+    values = [_tag(p, "subject", paths) for p in pairs]
+    if all(v is not None for v in values) and len(set(values)) >= 2:
+        return "subject"
+    return "recording"
+
+
+def group_keys(pairs: list[Pair], group_by: str | None, paths: dict[str, Any] | None = None) -> list[str]:
+    """The group of every pair: its own name (``None`` or ``"recording"``), its ``# subject:`` or
+    ``# motion:`` comment (``"subject"``, ``"motion"``; read with the pair, or from ``paths``,
+    which maps a pair's name to its sensor file), what :func:`auto_group` picks (``"auto"``), or
+    a regular expression's first group (or whole match) in its name (the first group that took
+    part, for alternatives). A pair the rule does not place is an error naming it."""
+    if group_by == "auto":
+        group_by = auto_group(pairs, paths)
+    if group_by is None or group_by == "recording":
+        return [p.name for p in pairs]
+    if group_by in TAG_GROUPS:
+        keys = []
+        for p in pairs:
+            value = _tag(p, group_by, paths)
+            if value is None:
+                raise KinectReconError(f"--group-by {group_by}: pair {p.name!r} has no '# {group_by}: NAME' "
+                                       f"comment (or use --group-by REGEX on the pair names)")
+            keys.append(value)
+        return keys
+    try:
+        rx = re.compile(group_by)
+    except re.error as exc:
+        raise KinectReconError(f"--group-by {group_by!r} is not a regular expression: {exc}") from None
+    keys = []
+    for p in pairs:
+        m = rx.search(p.name)
+        if m is None:
+            raise KinectReconError(f"--group-by {group_by!r} does not match pair {p.name!r}")
+        keys.append(next((g for g in m.groups() if g is not None), m.group(0)))
+    return keys
+
+
+def posture_clusters(pairs: list[Pair], k: int, seed: int = 0) -> list[str]:
+    """Groups of recordings far apart in posture, for the fallback's folds where the files name
+    no motion: each recording's mean sensor posture in its body frame (lost joints left out),
+    clustered into ``k`` groups by k-means (k-means++ start, seeded). Returns ``"cluster N"``
+    per pair."""
+    from ..method.train import pair_body_frames
+
+    feats: list[np.ndarray | None] = []
+    for p in pairs:
+        idx, Xl, _ = pair_body_frames(p, "camera")     # cached: the training of the folds reuses it
+        if idx.size == 0:
+            feats.append(None)
+            continue
+        ok = (p.kinect.states[idx] != 0)[:, :, None] & np.isfinite(Xl)
+        mean = np.where(ok, Xl, 0.0).sum(0) / np.maximum(ok.sum(0), 1)
+        feats.append(mean.ravel())
+    width = next((f.size for f in feats if f is not None), 0)
+    F = np.array([f if f is not None else np.full(width, np.nan) for f in feats])
+    F = np.where(np.isfinite(F), F, np.nanmean(F, axis=0) if np.isfinite(F).any() else 0.0)
+    F = np.nan_to_num(F)
+    k = max(1, min(k, len(pairs)))
+    rng = np.random.default_rng(seed)
+    centres = [F[int(rng.integers(len(F)))]]
+    for _ in range(1, k):
+        d = np.min([((F - c) ** 2).sum(1) for c in centres], axis=0)
+        centres.append(F[int(rng.choice(len(F), p=d / d.sum()))] if d.sum() > 0 else F[int(rng.integers(len(F)))])
+    C = np.array(centres)
+    for _ in range(50):
+        lab = np.argmin(((F[:, None, :] - C[None]) ** 2).sum(2), axis=1)
+        new = np.array([F[lab == c].mean(0) if np.any(lab == c) else C[c] for c in range(k)])
+        if np.allclose(new, C):
+            break
+        C = new
+    return [f"cluster {int(c) + 1}" for c in lab]
+
+
+def fallback_keys(pairs: list[Pair], group_by: str, folds: int, seed: int,
+                  paths: dict[str, Any] | None = None) -> tuple[str, list[str]]:
+    """``(how, keys)`` of the folds the fallback is calibrated on: whole motions where every pair
+    names one (at least two), else groups of recordings far apart in posture
+    (:func:`posture_clusters`). On these folds the GP meets postures it never saw."""
+    values = [_tag(p, "motion", paths) for p in pairs]
+    if all(v is not None for v in values) and len(set(values)) >= 2:
+        return "motion", [str(v) for v in values]
+    return "posture clusters", posture_clusters(pairs, max(folds, MIN_FALLBACK_GROUPS), seed)
+
+
+def grouped_folds(pairs: list[Pair], keys: list[str], folds: int, seed: int
+                  ) -> list[tuple[list[Pair], list[Pair]]]:
+    """(training, held-out) pairs per fold: the groups, in a seeded permutation, dealt into
+    ``min(folds, groups)`` folds; a group is never split."""
+    groups = sorted(set(keys))
+    k = min(folds, len(groups))
+    order = np.random.default_rng(seed).permutation(len(groups))
+    fold_of = {groups[g]: i % k for i, g in enumerate(order)}
+    return [([p for p, key in zip(pairs, keys) if fold_of[key] != f],
+             [p for p, key in zip(pairs, keys) if fold_of[key] == f]) for f in range(k)]
+
+
+def with_shrink(model: Model, shrink: float, reach: float = 1.0, knee: float = 1.0) -> Model:
+    """``model`` with every GP's fallback exponent set to ``shrink``, its reach to ``reach`` and
+    its knee to ``knee`` (nothing is refitted)."""
+    gps = [None if gp is None else dataclasses.replace(gp, shrink=shrink, reach=reach, knee=knee) for gp in model.gps]
+    return dataclasses.replace(model, gps=gps)
+
+
+def with_gates(model: Model, gates: dict[str, tuple[float, float, float]]) -> Model:
+    """``model`` with the GP of every joint of ``gates`` given its ``(shrink, reach, knee)``."""
+    names = model.skeleton.joints
+    gps = [gp if gp is None or names[j] not in gates else
+           dataclasses.replace(gp, shrink=gates[names[j]][0], reach=gates[names[j]][1], knee=gates[names[j]][2])
+           for j, gp in enumerate(model.gps)]
+    return dataclasses.replace(model, gps=gps)
+
+
+def _errors(run: Callable[[Pair], np.ndarray], held: list[Pair], joints: tuple[str, ...],
+            pooled: ErrorStats | None = None) -> ErrorStats:
+    """The errors of ``run`` on ``held``; also added to ``pooled`` (over the folds) if given."""
+    stats = ErrorStats(joints)
+    for pair in held:
+        err = joint_errors(run(pair), pair.mocap)
+        stats.add(err, pair.kinect.states)
+        if pooled is not None:
+            pooled.add(err, pair.kinect.states)
+    return stats
+
+
+@dataclass
+class _FoldScores:
+    """What one set of folds measured: per candidate the held-out error of every fold, pooled
+    stats over the folds and per held-out group; the floors likewise; the fold models."""
+
+    scores: dict[Candidate, list[float]]
+    pooled: dict[Candidate, ErrorStats]
+    groups: dict[Candidate, dict[str, ErrorStats]]
+    floors: dict[str, list[float]]
+    floor_groups: dict[str, ErrorStats]
+    floor_pooled: ErrorStats
+    models: dict[tuple[str, str], list[Model]]
+
+
+def _pooled_by(split: list[tuple[list[Pair], list[Pair]]], values: list[float]) -> float:
+    """Per-fold errors pooled with the folds' frame counts as weights (NaN folds left out)."""
+    weights = np.array([sum(p.kinect.n_frames for p in held) for _, held in split], dtype=float)
+    ok = np.isfinite(values)
+    return float(np.average(np.asarray(values)[ok], weights=weights[ok])) if ok.any() else float("nan")
+
+
+def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, str], config: TrainConfig,
+                 energy: EnergyConfig, trained: tuple[tuple[str, str], ...], gates: list[tuple[float, float, float]],
+                 solvers: tuple[str, ...], fold_fit_frames: int, joints: tuple[str, ...], bar: Any,
+                 out: _FoldScores | None = None) -> _FoldScores:
+    """Train a fold model per (trained candidate, fold) and score every fallback ``(shrink,
+    reach, knee)`` of ``gates`` and solver on the fold's held-out pairs, with the floors ``raw`` and
+    ``mean-offset`` beside them; ``key_of``: each pair's group, by ``id``. With ``out`` (what an
+    earlier call on the same folds returned), its fold models are scored on more gates, into it."""
+    from ..evaluation.baselines.mean_offset import make_mean_offset
+    from ..method.engine import run_many
+
+    again = out is not None
+    if out is None:
+        out = _FoldScores({}, {}, {}, {"raw": [], "mean-offset": []}, {}, ErrorStats(joints), {t: [] for t in trained})
+
+    def add(run: Callable[[list[Pair]], list[np.ndarray]], held: list[Pair], pool: ErrorStats,
+            groups: dict[str, ErrorStats]) -> float:
+        stats = ErrorStats(joints)
+        for pair, out in zip(held, run(held)):
+            err = joint_errors(out, pair.mocap)
+            for st in (stats, pool, groups.setdefault(key_of[id(pair)], ErrorStats(joints))):
+                st.add(err, pair.kinect.states)
+        return stats.mean_cm
+
+    for f, (rest, held) in enumerate(split):
+        floor_model: Model | None = None
+        for inputs, kernel in trained:
+            if again:
+                model = out.models[(inputs, kernel)][f]
+            else:
+                cfg = dataclasses.replace(config, inputs=inputs, kernel=kernel, shrink=0.0,
+                                          fit_frames=min(config.fit_frames, fold_fit_frames))
+                model = train_model(rest, cfg, energy=energy, progress=False)
+                out.models[(inputs, kernel)].append(model)
+            floor_model = floor_model or model
+            for shrink, reach, knee in gates:
+                shrunk = with_shrink(model, shrink, reach, knee)
+                for solver in solvers:
+                    def run(held: list[Pair], m: Model = shrunk, s: str = solver) -> list[np.ndarray]:
+                        return run_many(m, [p.kinect for p in held], **SOLVER_OPTIONS[s])
+                    cand = Candidate(inputs, kernel, shrink, solver, reach, knee)
+                    out.scores.setdefault(cand, []).append(add(run, held, out.pooled.setdefault(cand, ErrorStats(joints)),
+                                                               out.groups.setdefault(cand, {})))
+            if bar is not None and not again:
+                bar.update(1)
+        if again:
+            continue
+        assert floor_model is not None
+        mean_offset = make_mean_offset(floor_model)
+        out.floors["raw"].append(add(lambda ps: [p.kinect.positions for p in ps], held, ErrorStats(joints), {}))
+        out.floors["mean-offset"].append(add(lambda ps: [mean_offset(p.kinect) for p in ps], held, out.floor_pooled,
+                                             out.floor_groups))
+    return out
+
+
+#: How the fallback's calibration chooses (the model summaries record it).
+FALLBACK_RULE = (f"per joint, the fallback (exponent, reach and knee) with the lowest error on the primary folds among "
+                 f"those that keep the joint at most {TOLERANCE:.1%} above the floor mean-offset in every held-out "
+                 f"group of the fallback folds (whole motions, or posture clusters); where none does, the one "
+                 f"whose worst group is closest to the floor")
+
+
+def _calibrate_joints(chosen: Candidate, primary: _FoldScores, fb: _FoldScores, how: str,
+                      joints: tuple[str, ...], has_gp: set[str]
+                      ) -> tuple[dict[str, tuple[float, float, float]], dict[str, Any]]:
+    """Per joint, the fallback ``(shrink, reach, knee)`` of :data:`FALLBACK_RULE` for the chosen
+    predictor (the closed form is separable by joint, so each joint's error depends on its own
+    GP alone), and the table that led to it."""
+    same = [c for c in fb.groups if (c.inputs, c.kernel, c.solver) == (chosen.inputs, chosen.kernel, chosen.solver)
+            and fb.groups[c] and c in primary.pooled]
+    groups = sorted(fb.floor_groups)
+    prim = {c: primary.pooled[c].per_joint_cm() for c in same}
+    per_group = {c: {g: fb.groups[c][g].per_joint_cm() for g in groups if g in fb.groups[c]} for c in same}
+    floor = {g: fb.floor_groups[g].per_joint_cm() for g in groups}
+    gates: dict[str, tuple[float, float, float]] = {}
+    rows: dict[str, Any] = {}
+    picked: dict[str, Candidate] = {}
+    for j in joints:
+        if j not in has_gp:
+            continue
+        cands = []
+        for c in same:
+            ratios = [per_group[c][g][j] / floor[g][j] for g in groups
+                      if j in per_group[c].get(g, {}) and j in floor[g] and floor[g][j] > 0]
+            if j in prim[c] and math.isfinite(prim[c][j]):
+                cands.append((c, prim[c][j], max(ratios) if ratios else float("nan")))
+        if not cands:
+            continue
+        known = [x for x in cands if math.isfinite(x[2])]
+        if not known:                 # the fallback folds have no truth for this joint: the primary's choice
+            pick = next((x for x in cands if x[0] == chosen), min(cands, key=lambda x: x[1]))
+        else:
+            feasible = [x for x in known if x[2] <= 1 + TOLERANCE]
+            if feasible:
+                best = min(x[1] for x in feasible)
+                pick = min((x for x in feasible if x[1] <= best * (1 + TOLERANCE)),
+                           key=lambda x: (-x[0].shrink, x[0].reach, -x[0].knee))
+            else:
+                pick = min(known, key=lambda x: (x[2], -x[0].shrink, x[0].reach, -x[0].knee))
+        c, err, worst = pick
+        gates[j] = c.gate
+        picked[j] = c
+        rows[j] = {"shrink": "inf" if math.isinf(c.shrink) else c.shrink, "reach": c.reach, "knee": c.knee,
+                   "primary_cm": round(err, 4), "worst_over_floor": round(worst, 4),
+                   "feasible": bool(worst <= 1 + TOLERANCE)}
+    idx = {j: joints.index(j) for j in picked}
+    combo_primary = _joint_errors_of_many({idx[j]: primary.pooled[c] for j, c in picked.items()})
+    combo_groups = {g: round(_joint_errors_of_many({idx[j]: fb.groups[c][g] for j, c in picked.items()
+                                                     if g in fb.groups[c]}), 4) for g in groups}
+    info = {"group_by": how, "groups": len(groups), "floor_cm": fb.floor_pooled.mean_cm,
+            "floor_per_group_cm": {g: round(fb.floor_groups[g].mean_cm, 4) for g in groups},
+            "per_group_cm": combo_groups, "primary_cm": round(combo_primary, 4),
+            "primary_uncalibrated_cm": round(primary.pooled[chosen].mean_cm, 4),
+            "joints": rows, "rule": FALLBACK_RULE}
+    return gates, info
+
+
+def _joint_errors_of_many(picks: dict[int, ErrorStats]) -> float:
+    """The mean error (cm) of a combination: joint ``j``'s errors from ``picks[j]``."""
+    sums = sum(float(st.sums[j]) for j, st in picks.items())
+    counts = sum(int(st.counts[j]) for j, st in picks.items())
+    return 100.0 * sums / counts if counts else float("nan")
+
+
+@dataclass
+class Selection:
+    """The outcome: the chosen candidate and everything that led to it."""
+
+    chosen: Candidate
+    table: list[dict[str, Any]]
+    floors: dict[str, dict[str, Any]]
+    groups: int
+    folds: list[list[str]]
+    group_by: str
+    seconds: float
+    fold_models: list[Model]           # the chosen candidate's fold models (for --tune)
+    split: list[tuple[list[Pair], list[Pair]]]
+    floor_joints: dict[str, tuple[float, float]] = dataclasses.field(default_factory=dict)
+    energy: dict[str, Any] = dataclasses.field(default_factory=dict)
+    energy_table: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    output_table: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    sensor_recordings: list[str] = dataclasses.field(default_factory=list)
+    fallback_calibration: dict[str, Any] = dataclasses.field(default_factory=dict)
+    #: Per joint ``(shrink, reach, knee)`` where it differs from the chosen candidate's.
+    joint_gates: dict[str, tuple[float, float, float]] = dataclasses.field(default_factory=dict)
+
+    @property
+    def fallback(self) -> tuple[str, ...]:
+        """The joints whose correction is the floor (the cross-validation preferred it there)."""
+        return tuple(j for j, (s, _, _) in self.joint_gates.items() if math.isinf(s))
+
+    def summary(self) -> dict[str, Any]:
+        return {"chosen": self.chosen.as_dict(), "rule": f"lowest cross-validated mean error; within "
+                f"{TOLERANCE:.1%} of it the simplest (closed form, fewer parameters, stronger fallback)",
+                "group_by": self.group_by, "groups": self.groups, "folds": self.folds,
+                "floor_joints": {j: {"chosen_cm": a, "floor_cm": b} for j, (a, b) in self.floor_joints.items()},
+                "energy": {"chosen": self.energy, "table": self.energy_table,
+                           "rule": ENERGY_RULE + " (kinect_recon.tune.choose)",
+                           "sensor_recordings": self.sensor_recordings},
+                "fallback": self.fallback_calibration,
+                "joint_gates": {j: {"shrink": "inf" if math.isinf(s) else s, "reach": r, "knee": k}
+                                for j, (s, r, k) in self.joint_gates.items()},
+                "output": {"skeleton_fit": bool(self.energy.get("skeleton_fit", False)), "table": self.output_table,
+                           "rule": f"the skeleton fit (constant bones) unless it is more than {TOLERANCE:.1%} "
+                                   f"less accurate than the free output"},
+                "table": self.table, "floors": self.floors, "seconds": round(self.seconds, 1)}
+
+    def format(self, top: int = 12) -> str:
+        """The cross-validated table as text: floors, the best ``top`` candidates, the choice."""
+        nf = len(self.folds)
+        head = f"{'candidate':<44}" + "".join(f"{'fold ' + str(i + 1):>9}" for i in range(nf)) + f"{'mean':>9}"
+        lines = [f"predictor selection: {nf}-fold cross-validation over {self.groups} "
+                 f"{'recordings' if self.group_by == 'recording' else 'groups (' + self.group_by + ')'}, "
+                 f"mean joint error (cm) on the held-out folds", head]
+        for name, row in self.floors.items():
+            lines.append(f"{'floor: ' + name:<44}" + "".join(f"{v:>9.2f}" for v in row["folds_cm"])
+                         + f"{row['mean_cm']:>9.2f}")
+        ranked = sorted(self.table, key=lambda r: r["mean_cm"])
+        for row in ranked[:top]:
+            mark = " <- chosen" if row["label"] == self.chosen.label else ""
+            lines.append(f"{row['label']:<44}" + "".join(f"{v:>9.2f}" for v in row["folds_cm"])
+                         + f"{row['mean_cm']:>9.2f}{mark}")
+        if len(ranked) > top:
+            lines.append(f"({len(ranked) - top} more candidates in the model's training summary)")
+        best = ranked[0]
+        chosen = next(r for r in self.table if r["label"] == self.chosen.label)
+        why = ("the lowest cross-validated error" if chosen is best else
+               f"within {TOLERANCE:.1%} of the lowest ({best['mean_cm']:.2f} cm, {best['label']}) and simpler")
+        lines.append(f"chosen: {self.chosen.label} ({chosen['mean_cm']:.2f} cm): {why}; "
+                     f"floor mean-offset {self.floors['mean-offset']['mean_cm']:.2f} cm")
+        fb = self.fallback_calibration
+        if fb.get("skipped"):
+            lines.append(f"fallback not calibrated on held-out motions: {fb['skipped']} (chosen on the folds above)")
+        elif fb:
+            rows = fb["joints"]
+            ok = sum(r["feasible"] for r in rows.values())
+            groups = ", ".join(f"{g} {v:.2f}/{fb['floor_per_group_cm'][g]:.2f}" for g, v in fb["per_group_cm"].items())
+            lines.append(f"fallback calibrated per joint on {fb['groups']} held-out {fb['group_by']} groups "
+                         f"(gp/floor cm: {groups}): {ok} of {len(rows)} joints kept within {TOLERANCE:.1%} of the "
+                         f"floor in every group; {fb['primary_cm']:.2f} cm on the primary folds "
+                         f"({fb['primary_uncalibrated_cm']:.2f} uncalibrated). Per joint (shrink/reach/knee): " + ", ".join(
+                             f"{j} {r['shrink']}/{r['reach']:g}/{r.get('knee', 1.0):g}" for j, r in rows.items()))
+        if self.floor_joints:
+            lines.append("per joint, the floor (gate 0) where it cross-validated lower: " + ", ".join(
+                f"{j} ({b:.2f} against {a:.2f} cm)" for j, (a, b) in self.floor_joints.items()))
+        weights = {k: v for k, v in self.energy.items() if k != "skeleton_fit"}
+        if weights:
+            row = next(r for r in self.energy_table if all(r[k] == v for k, v in weights.items()))
+            lines.append("energy weights, on the same folds: " + ", ".join(f"{k} {v:g}" for k, v in weights.items())
+                         + f" ({row['heldout_error_cm']:.2f} cm, jitter {row['heldout_jitter']:.1f} m/s^2, at most "
+                         f"the input's on {row.get('jitter_not_worse', float('nan')):.0%} of held-out recordings"
+                         + (f" and {row['sensor_not_worse']:.0%} of the {len(self.sensor_recordings)} sensor "
+                            f"recordings" if "sensor_not_worse" in row else "")
+                         + f": {ENERGY_RULE})")
+        if len(self.output_table) == 2:
+            free, fit = self.output_table
+            lines.append(f"output, on the same folds: {'skeleton fit (constant bones)' if self.energy.get('skeleton_fit') else 'free'}"
+                         f" (free {free['heldout_error_cm']:.2f} cm, bone-length sd {free['bone_sd_cm']:.2f} cm; fitted "
+                         f"{fit['heldout_error_cm']:.2f} cm, bone-length sd {fit['bone_sd_cm']:.2f} cm: the fit unless "
+                         f"more than {TOLERANCE:.1%} less accurate)")
+        return "\n".join(lines)
+
+
+def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfig | None = None,
+                     group_by: str | None = None, paths: dict[str, Any] | None = None,
+                     folds: int = FOLDS, trained: tuple[tuple[str, str], ...] = TRAINED,
+                     shrinks: tuple[float, ...] = SHRINKS, solvers: tuple[str, ...] = SOLVERS,
+                     reaches: tuple[float, ...] = REACHES, knees: tuple[float, ...] = KNEES,
+                     fold_fit_frames: int = FOLD_FIT_FRAMES, tune_energy: bool = True,
+                     choose_output: bool = True, progress: bool = True, fallback: str = "auto",
+                     sensor_recordings: list[tuple[str, Sequence]] | None = None) -> Selection:
+    """Cross-validate every candidate on the training ``pairs`` (module docstring);
+    ``sensor_recordings``: ``(name, sequence)`` of recordings without ground truth from the sensor
+    the model is for, of the pairs' joint set, for the energy's do-no-harm rule (at most
+    :data:`kinect_recon.tune.SENSOR_FRAMES` frames of them, :func:`kinect_recon.tune.sensor_sample`;
+    the summary names those used)."""
+    from ..evaluation.baselines.mean_offset import make_mean_offset
+    from ..method.engine import Reconstructor
+
+    t_start = _time.perf_counter()
+    energy = energy or EnergyConfig()
+    sensor = list(sensor_recordings or [])
+    skeleton_name = pairs[0].kinect.skeleton.name if pairs else None
+    wrong = [(name, seq.skeleton.name) for name, seq in sensor if seq.skeleton.name != skeleton_name]
+    if wrong:
+        raise KinectReconError(f"sensor recordings must have the training pairs' joint set ({skeleton_name}); "
+                               f"{wrong[0][0]} has {wrong[0][1]}"
+                               + (f" (and {len(wrong) - 1} more)" if len(wrong) > 1 else ""))
+    if sensor and not tune_energy:
+        raise KinectReconError("sensor recordings are used by the energy choice; it is off (tune_energy=False)")
+    sensor = sensor_sample(sensor, config.seed)
+    keys = group_keys(pairs, group_by or "auto", paths)
+    if len(set(keys)) < 2:
+        raise KinectReconError(f"predictor selection needs at least 2 groups of training recordings to "
+                               f"hold one out; got {len(set(keys))} (train on more recordings, or "
+                               f"--select none for the paper's configuration)")
+    split = grouped_folds(pairs, keys, folds, config.seed)
+    joints = pairs[0].kinect.skeleton.joints
+    group_how = auto_group(pairs, paths) if group_by in (None, "auto") else group_by
+    if fallback not in FALLBACK_MODES:
+        raise KinectReconError(f"--fallback {fallback!r}: expected one of {', '.join(FALLBACK_MODES)}")
+    fb_how, fb_keys = fallback_keys(pairs, group_how or "recording", folds, config.seed, paths)
+    fb_split = split if fb_keys == keys else grouped_folds(pairs, fb_keys, folds, config.seed)
+    # fallback "none", or too few groups: the shrink and the per-joint floors from the primary folds
+    calibrate = fallback == "auto" and len(set(fb_keys)) >= MIN_FALLBACK_GROUPS
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(trained) * len(split) + (len(fb_split) if calibrate and fb_split is not split else 0),
+                   desc="selecting predictor (fold models)", unit="model")
+    key_of = {id(p): k for p, k in zip(pairs, keys)}
+    plain = [(s, 1.0, 1.0) for s in shrinks]
+    first, rest_solvers = solvers[:1], solvers[1:]
+    primary = _fold_scores(split, key_of, config, energy, trained, plain, first, fold_fit_frames, joints, bar)
+    scores, pooled_stats, chosen_models = primary.scores, primary.pooled, primary.models
+    if rest_solvers:
+        # The other solvers (Gauss-Newton: several times the closed form's cost with coupled
+        # posture inputs) refine the best predictor of the first solver, on its fold models.
+        lead = min(scores, key=lambda c: (_pooled_by(split, scores[c]), candidate_order(c)))
+        _fold_scores(split, key_of, config, energy, ((lead.inputs, lead.kernel),), plain, rest_solvers,
+                     fold_fit_frames, joints, None, out=primary)
+
+    def pooled(v: list[float]) -> float:
+        return _pooled_by(split, v)
+
+    floors = {k: {"folds_cm": [round(x, 4) for x in v], "mean_cm": pooled(v)} for k, v in primary.floors.items()}
+    best = min(pooled(v) for v in scores.values())
+    near = [c for c, v in scores.items() if pooled(v) <= best * (1 + TOLERANCE)]
+    chosen = min(near, key=candidate_order)
+    # The fallback, calibrated where the GP meets what it never saw: the chosen predictor's fold
+    # models on folds that hold out whole motions (or posture clusters), every gate scored per
+    # held-out group against the floor and on the primary folds; chosen per joint below.
+    calibration: dict[str, Any] = {} if calibrate or fallback == "none" else {
+        "skipped": f"{len(set(fb_keys))} {fb_how} groups; the calibration needs {MIN_FALLBACK_GROUPS}"}
+    fb: _FoldScores | None = None
+    if calibrate:
+        gates = [(s, c, k) for s in sorted({*CALIBRATION_SHRINKS, chosen.shrink} & {*shrinks, math.inf})
+                 for c in reaches for k in knees
+                 if (k == 1.0 or c < 1.0) and not (math.isinf(s) and (c, k) != (1.0, 1.0))]
+        extra = [g for g in gates if g[1:] != (1.0, 1.0)]
+        lead_only = ((chosen.inputs, chosen.kernel),)
+        if extra:     # the chosen predictor's fold models on the primary folds, with the shorter reaches
+            _fold_scores(split, key_of, config, energy, lead_only, extra, (chosen.solver,), fold_fit_frames,
+                         joints, None, out=primary)
+        if fb_split is split:
+            fb = primary
+        else:
+            fb = _fold_scores(fb_split, {id(p): k for p, k in zip(pairs, fb_keys)}, config, energy, lead_only,
+                              gates, (chosen.solver,), fold_fit_frames, joints, bar)
+    if bar is not None:
+        bar.close()
+    table = [{**c.as_dict(), "label": c.label, "folds_cm": [round(v, 4) for v in v_], "mean_cm": pooled(v_)}
+             for c, v_ in scores.items()]
+    has_gp = {joints[j] for j, gp in enumerate(chosen_models[(chosen.inputs, chosen.kernel)][0].gps)
+              if gp is not None}
+    floor_cand = dataclasses.replace(chosen, shrink=math.inf, reach=1.0, knee=1.0)
+    joint_gates: dict[str, tuple[float, float, float]] = {}
+    if fb is not None:
+        # Per joint, the fallback calibrated where the GP meets what it never saw (above).
+        joint_gates, calibration = _calibrate_joints(chosen, primary, fb, fb_how, joints, has_gp)
+    elif floor_cand in pooled_stats and not math.isinf(chosen.shrink):
+        # No fallback folds: per joint (the closed form is separable by joint), the floor where the
+        # pooled held-out error of the chosen predictor with gate 0 is lower by more than the tolerance.
+        mine, floor = pooled_stats[chosen].per_joint_cm(), pooled_stats[floor_cand].per_joint_cm()
+        joint_gates = {j: (math.inf, 1.0, 1.0) for j in joints
+                       if j in has_gp and j in mine and j in floor and floor[j] < mine[j] * (1 - TOLERANCE)}
+    floor_joints = {j: (round(pooled_stats[chosen].per_joint_cm().get(j, float("nan")), 4),
+                        round(pooled_stats[floor_cand].per_joint_cm().get(j, float("nan")), 4)
+                        if floor_cand in pooled_stats else float("nan"))
+                    for j, (s, _, _) in joint_gates.items() if math.isinf(s) and not math.isinf(chosen.shrink)}
+    fold_models = [with_gates(with_shrink(m, *chosen.gate), joint_gates) for m in
+                   chosen_models[(chosen.inputs, chosen.kernel)]]
+    fold_models = [dataclasses.replace(m, energy=m.energy.replace(**SOLVER_OPTIONS[chosen.solver])) for m in fold_models]
+    energy_choice: dict[str, Any] = {}
+    energy_table: list[dict[str, Any]] = []
+    if tune_energy:
+        from .tune import cross_validate
+        energy_choice, energy_table = cross_validate(pairs, config, base=energy, progress=False,
+                                                     models=fold_models, split=split,
+                                                     sensor_recordings=[seq for _, seq in sensor])
+    output_table: list[dict[str, Any]] = []
+    if choose_output:
+        # The output stage, on the same folds: free positions, or the constant-bone skeleton fit
+        # (offline over each held-out recording, as reconstruct gives it). Constant bones are
+        # what an animation needs, so the fit wins unless it costs more than the tolerance.
+        from .tune import score_candidates as _score
+        cands = [{**energy_choice, "skeleton_fit": fit} for fit in (False, True)]
+        for cand, (err, smooth, not_worse) in zip(cands, _score(fold_models, [held for _, held in split], cands)):
+            output_table.append({"skeleton_fit": cand["skeleton_fit"], "heldout_error_cm": err.mean_cm,
+                                 "heldout_jitter": smooth.jitter, "bone_sd_cm": smooth.bone_sd_cm,
+                                 "jitter_not_worse": not_worse})
+        free, fit = output_table
+        energy_choice = {**energy_choice, "skeleton_fit":
+                         bool(fit["heldout_error_cm"] <= free["heldout_error_cm"] * (1 + TOLERANCE))}
+    return Selection(chosen=chosen, table=table, floors=floors, groups=len(set(keys)), floor_joints=floor_joints,
+                     fallback_calibration=calibration, joint_gates=joint_gates,
+                     energy=energy_choice, energy_table=energy_table, output_table=output_table,
+                     sensor_recordings=[name for name, _ in sensor],
+                     folds=[sorted({k for p, k in zip(pairs, keys) if any(p is h for h in held)}) for _, held in split],
+                     group_by=group_how or "recording", seconds=_time.perf_counter() - t_start,
+                     fold_models=fold_models, split=split)
+
+
+def selected_config(config: TrainConfig, selection: Selection) -> tuple[TrainConfig, dict[str, Any]]:
+    """The training config and the energy options of the chosen candidate."""
+    c = selection.chosen
+    return (dataclasses.replace(config, inputs=c.inputs, kernel=c.kernel, shrink=c.shrink, reach=c.reach,
+                                knee=c.knee, joint_gates=tuple((j, *g) for j, g in selection.joint_gates.items())),
+            {**SOLVER_OPTIONS[c.solver], **selection.energy})
