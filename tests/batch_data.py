@@ -11,9 +11,9 @@ import numpy as np
 from synthetic import synthetic_pair
 
 from kinect_recon.io import write_sequence
-from kinect_recon.model import Model
+from kinect_recon.method.model import Model
 from kinect_recon.sequence import Sequence
-from kinect_recon.train import TrainConfig, train_model
+from kinect_recon.method.train import TrainConfig, train_model
 
 
 def small_model(inducing: int = 16, seed: int = 0) -> Model:

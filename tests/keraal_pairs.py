@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from kinect_recon.io import Pair
-from kinect_recon.keraal import TARGET_TO_JOINT, convert_recordings, find_keraal_pairs, name_tags
+from kinect_recon.io.keraal import TARGET_TO_JOINT, convert_recordings, find_keraal_pairs, name_tags
 
 TARGETS = TARGET_TO_JOINT
 

@@ -20,14 +20,14 @@ from synthetic import synthetic_pair  # noqa: E402
 
 import kinect_recon.errors as errors  # noqa: E402
 from kinect_recon import cli  # noqa: E402
-from kinect_recon.bvh import read_bvh  # noqa: E402
+from kinect_recon.io.bvh import read_bvh  # noqa: E402
 from kinect_recon.io import read_sequence, write_sequence  # noqa: E402
-from kinect_recon.keraal import read_keraal_txt  # noqa: E402
-from kinect_recon.mocap import load_mocap  # noqa: E402
-from kinect_recon.model import load_model, save_model  # noqa: E402
+from kinect_recon.io.keraal import read_keraal_txt  # noqa: E402
+from kinect_recon.io.mocap import load_mocap  # noqa: E402
+from kinect_recon.method.model import load_model, save_model  # noqa: E402
 from kinect_recon.sequence import Sequence  # noqa: E402
 from kinect_recon.skeletons import KINECT_V1  # noqa: E402
-from kinect_recon.train import TrainConfig, train_model  # noqa: E402
+from kinect_recon.method.train import TrainConfig, train_model  # noqa: E402
 
 CORPUS = Path(__file__).parent / "data" / "bad"
 EXPECTED: dict[str, dict[str, Any]] = json.loads((CORPUS / "EXPECTED.json").read_text())

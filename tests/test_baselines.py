@@ -14,12 +14,12 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from synthetic import synthetic_pair  # noqa: E402
 
-from kinect_recon.baselines import (FILTERS, HOLT_PRESETS, HoltFilter, KalmanFilter,  # noqa: E402
+from kinect_recon.evaluation.baselines import (FILTERS, HOLT_PRESETS, HoltFilter, KalmanFilter,  # noqa: E402
                                     KalmanParameters, OneEuroFilter, OneEuroParameters,
                                     TransformSmoothParameters, make_filter)
 from kinect_recon.errors import KinectReconError  # noqa: E402
 from kinect_recon.io import write_pair  # noqa: E402
-from kinect_recon.methods import METHODS, make_method  # noqa: E402
+from kinect_recon.evaluation.methods import METHODS, make_method  # noqa: E402
 
 BASE = np.array([0.3, 0.9, 2.5])
 EX = np.array([1.0, 0.0, 0.0])

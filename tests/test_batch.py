@@ -13,10 +13,10 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from batch_data import small_model, tree_bytes, write_dataset  # noqa: E402
 
-from kinect_recon import batch  # noqa: E402
+from kinect_recon.apps import batch, batch_jobs  # noqa: E402
 from kinect_recon.cli import main  # noqa: E402
 from kinect_recon.io import read_sequence, write_sequence  # noqa: E402
-from kinect_recon.model import save_model  # noqa: E402
+from kinect_recon.method.model import save_model  # noqa: E402
 from kinect_recon.sequence import Sequence  # noqa: E402
 from kinect_recon.skeletons import KINECT_V2  # noqa: E402
 
@@ -186,8 +186,8 @@ def test_a_write_that_dies_leaves_no_output_and_no_temporary_file(data, tmp_path
         Path(path).write_text("time,HipCenter.x\n0.0,")
         raise OSError(28, "No space left on device", str(path))
 
-    monkeypatch.setattr(batch, "write_sequence_to", half_write)
-    from kinect_recon.model import load_model
+    monkeypatch.setattr(batch_jobs, "write_sequence_to", half_write)   # one file's write (apps/batch_jobs.py)
+    from kinect_recon.method.model import load_model
     result = batch.reconstruct_file(batch.Runner(load_model(model), batch.BatchSettings()), job,
                                     batch.BatchSettings())
     assert result.error is not None and "No space left" in result.error and result.frames == 0

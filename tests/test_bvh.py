@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kinect_recon.bvh import UNIT_SCALES, BVH, read_bvh
+from kinect_recon.io.bvh import UNIT_SCALES, BVH, read_bvh
 from kinect_recon.errors import BVHError, FormatError
 
 POS6 = "Xposition Yposition Zposition Zrotation Xrotation Yrotation"

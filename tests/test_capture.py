@@ -244,7 +244,7 @@ def test_replay_from_files_and_open_source(tmp_path):
 
 
 def test_synthetic_source_matches_the_simulator(shared_data):
-    from kinect_recon.mocap import load_mocap
+    from kinect_recon.io.mocap import load_mocap
     from kinect_recon.simulator import file_seed, simulate
 
     bvh = shared_data / "bandai" / "dataset-1" / "dataset-1_bow_tired_001.bvh"

@@ -93,7 +93,7 @@ def test_bad_input_gives_one_error_line_and_no_traceback(tmp_path: Path, args, m
 
 @pytest.mark.parametrize("skeleton", ["kinect_v2", "nite2"])
 def test_without_model_the_default_of_the_inputs_joint_set_is_used(tmp_path: Path, skeleton: str) -> None:
-    from kinect_recon.default import sample_paths
+    from kinect_recon.method.default import sample_paths
     from kinect_recon.io import read_sequence, write_sequence
     write_sequence(read_sequence(sample_paths(skeleton)[0]).slice(0, 20), tmp_path / "in.csv")
     res = cli("reconstruct", str(tmp_path / "in.csv"), "-o", str(tmp_path / "o.csv"))

@@ -18,15 +18,15 @@ sys.path.insert(0, str(Path(__file__).parent))
 from synthetic import synthetic_pair  # noqa: E402
 
 from kinect_recon.cli import main  # noqa: E402
-from kinect_recon.engine import Reconstructor  # noqa: E402
-from kinect_recon.evaluate import ErrorStats  # noqa: E402
+from kinect_recon.method.engine import Reconstructor  # noqa: E402
+from kinect_recon.evaluation.evaluate import ErrorStats  # noqa: E402
 from kinect_recon.io import Pair, load_pairs, write_pair  # noqa: E402
-from kinect_recon.model import load_model, save_model  # noqa: E402
+from kinect_recon.method.model import load_model, save_model  # noqa: E402
 from kinect_recon.reference.reconstructor import Reconstructor as Reference  # noqa: E402
-from kinect_recon.select import (Candidate, _calibrate_joints, _FoldScores, auto_group,  # noqa: E402
+from kinect_recon.selection.select import (Candidate, _calibrate_joints, _FoldScores, auto_group,  # noqa: E402
                                  fallback_keys, group_keys, grouped_folds, posture_clusters,
                                  select_predictor)
-from kinect_recon.train import TrainConfig, absent_joints, train_model  # noqa: E402
+from kinect_recon.method.train import TrainConfig, absent_joints, train_model  # noqa: E402
 
 SMALL = TrainConfig(inducing=16, fit_frames=200, max_iter=15)
 HANDS = (7, 11)       # kinect_v1 HandLeft, HandRight

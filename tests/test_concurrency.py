@@ -20,10 +20,10 @@ from synthetic import synthetic_pair  # noqa: E402
 
 import kinect_recon as kr  # noqa: E402
 from kinect_recon import reference  # noqa: E402
-from kinect_recon.engine import run_many  # noqa: E402
-from kinect_recon.model import Model  # noqa: E402
+from kinect_recon.method.engine import run_many  # noqa: E402
+from kinect_recon.method.model import Model  # noqa: E402
 from kinect_recon.sequence import Sequence  # noqa: E402
-from kinect_recon.train import TrainConfig, train_model  # noqa: E402
+from kinect_recon.method.train import TrainConfig, train_model  # noqa: E402
 
 USERS = 6
 

@@ -19,10 +19,10 @@ distributed = pytest.importorskip(
 sys.path.insert(0, str(Path(__file__).parent))
 from batch_data import small_model, tree_bytes, write_dataset  # noqa: E402
 
-from kinect_recon._dask import run_dask  # noqa: E402
-from kinect_recon.batch import BatchSettings, FileResult, chunked, plan_batch, run_batch  # noqa: E402
+from kinect_recon.apps._dask import run_dask  # noqa: E402
+from kinect_recon.apps.batch import BatchSettings, FileResult, chunked, plan_batch, run_batch  # noqa: E402
 from kinect_recon.cli import main  # noqa: E402
-from kinect_recon.model import save_model  # noqa: E402
+from kinect_recon.method.model import save_model  # noqa: E402
 
 N_FILES = 240
 CHUNK = 6
@@ -159,5 +159,5 @@ def test_cli_dask_local(dataset, tmp_path: Path) -> None:
     assert tree_bytes(out) == want
     doc = json.loads((out / "_summary.json").read_text())
     assert doc["backend"] == "dask" and doc["workers"] == 2 and doc["written"] == len(want)
-    from kinect_recon import _dask
+    from kinect_recon.apps import _dask
     assert _dask._IN_PROCESS_MODELS == {}   # the run's model is not kept after it

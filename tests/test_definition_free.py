@@ -15,7 +15,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from synthetic import synthetic_pair  # noqa: E402
 
 from kinect_recon.cli import main  # noqa: E402
-from kinect_recon.evaluate import (DEFINITION_FREE_LABEL, ErrorStats, definition_free_errors,  # noqa: E402
+from kinect_recon.evaluation.evaluate import (DEFINITION_FREE_LABEL, ErrorStats, definition_free_errors,  # noqa: E402
                                    joint_errors)
 from kinect_recon.io import write_pair  # noqa: E402
 from kinect_recon.sequence import Sequence  # noqa: E402

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 import kinect_recon as kr
-from kinect_recon import default
+from kinect_recon.method import default
 from kinect_recon.cli import main
-from kinect_recon.demo import DEMO_METHODS
-from kinect_recon.evaluate import evaluate_methods
+from kinect_recon.apps.demo import DEMO_METHODS
+from kinect_recon.evaluation.evaluate import evaluate_methods
 from kinect_recon.io import read_pair
-from kinect_recon.methods import make_method
+from kinect_recon.evaluation.methods import make_method
 
 
 def test_demo_runs_with_no_arguments(tmp_path, monkeypatch, capsys):

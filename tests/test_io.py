@@ -250,7 +250,7 @@ def test_npz_members_read_directly_are_numpys_arrays_and_anything_odd_goes_to_nu
     """The NPZ fast path (model files hold hundreds of small arrays) gives numpy's arrays,
     bit for bit and writeable, and hands anything it does not know (Fortran order, object
     arrays) back to numpy, whose errors stay the readers' errors."""
-    from kinect_recon import io
+    from kinect_recon.io import csv_npz as io
     arrays = {"f8": np.random.default_rng(0).normal(size=(7, 5)), "scalar": np.array(2.5),
               "text": np.array("skeleton: kinect_v1"), "names": np.array(["a", "bc"]),
               "u1": np.arange(6, dtype=np.uint8).reshape(2, 3), "empty": np.zeros((0, 3)),

@@ -9,7 +9,7 @@ import pytest
 
 from kinect_recon.errors import FormatError
 from kinect_recon.io import load_pairs
-from kinect_recon.keraal import (TARGET_TO_JOINT, format_reports, import_keraal, read_keraal_txt)
+from kinect_recon.io.keraal import (TARGET_TO_JOINT, format_reports, import_keraal, read_keraal_txt)
 from kinect_recon.skeletons import get_skeleton
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"

@@ -17,15 +17,15 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from synthetic import synthetic_pair  # noqa: E402
 
-from kinect_recon.baselines.learned import normalise_sequence  # noqa: E402
-from kinect_recon.baselines.shen_rf import ForestPredictor, ShenRFConfig, export_forest, grow_forest  # noqa: E402
-from kinect_recon.baselines.shum_knn import local_pca_fit  # noqa: E402
-from kinect_recon.baselines.tuning import GRIDS, candidates  # noqa: E402
+from kinect_recon.method.normalise import normalise_sequence  # noqa: E402
+from kinect_recon.evaluation.baselines.shen_rf import ForestPredictor, ShenRFConfig, export_forest, grow_forest  # noqa: E402
+from kinect_recon.evaluation.baselines.shum_knn import local_pca_fit  # noqa: E402
+from kinect_recon.evaluation.baselines.tuning import GRIDS, candidates  # noqa: E402
 from kinect_recon.errors import KinectReconError, ModelError  # noqa: E402
-from kinect_recon.evaluate import ErrorStats, joint_errors  # noqa: E402
+from kinect_recon.evaluation.evaluate import ErrorStats, joint_errors  # noqa: E402
 from kinect_recon.io import Pair, write_pair  # noqa: E402
-from kinect_recon.methods import METHODS, filter_settings, make_method  # noqa: E402
-from kinect_recon.model import load_model, save_model  # noqa: E402
+from kinect_recon.evaluation.methods import METHODS, filter_settings, make_method  # noqa: E402
+from kinect_recon.method.model import load_model, save_model  # noqa: E402
 from kinect_recon.reference.reconstructor import Reconstructor  # noqa: E402
 from kinect_recon.sequence import Sequence  # noqa: E402
 

@@ -11,8 +11,8 @@ import pytest
 import kinect_recon as kr
 from kinect_recon.capture import ReplaySource
 from kinect_recon.cli import main
-from kinect_recon.default import load_default_model, sample_paths
-from kinect_recon.live import LiveLoop, Recorder, user_path
+from kinect_recon.method.default import load_default_model, sample_paths
+from kinect_recon.apps.live import LiveLoop, Recorder, user_path
 
 
 @pytest.fixture(scope="module")
@@ -164,7 +164,7 @@ def test_model_is_optional_everywhere(tmp_path):
     assert main(["reconstruct", str(kinect), "-o", str(out)]) == 0
     seq = kr.read_sequence(kinect)
     # A whole recording: the bundled model's own output stage, offline (engine.reconstruct_recording).
-    from kinect_recon.engine import reconstruct_recording
+    from kinect_recon.method.engine import reconstruct_recording
     offline = reconstruct_recording(load_default_model(), seq)
     np.testing.assert_array_equal(kr.read_sequence(out).positions, offline)
     assert main(["evaluate", str(kinect.parent), "--methods", "raw,gp", "-q",
@@ -180,7 +180,7 @@ def test_live_replay_without_model_uses_the_recordings_joint_set(tmp_path):
 
 
 def test_novelty_warning_is_one_line_at_the_end(model, sample, monkeypatch):
-    import kinect_recon.novelty as novelty
+    import kinect_recon.method.novelty as novelty
 
     quiet = io.StringIO()                       # the bundled sample is the model's own kind of data
     loop = LiveLoop(model, ReplaySource(sample, realtime=False), status=quiet)

@@ -12,7 +12,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from synthetic import BASE  # noqa: E402
 
 from kinect_recon.errors import KinectReconError  # noqa: E402
-from kinect_recon.metrics import (SmoothnessStats, accelerations, bone_length_sd, bone_lengths,  # noqa: E402
+from kinect_recon.evaluation.metrics import (SmoothnessStats, accelerations, bone_length_sd, bone_lengths,  # noqa: E402
                                   bone_names, jitter)
 from kinect_recon.skeletons import KINECT_V1  # noqa: E402
 

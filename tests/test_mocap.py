@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kinect_recon.bvh import read_bvh
+from kinect_recon.io.bvh import read_bvh
 from kinect_recon.errors import FormatError, SkeletonError
-from kinect_recon.mocap import (BANDAI, CMU, HAND_BEYOND_WRIST_M, RIGS, list_bvh, load_mocap,
+from kinect_recon.io.mocap import (BANDAI, CMU, HAND_BEYOND_WRIST_M, RIGS, list_bvh, load_mocap,
                                 mocap_to_kinect, resample)
 from kinect_recon.sequence import TRACKED
 from kinect_recon.skeletons import KINECT_V1

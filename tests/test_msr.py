@@ -18,7 +18,7 @@ import pytest
 from kinect_recon.cli import main
 from kinect_recon.errors import FormatError
 from kinect_recon.io import read_sequence
-from kinect_recon.msr import (FPS, MSR_JOINTS, MSR_ROW_OF_V1, find_msr_files, import_msr,
+from kinect_recon.io.msr import (FPS, MSR_JOINTS, MSR_ROW_OF_V1, find_msr_files, import_msr,
                               parse_msr_name, read_msr_action3d, read_msr_rows,
                               states_from_confidence)
 from kinect_recon.sequence import INFERRED, NOT_TRACKED, TRACKED

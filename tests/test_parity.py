@@ -29,14 +29,14 @@ from synthetic import synthetic_pair  # noqa: E402
 
 import kinect_recon  # noqa: E402
 from kinect_recon import _gpcore  # noqa: E402
-from kinect_recon.engine import Reconstructor, build_core, reconstruct_recording, run_many  # noqa: E402
+from kinect_recon.method.engine import Reconstructor, build_core, reconstruct_recording, run_many  # noqa: E402
 from kinect_recon.errors import FormatError  # noqa: E402
-from kinect_recon.methods import make_method  # noqa: E402
+from kinect_recon.evaluation.methods import make_method  # noqa: E402
 from kinect_recon.reference import normalize as nz  # noqa: E402
 from kinect_recon.reference import reconstructor as ref_rec  # noqa: E402
 from kinect_recon.reference.reconstructor import Reconstructor as Reference  # noqa: E402
 from kinect_recon.reference.sparse_gp import SparseGPModel, kernel_matrix  # noqa: E402
-from kinect_recon.train import TrainConfig, train_model  # noqa: E402
+from kinect_recon.method.train import TrainConfig, train_model  # noqa: E402
 
 ATOL = 1e-9                   # metres
 REFERENCE_NOISE_FACTOR = 4.0  # trained model: Rust vs reference <= this x reference vs itself
@@ -146,7 +146,7 @@ def test_skeleton_fit_stage_matches_reference_and_keeps_bones(well_conditioned) 
     """``skeleton_fit=True`` on the hard sequence (pass-through, held frames, a reset): Rust =
     reference to 1e-9 m; step by step = run; bones constant wherever the rest skeleton is frozen
     (within each user, after the refinement); a different rest skeleton after the reset."""
-    from kinect_recon.skeleton_fit import bone_lengths
+    from kinect_recon.method.skeleton_fit import bone_lengths
     pos, st, tm = hard_sequence()
     opts = {"skeleton_fit": True, "fit_calib_frames": 5, "fit_refine_frames": 20}
     want, want_status = Reference(well_conditioned, **opts).run(pos, st, tm, return_status=True)
@@ -175,14 +175,14 @@ def test_skeleton_fit_stage_matches_reference_and_keeps_bones(well_conditioned) 
         assert np.abs(np.diff(bone_lengths(sk, m), axis=0)).max() < 1e-12
     # A whole recording (reconstruct, evaluate): the offline fit, Rust = reference, one skeleton
     # per user (constant bones within each, a new one after the reset).
-    from kinect_recon.skeleton_fit import fit_reconstruction
+    from kinect_recon.method.skeleton_fit import fit_reconstruction
     free, free_status = Reconstructor(well_conditioned).run(pos, st, tm, return_status=True)
     whole = fit_reconstruction(well_conditioned, free, free_status)
     np.testing.assert_allclose(whole, fit_reconstruction(well_conditioned, free, free_status, engine="reference"),
                                atol=ATOL, rtol=0)
     Lw = bone_lengths(sk, whole)
     assert np.abs(Lw[:resets[0]] - Lw[0]).max() < 1e-12 and np.abs(Lw[resets[0]] - Lw[0]).max() > 1e-6
-    from kinect_recon.methods import make_method
+    from kinect_recon.evaluation.methods import make_method
     np.testing.assert_allclose(make_method("gp", well_conditioned, **opts)(seqs[0]),
                                make_method("gp", well_conditioned, engine="reference", **opts)(seqs[0]),
                                atol=ATOL, rtol=0)
@@ -600,7 +600,7 @@ def test_novelty_of_the_core_matches_the_reference_and_step_matches_run(well_con
     """The Rust reconstructor's per-frame novelty (a by-product of its GP predictions) against
     the NumPy :func:`kinect_recon.novelty.novelty` on the hard recording (lost joints, no body
     frame at first, a gap, held frames, a teleport), and ``step``'s against ``run``'s."""
-    from kinect_recon.novelty import novelty
+    from kinect_recon.method.novelty import novelty
     from kinect_recon.sequence import Sequence
     pos, st, tm = hard_sequence()
     st[~np.isfinite(pos).all(axis=2)] = 0    # a Sequence's non-finite joints are not tracked

@@ -32,14 +32,14 @@ from synthetic import BASE, synthetic_pair  # noqa: E402
 
 import kinect_recon as kr  # noqa: E402
 from kinect_recon import reference  # noqa: E402
-from kinect_recon.bvh import read_bvh  # noqa: E402
+from kinect_recon.io.bvh import read_bvh  # noqa: E402
 from kinect_recon.errors import KinectReconError  # noqa: E402
 from kinect_recon.io import read_sequence, write_sequence  # noqa: E402
-from kinect_recon.keraal import read_keraal_txt  # noqa: E402
-from kinect_recon.model import Model, load_model, save_model  # noqa: E402
+from kinect_recon.io.keraal import read_keraal_txt  # noqa: E402
+from kinect_recon.method.model import Model, load_model, save_model  # noqa: E402
 from kinect_recon.sequence import Sequence  # noqa: E402
 from kinect_recon.skeletons import KINECT_V1, KINECT_V2, NITE2  # noqa: E402
-from kinect_recon.train import TrainConfig, train_model  # noqa: E402
+from kinect_recon.method.train import TrainConfig, train_model  # noqa: E402
 
 CORPUS = Path(__file__).parent / "data" / "bad"
 SETTINGS = settings(max_examples=40, deadline=None, derandomize=True,

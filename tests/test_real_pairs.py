@@ -12,12 +12,12 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from keraal_pairs import TARGETS, keraal_pairs  # noqa: E402
 
-from kinect_recon.evaluate import evaluate_methods  # noqa: E402
+from kinect_recon.evaluation.evaluate import evaluate_methods  # noqa: E402
 from kinect_recon.io import load_pairs, write_pair  # noqa: E402
-from kinect_recon.methods import make_method  # noqa: E402
+from kinect_recon.evaluation.methods import make_method  # noqa: E402
 from kinect_recon.reference.reconstructor import Reconstructor  # noqa: E402
 from kinect_recon.skeletons import KINECT_V2  # noqa: E402
-from kinect_recon.train import TrainConfig, train_model  # noqa: E402
+from kinect_recon.method.train import TrainConfig, train_model  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -14,15 +14,15 @@ sys.path.insert(0, str(Path(__file__).parent))
 from synthetic import BASE, synthetic_pair  # noqa: E402
 
 from kinect_recon.errors import FormatError, ModelError  # noqa: E402
-from kinect_recon.evaluate import joint_errors  # noqa: E402
-from kinect_recon.model import load_model, save_model  # noqa: E402
+from kinect_recon.evaluation.evaluate import joint_errors  # noqa: E402
+from kinect_recon.method.model import load_model, save_model  # noqa: E402
 from kinect_recon.options import EnergyConfig, ReliabilityConfig  # noqa: E402
 from kinect_recon.reference import normalize as nz  # noqa: E402
 from kinect_recon.reference.reconstructor import Reconstructor  # noqa: E402
 from kinect_recon.reference.reliability import behaviour, kinematics, reliability, tracking  # noqa: E402
 from kinect_recon.reference.solver import FrameProblem, solve_closed, solve_gauss_newton  # noqa: E402
 from kinect_recon.skeletons import KINECT_V1  # noqa: E402
-from kinect_recon.train import TrainConfig, train_model  # noqa: E402
+from kinect_recon.method.train import TrainConfig, train_model  # noqa: E402
 
 
 def rot_y(deg: float) -> np.ndarray:
@@ -128,7 +128,7 @@ def test_continuity_keeps_the_camera_space_correction_slow(model, engine) -> Non
     """E_C pulls each frame's correction (output minus observation, camera space) towards the
     previous frame's: the larger w_continuity, the less it changes from frame to frame, and far
     more than the observation's own jitter is not added back."""
-    from kinect_recon.engine import reconstruct_recording
+    from kinect_recon.method.engine import reconstruct_recording
     test = synthetic_pair("t", 78, frames=120).kinect
     change = []
     for w in (0.0, 3.0, 100.0):
@@ -210,7 +210,7 @@ def test_step_refuses_bad_input(model) -> None:
 
 
 def test_extended_inputs_reach_two_bones_away() -> None:
-    from kinect_recon.model import gp_input_joints
+    from kinect_recon.method.model import gp_input_joints
     e = KINECT_V1.index("ElbowLeft")
     assert gp_input_joints(KINECT_V1, e) == (e, KINECT_V1.index("ShoulderLeft"), KINECT_V1.index("WristLeft"))
     ext = gp_input_joints(KINECT_V1, e, "extended")
@@ -228,7 +228,7 @@ def test_a_posture_far_outside_training_stays_finite_and_close_to_the_input(mode
     """A persistent posture no training frame resembles (every joint but the root moved by
     ~0.5 m at random): the GP falls back to its far-field mean, so the correction stays a few
     centimetres (its offsets') instead of following the garbage or blowing up."""
-    from kinect_recon.engine import Reconstructor as Fast
+    from kinect_recon.method.engine import Reconstructor as Fast
     rec = (Reconstructor if engine == "reference" else Fast)(model)
     seq = synthetic_pair("ood", 3).kinect
     rec.run(seq.positions[:10], seq.states[:10], seq.time[:10])
@@ -256,7 +256,7 @@ def test_collapsed_and_huge_joints_do_not_poison_the_user_state(model) -> None:
     st[:3] = 2
     pos[12, 7, 0] = 1e150
     for engine in ("reference", "rust"):
-        from kinect_recon.engine import Reconstructor as Fast
+        from kinect_recon.method.engine import Reconstructor as Fast
         make = Reconstructor if engine == "reference" else Fast
         out = make(model, teleport_min=np.inf).run(pos, st, seq.time[:40])
         clean_st = st[3:].copy()

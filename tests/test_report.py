@@ -17,13 +17,13 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from synthetic import synthetic_pair  # noqa: E402
 
-from kinect_recon import methods as registry  # noqa: E402
+from kinect_recon.evaluation import methods as registry  # noqa: E402
 from kinect_recon.cli import main  # noqa: E402
 from kinect_recon.io import write_pair, write_sequence  # noqa: E402
-from kinect_recon.model import save_model  # noqa: E402
+from kinect_recon.method.model import save_model  # noqa: E402
 from kinect_recon.options import ABLATION  # noqa: E402
-from kinect_recon.report import collect, data_source, load_clips, resolve_methods  # noqa: E402
-from kinect_recon.train import TrainConfig, train_model  # noqa: E402
+from kinect_recon.evaluation.collect import collect, data_source, load_clips, resolve_methods  # noqa: E402
+from kinect_recon.method.train import TrainConfig, train_model  # noqa: E402
 
 SIM = ["SIMULATED data: synthetic stick figure of tests/synthetic.py, not a sensor recording"]
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -160,7 +160,7 @@ def test_a_pairs_folder_can_be_read_without_truth(setup) -> None:
 
 
 def test_methods_all_runs_every_registered_method_the_model_supports(setup) -> None:
-    from kinect_recon.model import load_model
+    from kinect_recon.method.model import load_model
     model = load_model(setup["model"])
     built, skipped = resolve_methods("all", model)
     assert set(built) | set(skipped) == set(registry.METHODS)

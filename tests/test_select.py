@@ -19,19 +19,19 @@ from synthetic import synthetic_pair  # noqa: E402
 
 from kinect_recon import _gpcore  # noqa: E402
 from kinect_recon.cli import main  # noqa: E402
-from kinect_recon.engine import Reconstructor, _gp  # noqa: E402
+from kinect_recon.method.engine import Reconstructor, _gp  # noqa: E402
 from kinect_recon.errors import KinectReconError  # noqa: E402
-from kinect_recon.evaluate import ErrorStats, evaluate_methods  # noqa: E402
+from kinect_recon.evaluation.evaluate import ErrorStats, evaluate_methods  # noqa: E402
 from kinect_recon.io import write_pair, write_sequence  # noqa: E402
-from kinect_recon.methods import make_method  # noqa: E402
-from kinect_recon.model import load_model, save_model  # noqa: E402
+from kinect_recon.evaluation.methods import make_method  # noqa: E402
+from kinect_recon.method.model import load_model, save_model  # noqa: E402
 from kinect_recon.reference.reconstructor import Reconstructor as Reference  # noqa: E402
 from kinect_recon.reference.reconstructor import mean_gradient  # noqa: E402
 from kinect_recon.reference.sparse_gp import (GPParams, _evaluate, build_sparse_gp,  # noqa: E402
                                               fit_sparse_gp, kmeans_inducing)
-from kinect_recon.select import (SHRINKS, SOLVERS, TOLERANCE, TRAINED, Candidate, candidate_order,  # noqa: E402
+from kinect_recon.selection.select import (SHRINKS, SOLVERS, TOLERANCE, TRAINED, Candidate, candidate_order,  # noqa: E402
                                  group_keys, grouped_folds, select_predictor, with_shrink)
-from kinect_recon.train import TrainConfig, build_training_set, train_model  # noqa: E402
+from kinect_recon.method.train import TrainConfig, build_training_set, train_model  # noqa: E402
 
 SMALL = TrainConfig(inducing=16, fit_frames=200, max_iter=15)
 
@@ -183,7 +183,7 @@ def test_out_of_distribution_postures_move_toward_the_mean_offset(iso_model, eng
     (Retargeting keeps only bone directions, so a posture is never farther than about two bone
     lengths from the training data in GP input space; how strongly the fallback acts there
     depends on the fitted length scale, which is why its exponent is chosen by cross-validation.)"""
-    from kinect_recon.baselines.mean_offset import make_mean_offset
+    from kinect_recon.evaluation.baselines.mean_offset import make_mean_offset
     from kinect_recon.sequence import Sequence
 
     pair = synthetic_pair("ood", 11, frames=40)
@@ -396,7 +396,7 @@ def test_per_joint_floor_is_what_the_cross_validation_preferred() -> None:
     sel = select_predictor(pairs, SMALL, trained=(("neighbours", "iso"),), shrinks=(1.0, np.inf),
                            solvers=("closed",), progress=False)
     assert set(sel.joint_gates) <= set(sel.fallback_calibration["joints"])   # calibrated per joint
-    from kinect_recon.select import selected_config
+    from kinect_recon.selection.select import selected_config
     cfg, _ = selected_config(SMALL, sel)
     model = train_model(pairs, cfg, progress=False)
     for name, gp in zip(model.skeleton.joints, model.gps):
@@ -429,7 +429,7 @@ def test_train_refuses_sensor_recordings_it_cannot_use(tmp_path, capsys) -> None
 
 
 def test_sensor_sample_caps_the_frames_and_keeps_the_order() -> None:
-    from kinect_recon.tune import sensor_sample
+    from kinect_recon.selection.tune import sensor_sample
     recs = [(f"r{i}", synthetic_pair(f"r{i}", 40 + i, frames=n).kinect) for i, n in enumerate((50, 2, 120, 80, 60))]
     everything = sensor_sample(recs, 0)
     assert [n for n, _ in everything] == ["r0", "r2", "r3", "r4"]        # r1 has no acceleration

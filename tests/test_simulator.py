@@ -302,7 +302,7 @@ BANDAI_CLIP = "bandai/dataset-1/dataset-1_guide_normal_001.bvh"
 
 
 def test_real_bandai_clip_error_is_plausible(shared_data: Path) -> None:
-    from kinect_recon.mocap import load_mocap
+    from kinect_recon.io.mocap import load_mocap
 
     gt = load_mocap(shared_data / BANDAI_CLIP, fps=30)
     kinect, mocap, report = simulate(gt, seed=file_seed(0, Path(BANDAI_CLIP).name))

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from kinect_recon import SkeletonFit, fit_sequence, read_bvh, write_bvh
-from kinect_recon.bvh import euler_zxy, frame_slots
+from kinect_recon.io.bvh import euler_zxy, frame_slots
 from kinect_recon.errors import FormatError
 from kinect_recon.reference.skeleton_fit import quat_to_matrix
 from kinect_recon.sequence import Sequence
-from kinect_recon.skeleton_fit import bone_lengths, fill_missing
+from kinect_recon.method.skeleton_fit import bone_lengths, fill_missing
 from kinect_recon.skeletons import KINECT_V1, KINECT_V2, NITE2, Skeleton
 
 SKELETONS = [KINECT_V1, KINECT_V2, NITE2]
@@ -269,7 +269,7 @@ def test_knee_limit_rust_matches_reference_and_keeps_knees_from_bending_backward
     """The random figure's knees point every way: with the limit (default 10 degrees) no fitted
     shin points more than 10 degrees ahead of its thigh line; Rust = reference to 1e-9; bones
     stay constant; without the limit some do."""
-    from kinect_recon.skeleton_fit import DEFAULT_KNEE_LIMIT, knee_joints
+    from kinect_recon.method.skeleton_fit import DEFAULT_KNEE_LIMIT, knee_joints
     X = moving_figure(sk, 60, seed=11, noise=0.01)
     a = fit_sequence(seq_of(sk, X))
     b = fit_sequence(seq_of(sk, X), engine="reference")

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 
 import kinect_recon as kr
-from kinect_recon.bvh import frame_slots
+from kinect_recon.io.bvh import frame_slots
 from kinect_recon.cli import main
-from kinect_recon.skeleton_fit import bone_lengths
+from kinect_recon.method.skeleton_fit import bone_lengths
 
 SAMPLE = Path(kr.__file__).parent / "data" / "simulated_sample.kinect.npz"
 
@@ -22,8 +22,8 @@ def test_reconstruct_to_bvh_and_fitted_csv(tmp_path: Path, capsys) -> None:
     # The bundled model without its output stage: the free positions.
     from dataclasses import replace
 
-    from kinect_recon.default import load_default_model
-    from kinect_recon.model import save_model
+    from kinect_recon.method.default import load_default_model
+    from kinect_recon.method.model import save_model
     bundled = load_default_model("kinect_v1")
     save_model(replace(bundled, energy=bundled.energy.replace(skeleton_fit=False)), tmp_path / "free.npz")
     assert main(["reconstruct", str(src), "-o", str(tmp_path / "gp.csv"), "--model", str(tmp_path / "free.npz")]) == 0

@@ -10,10 +10,10 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from synthetic import synthetic_pair  # noqa: E402
 
-from kinect_recon.baselines.tuning import candidates  # noqa: E402
+from kinect_recon.evaluation.baselines.tuning import candidates  # noqa: E402
 from kinect_recon.errors import KinectReconError  # noqa: E402
-from kinect_recon.train import TrainConfig  # noqa: E402
-from kinect_recon.tune import DO_NO_HARM_SHARE, SMOOTHNESS_TOLERANCE, choose, cross_validate, tune_and_train  # noqa: E402
+from kinect_recon.method.train import TrainConfig  # noqa: E402
+from kinect_recon.selection.tune import DO_NO_HARM_SHARE, SMOOTHNESS_TOLERANCE, choose, cross_validate, tune_and_train  # noqa: E402
 
 
 def test_choose_takes_the_smoothest_setting_within_the_tolerance() -> None:

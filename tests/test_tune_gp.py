@@ -13,8 +13,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from synthetic import synthetic_pair  # noqa: E402
 
 from kinect_recon.errors import KinectReconError  # noqa: E402
-from kinect_recon.train import TrainConfig, build_training_set, rescaled_model, train_model  # noqa: E402
-from kinect_recon.tune import cross_validate, cross_validate_training, tune_and_train  # noqa: E402
+from kinect_recon.method.train import TrainConfig, build_training_set, rescaled_model, train_model  # noqa: E402
+from kinect_recon.selection.tune import cross_validate, cross_validate_training, tune_and_train  # noqa: E402
 
 CONFIG = TrainConfig(inducing=12, fit_frames=150, max_iter=5)
 
@@ -104,10 +104,10 @@ def test_tuned_model_records_both_stages_and_trains_with_the_choice() -> None:
 
 
 def test_ties_go_to_the_scales_nearest_the_fit(monkeypatch: pytest.MonkeyPatch) -> None:
-    import kinect_recon.tune as tune
+    import kinect_recon.selection.tune as tune
 
     # Every candidate scores the same: the choice must be the unscaled fit, wherever it is in the grid.
-    monkeypatch.setattr(tune, "_score", lambda models, held, cands: [(_Stats(5.0), _Stats(1.0), 1.0) for _ in cands])
+    monkeypatch.setattr(tune, "score_candidates", lambda models, held, cands: [(_Stats(5.0), _Stats(1.0), 1.0) for _ in cands])
     chosen, table, _ = cross_validate_training(_pairs(2), CONFIG, {"t1_scale": (0.5, 4.0, 1.0), "noise_scale": (16.0, 1.0)},
                                                folds=2, progress=False)
     assert len({r["heldout_error_cm"] for r in table}) == 1
@@ -121,10 +121,10 @@ class _Stats:
 
 def test_cli_tune_gp_records_the_scales_in_the_model_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                            capsys: pytest.CaptureFixture[str]) -> None:
-    import kinect_recon.tune as tune
+    import kinect_recon.selection.tune as tune
     from kinect_recon.cli import main
     from kinect_recon.io import write_pair
-    from kinect_recon.model import load_model
+    from kinect_recon.method.model import load_model
 
     for pair in _pairs(3):
         write_pair(tmp_path / "pairs", pair.name, pair.kinect, pair.mocap)

@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kinect_recon import uiprmd
+from kinect_recon.io import uiprmd
 from kinect_recon.cli import main
 from kinect_recon.io import find_pairs, load_pairs
 from kinect_recon.io import comment_lines
-from kinect_recon.report import data_source
-from kinect_recon.select import group_keys
+from kinect_recon.evaluation.collect import data_source
+from kinect_recon.selection.select import group_keys
 from kinect_recon.skeletons import get_skeleton
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "ui_prmd" / "Segmented Movements"

@@ -11,10 +11,10 @@ import pytest
 
 import kinect_recon as kr
 from kinect_recon.cli import main
-from kinect_recon.default import load_default_model, sample_paths
+from kinect_recon.method.default import load_default_model, sample_paths
 from kinect_recon.io import write_pair, write_sequence
-from kinect_recon.methods import make_method
-from kinect_recon.viewer import gap_times, usable_raw
+from kinect_recon.evaluation.methods import make_method
+from kinect_recon.viz.viewer import gap_times, usable_raw
 
 FRAMES = 60
 DROPPED = (20, 21, 22)          # frames left out of the files: a gap on the timeline
