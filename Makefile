@@ -19,6 +19,7 @@ test-rust:
 
 test-python:
 	$(PY) -m mypy.stubtest kinect_recon._gpcore
+	$(VENV)/bin/lint-imports   # the package's layers and no import circles (pyproject.toml, docs/layout.md)
 	$(PY) -m pytest
 
 lint:

@@ -28,6 +28,14 @@ from .skeletons import KINECT_V1, KINECT_V2, NITE2, Skeleton, get_skeleton
 
 __version__ = "0.1.0"
 
+
+def __getattr__(name: str) -> object:
+    """``kinect_recon.engine`` and the other old module paths as attributes (docs/layout.md)."""
+    if name in _aliases.OLD_PATHS:
+        import importlib
+        return importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 __all__ = [
     "BVHError", "FormatError", "INFERRED", "KINECT_V1", "KINECT_V2", "KinectReconError",
     "ModelError", "NITE2", "NOT_TRACKED", "NumericalError", "Pair", "Reconstructor", "Sequence",
