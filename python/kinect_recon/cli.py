@@ -278,7 +278,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         import_rerun()                                             # a missing extra fails before the run
     if args.report or args.no_truth:
         from .apps.report import (ablation_methods, choose_joint, collect, data_source, no_truth_json,
-                             smoothness_text, write_report)
+                                  smoothness_text, write_report)
         choose_joint(clips[0].kinect.skeleton, args.joint)         # a bad --joint fails before the run
         col = collect(clips, methods, ablation_methods(model, args.engine) if args.report else None,
                       clip=args.clip, progress=not args.quiet)

@@ -1,14 +1,9 @@
-"""What the learned baselines (``shen-rf``, ``shum-knn``) share: the normalisation of a whole
-recording, their training set, and ``train --baselines``.
+"""``train --baselines``: fitting the learned baselines (``shen-rf``, ``shum-knn``) and tuning the
+filters into the model file.
 
-Normalisation is the gp method's (:mod:`kinect_recon.reference.normalize`, docs/method.md section
-1), applied causally as the online :class:`~kinect_recon.reference.reconstructor.Reconstructor`
-does it, so that the baselines see a frame exactly as the gp method does: the user's bone lengths
-are the median of the last ``BONE_WINDOW`` tracked samples up to this frame, the body frame comes
-from the hips (or shoulders, or the previous frame), not-tracked joints keep their last offset
-from their parent (:func:`~kinect_recon.reference.normalize.impute_lost`; the scaled reference
-pose before any), and the posture is retargeted to the
-model's reference skeleton. Only the per-frame loop is here; every formula is the reference's.
+What they share lives below: the causal normalisation of a whole recording, the gp method's, in
+:mod:`kinect_recon.method.normalise` (the novelty score uses it too), and their training set in
+:mod:`.training_set`; both are importable from here as well, their old path.
 """
 
 from __future__ import annotations
