@@ -31,7 +31,7 @@ from kinect_recon.reference.sparse_gp import (GPParams, _evaluate, build_sparse_
                                               fit_sparse_gp, kmeans_inducing)
 from kinect_recon.selection.select import (SHRINKS, SOLVERS, TOLERANCE, TRAINED, Candidate, candidate_order,  # noqa: E402
                                  group_keys, grouped_folds, select_predictor, with_shrink)
-from kinect_recon.method.train import TrainConfig, build_training_set, train_model  # noqa: E402
+from kinect_recon.method.train import PASS_THROUGH, TrainConfig, build_training_set, train_model  # noqa: E402
 
 SMALL = TrainConfig(inducing=16, fit_frames=200, max_iter=15)
 
@@ -401,8 +401,11 @@ def test_per_joint_floor_is_what_the_cross_validation_preferred() -> None:
     model = train_model(pairs, cfg, progress=False)
     for name, gp in zip(model.skeleton.joints, model.gps):
         if gp is not None:
-            assert (gp.shrink, gp.reach, gp.knee) == sel.joint_gates.get(name, sel.chosen.gate)
-            assert (gp.shrink == np.inf) == (name in sel.fallback or np.isinf(sel.chosen.shrink))
+            gate = sel.joint_gates.get(name, sel.chosen.gate)
+            assert (gp.shrink, gp.reach, gp.knee) == ((np.inf, 1.0, 1.0) if gate == PASS_THROUGH else gate)
+            assert (gp.shrink == np.inf) == (name in sel.fallback or name in sel.passed_through
+                                             or np.isinf(sel.chosen.shrink))
+            assert np.any(gp.prior != 0) == (name not in sel.passed_through)
     # a floor GP predicts its prior exactly, in both engines
     gp = next(g for g in with_shrink(model, np.inf).gps if g is not None)
     x = np.random.default_rng(0).normal(size=(3, gp.input_dim))
@@ -441,3 +444,38 @@ def test_sensor_sample_caps_the_frames_and_keeps_the_order() -> None:
     assert [n for n, _ in sensor_sample(recs, 3, max_frames=150, clip_frames=70)] == names   # seeded
     for n, s in capped:
         np.testing.assert_array_equal(s.positions, dict(recs)[n].positions[:s.n_frames])
+
+
+def test_a_joint_whose_constant_offset_does_not_carry_to_the_next_person_is_passed_through() -> None:
+    """Four people, four motions. KneeLeft's true position is off the sensor's by a constant that
+    flips sign from one person to the next (what neither the sensor nor other people show), so on held-out people even
+    the constant offset is worse than the sensor: the calibration must pass it through
+    uncorrected. ElbowLeft's constant error is the same for everyone: it must stay corrected."""
+    from kinect_recon.io import Pair
+    from kinect_recon.skeletons import KINECT_V1
+
+    knee, elbow = KINECT_V1.index("KneeLeft"), KINECT_V1.index("ElbowLeft")
+    pairs = []
+    for i in range(8):
+        person, motion = i % 4, i // 2
+        p = synthetic_pair(f"take{i}", i, frames=60)
+        p.mocap.positions[:, knee, 0] += 0.08 if person % 2 else -0.08
+        p.mocap.positions[:, elbow, 1] += 0.06
+        pairs.append(Pair(p.name, p.kinect, p.mocap, {"subject": f"p{person}", "motion": f"m{motion}"}))
+    sel = select_predictor(pairs, SMALL, trained=(("neighbours", "iso"),), shrinks=(1.0, np.inf),
+                           solvers=("closed",), tune_energy=False, choose_output=False, progress=False)
+    assert sel.group_by == "subject" and sel.fallback_calibration["group_by"] == "motion"
+    assert "KneeLeft" in sel.passed_through and "ElbowLeft" not in sel.passed_through
+    assert sel.fallback_calibration["joints"]["KneeLeft"]["pass_through"] is True
+    assert "KneeLeft pass-through" in sel.format()
+    # the trained model leaves the knee where the sensor put it, and still corrects the elbow
+    from kinect_recon.selection.select import selected_config
+    cfg, _ = selected_config(SMALL, sel)
+    model = train_model(pairs, cfg, progress=False)
+    out = Reconstructor(model).run(pairs[0].kinect.positions, pairs[0].kinect.states, pairs[0].kinect.time)
+    raw_knee = np.linalg.norm(pairs[0].kinect.positions[:, knee] - pairs[0].mocap.positions[:, knee], axis=1)
+    out_knee = np.linalg.norm(out[:, knee] - pairs[0].mocap.positions[:, knee], axis=1)
+    assert abs(out_knee.mean() - raw_knee.mean()) < 0.01
+    raw_elbow = np.linalg.norm(pairs[0].kinect.positions[:, elbow] - pairs[0].mocap.positions[:, elbow], axis=1)
+    out_elbow = np.linalg.norm(out[:, elbow] - pairs[0].mocap.positions[:, elbow], axis=1)
+    assert out_elbow.mean() < 0.5 * raw_elbow.mean()

@@ -59,6 +59,23 @@ def absent_joints(pairs: list[Pair]) -> tuple[str, ...]:
     return tuple(skel.joints[j] for j in range(skel.n_joints) if seen[j] < MIN_FRAMES)
 
 
+#: The gate ``(shrink, reach, knee)`` of a joint passed through uncorrected: no offset at all, the
+#: sensor's own position under the energy (the prior mean zeroed and the fallback complete,
+#: :func:`gated_gp`). The selection gives it to a joint where, on held-out people or motions,
+#: even the constant offset did worse than the sensor (``kinect_recon.select``).
+PASS_THROUGH: tuple[float, float, float] = (float("inf"), 0.0, 1.0)
+
+
+def gated_gp(gp: SparseGPModel, shrink: float, reach: float = 1.0, knee: float = 1.0) -> SparseGPModel:
+    """``gp`` with the fallback ``(shrink, reach, knee)`` (nothing refitted); :data:`PASS_THROUGH`:
+    the mean is zero everywhere (the prior zeroed, the fallback complete)."""
+    import dataclasses
+
+    if (shrink, reach, knee) == PASS_THROUGH:
+        return dataclasses.replace(gp, prior=np.zeros_like(gp.prior), shrink=float("inf"), reach=1.0, knee=1.0)
+    return dataclasses.replace(gp, shrink=shrink, reach=reach, knee=knee)
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     inducing: int = 128              # M inducing inputs per joint
@@ -90,9 +107,12 @@ class TrainConfig:
         object.__setattr__(self, "joint_gates", tuple((str(j), float(s), float(r), float(k))
                                                       for j, s, r, k in self.joint_gates))
         for j, s, r, k in (("(all)", self.shrink, self.reach, self.knee), *self.joint_gates):
+            if (s, r, k) == PASS_THROUGH and j != "(all)":
+                continue
             if not (s >= 0 and 0 < r <= 1 and 1 <= k < float("inf")):
                 raise KinectReconError(f"TrainConfig: the fallback of {j} needs shrink >= 0, reach in (0, 1] and "
-                                       f"knee >= 1, got {s!r}, {r!r}, {k!r}")
+                                       f"knee >= 1 (or, per joint, the pass-through {PASS_THROUGH}), got {s!r}, "
+                                       f"{r!r}, {k!r}")
         if self.kernel not in KERNELS:
             raise KinectReconError(f"unknown kernel {self.kernel!r} (known: {', '.join(KERNELS)})")
 
@@ -359,7 +379,8 @@ def train_model(pairs: list[Pair], config: TrainConfig | None = None,
         shrink, reach, knee = gates.get(skel.joints[j], (config.shrink, config.reach, config.knee))
         if skel.joints[j] in config.floor_joints:
             shrink = float("inf")
-        gp = _fit_joint(j, ts.inputs[j], ts.targets[j], config, shrink, reach, knee)
+        gp = _fit_joint(j, ts.inputs[j], ts.targets[j], config, 0.0)
+        gp = gated_gp(gp, shrink, reach, knee)
         seconds[j] = _time.perf_counter() - t0
         if bar is not None:
             bar.update(1)

@@ -56,7 +56,7 @@ from ..io.csv_npz import Pair, comment_tags
 from ..method.model import Model
 from ..options import EnergyConfig
 from ..sequence import Sequence
-from ..method.train import TrainConfig, train_model
+from ..method.train import PASS_THROUGH, TrainConfig, gated_gp, train_model
 from .tune import ENERGY_RULE, sensor_sample
 
 #: (inputs, kernel) candidates that need a fold model each, simplest first.
@@ -111,6 +111,8 @@ class Candidate:
 
     @property
     def label(self) -> str:
+        if self.gate == PASS_THROUGH:
+            return f"{self.inputs}/{self.kernel}/pass-through/{self.solver}"
         reach = "" if self.reach == 1.0 else f" reach {self.reach:g}"
         knee = "" if self.knee == 1.0 else f" knee {self.knee:g}"
         return f"{self.inputs}/{self.kernel}/shrink {self.shrink:g}{reach}{knee}/{self.solver}"
@@ -246,16 +248,15 @@ def grouped_folds(pairs: list[Pair], keys: list[str], folds: int, seed: int
 
 def with_shrink(model: Model, shrink: float, reach: float = 1.0, knee: float = 1.0) -> Model:
     """``model`` with every GP's fallback exponent set to ``shrink``, its reach to ``reach`` and
-    its knee to ``knee`` (nothing is refitted)."""
-    gps = [None if gp is None else dataclasses.replace(gp, shrink=shrink, reach=reach, knee=knee) for gp in model.gps]
+    its knee to ``knee`` (nothing is refitted; :data:`PASS_THROUGH`: no correction)."""
+    gps = [None if gp is None else gated_gp(gp, shrink, reach, knee) for gp in model.gps]
     return dataclasses.replace(model, gps=gps)
 
 
 def with_gates(model: Model, gates: dict[str, tuple[float, float, float]]) -> Model:
     """``model`` with the GP of every joint of ``gates`` given its ``(shrink, reach, knee)``."""
     names = model.skeleton.joints
-    gps = [gp if gp is None or names[j] not in gates else
-           dataclasses.replace(gp, shrink=gates[names[j]][0], reach=gates[names[j]][1], knee=gates[names[j]][2])
+    gps = [gp if gp is None or names[j] not in gates else gated_gp(gp, *gates[names[j]])
            for j, gp in enumerate(model.gps)]
     return dataclasses.replace(model, gps=gps)
 
@@ -284,6 +285,11 @@ class _FoldScores:
     floor_groups: dict[str, ErrorStats]
     floor_pooled: ErrorStats
     models: dict[tuple[str, str], list[Model]]
+    #: Per candidate, and per floor (``raw``, ``mean-offset``), the stats of every fold.
+    folds: dict[Candidate, list[ErrorStats]] = dataclasses.field(default_factory=dict)
+    floor_folds: dict[str, list[ErrorStats]] = dataclasses.field(default_factory=dict)
+    #: The sensor's own error per held-out group (the floor ``raw``).
+    raw_groups: dict[str, ErrorStats] = dataclasses.field(default_factory=dict)
 
 
 def _pooled_by(split: list[tuple[list[Pair], list[Pair]]], values: list[float]) -> float:
@@ -309,12 +315,13 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
         out = _FoldScores({}, {}, {}, {"raw": [], "mean-offset": []}, {}, ErrorStats(joints), {t: [] for t in trained})
 
     def add(run: Callable[[list[Pair]], list[np.ndarray]], held: list[Pair], pool: ErrorStats,
-            groups: dict[str, ErrorStats]) -> float:
+            groups: dict[str, ErrorStats], folds: list[ErrorStats]) -> float:
         stats = ErrorStats(joints)
         for pair, out in zip(held, run(held)):
             err = joint_errors(out, pair.mocap)
             for st in (stats, pool, groups.setdefault(key_of[id(pair)], ErrorStats(joints))):
                 st.add(err, pair.kinect.states)
+        folds.append(stats)
         return stats.mean_cm
 
     for f, (rest, held) in enumerate(split):
@@ -335,24 +342,33 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
                         return run_many(m, [p.kinect for p in held], **SOLVER_OPTIONS[s])
                     cand = Candidate(inputs, kernel, shrink, solver, reach, knee)
                     out.scores.setdefault(cand, []).append(add(run, held, out.pooled.setdefault(cand, ErrorStats(joints)),
-                                                               out.groups.setdefault(cand, {})))
+                                                               out.groups.setdefault(cand, {}),
+                                                               out.folds.setdefault(cand, [])))
             if bar is not None and not again:
                 bar.update(1)
         if again:
             continue
         assert floor_model is not None
         mean_offset = make_mean_offset(floor_model)
-        out.floors["raw"].append(add(lambda ps: [p.kinect.positions for p in ps], held, ErrorStats(joints), {}))
+        out.floors["raw"].append(add(lambda ps: [p.kinect.positions for p in ps], held, ErrorStats(joints),
+                                     out.raw_groups, out.floor_folds.setdefault("raw", [])))
         out.floors["mean-offset"].append(add(lambda ps: [mean_offset(p.kinect) for p in ps], held, out.floor_pooled,
-                                             out.floor_groups))
+                                             out.floor_groups, out.floor_folds.setdefault("mean-offset", [])))
     return out
 
 
 #: How the fallback's calibration chooses (the model summaries record it).
-FALLBACK_RULE = (f"per joint, the fallback (exponent, reach and knee) with the lowest error on the primary folds among "
-                 f"those that keep the joint at most {TOLERANCE:.1%} above the floor mean-offset in every held-out "
-                 f"group of the fallback folds (whole motions, or posture clusters); where none does, the one "
-                 f"whose worst group is closest to the floor")
+FALLBACK_RULE = (f"per joint, among the fallbacks (exponent, reach and knee; the floor; the pass-through, no correction) "
+                 f"the one with the lowest error on the primary folds among those that keep the joint at most "
+                 f"{TOLERANCE:.1%} above the better of raw and mean-offset in every held-out group of the fallback "
+                 f"folds (whole motions, or posture clusters) and in every primary fold (whole people, where the files "
+                 f"name them); where none does, the one whose worst group or fold is closest to that floor")
+
+
+def _per_joint_floor(raw: ErrorStats, floor: ErrorStats) -> dict[str, float]:
+    """Per joint, the better of the sensor (``raw``) and the constant offset (``floor``)."""
+    r, f = raw.per_joint_cm(), floor.per_joint_cm()
+    return {j: min(r.get(j, math.inf), f.get(j, math.inf)) for j in set(r) | set(f)}
 
 
 def _calibrate_joints(chosen: Candidate, primary: _FoldScores, fb: _FoldScores, how: str,
@@ -360,13 +376,20 @@ def _calibrate_joints(chosen: Candidate, primary: _FoldScores, fb: _FoldScores, 
                       ) -> tuple[dict[str, tuple[float, float, float]], dict[str, Any]]:
     """Per joint, the fallback ``(shrink, reach, knee)`` of :data:`FALLBACK_RULE` for the chosen
     predictor (the closed form is separable by joint, so each joint's error depends on its own
-    GP alone), and the table that led to it."""
+    GP alone), and the table that led to it. The floor a joint is held to in a group or fold is
+    the better of the sensor and the constant offset there: the next person's constant offset
+    may be unlike the people trained on (REAL UI-PRMD hips), and then the sensor is the floor."""
     same = [c for c in fb.groups if (c.inputs, c.kernel, c.solver) == (chosen.inputs, chosen.kernel, chosen.solver)
             and fb.groups[c] and c in primary.pooled]
     groups = sorted(fb.floor_groups)
     prim = {c: primary.pooled[c].per_joint_cm() for c in same}
     per_group = {c: {g: fb.groups[c][g].per_joint_cm() for g in groups if g in fb.groups[c]} for c in same}
-    floor = {g: fb.floor_groups[g].per_joint_cm() for g in groups}
+    floor = {g: _per_joint_floor(fb.raw_groups[g], fb.floor_groups[g]) for g in groups}
+    # The primary folds (whole people where the files name them) as more held-out groups.
+    n_folds = len(primary.floor_folds.get("raw", []))
+    fold_floor = [_per_joint_floor(primary.floor_folds["raw"][f], primary.floor_folds["mean-offset"][f])
+                  for f in range(n_folds)]
+    per_fold = {c: [st.per_joint_cm() for st in primary.folds.get(c, [])] for c in same}
     gates: dict[str, tuple[float, float, float]] = {}
     rows: dict[str, Any] = {}
     picked: dict[str, Candidate] = {}
@@ -376,7 +399,9 @@ def _calibrate_joints(chosen: Candidate, primary: _FoldScores, fb: _FoldScores, 
         cands = []
         for c in same:
             ratios = [per_group[c][g][j] / floor[g][j] for g in groups
-                      if j in per_group[c].get(g, {}) and j in floor[g] and floor[g][j] > 0]
+                      if j in per_group[c].get(g, {}) and 0 < floor[g].get(j, math.inf) < math.inf]
+            ratios += [fold[j] / fold_floor[f][j] for f, fold in enumerate(per_fold[c][:n_folds])
+                       if j in fold and 0 < fold_floor[f].get(j, math.inf) < math.inf]
             if j in prim[c] and math.isfinite(prim[c][j]):
                 cands.append((c, prim[c][j], max(ratios) if ratios else float("nan")))
         if not cands:
@@ -396,8 +421,8 @@ def _calibrate_joints(chosen: Candidate, primary: _FoldScores, fb: _FoldScores, 
         gates[j] = c.gate
         picked[j] = c
         rows[j] = {"shrink": "inf" if math.isinf(c.shrink) else c.shrink, "reach": c.reach, "knee": c.knee,
-                   "primary_cm": round(err, 4), "worst_over_floor": round(worst, 4),
-                   "feasible": bool(worst <= 1 + TOLERANCE)}
+                   "pass_through": c.gate == PASS_THROUGH, "primary_cm": round(err, 4),
+                   "worst_over_floor": round(worst, 4), "feasible": bool(worst <= 1 + TOLERANCE)}
     idx = {j: joints.index(j) for j in picked}
     combo_primary = _joint_errors_of_many({idx[j]: primary.pooled[c] for j, c in picked.items()})
     combo_groups = {g: round(_joint_errors_of_many({idx[j]: fb.groups[c][g] for j, c in picked.items()
@@ -442,7 +467,13 @@ class Selection:
     @property
     def fallback(self) -> tuple[str, ...]:
         """The joints whose correction is the floor (the cross-validation preferred it there)."""
-        return tuple(j for j, (s, _, _) in self.joint_gates.items() if math.isinf(s))
+        return tuple(j for j, g in self.joint_gates.items() if math.isinf(g[0]) and g != PASS_THROUGH)
+
+    @property
+    def passed_through(self) -> tuple[str, ...]:
+        """The joints left uncorrected (:data:`PASS_THROUGH`: even the constant offset did worse
+        than the sensor in a held-out group or fold)."""
+        return tuple(j for j, g in self.joint_gates.items() if g == PASS_THROUGH)
 
     def summary(self) -> dict[str, Any]:
         return {"chosen": self.chosen.as_dict(), "rule": f"lowest cross-validated mean error; within "
@@ -492,8 +523,10 @@ class Selection:
             groups = ", ".join(f"{g} {v:.2f}/{fb['floor_per_group_cm'][g]:.2f}" for g, v in fb["per_group_cm"].items())
             lines.append(f"fallback calibrated per joint on {fb['groups']} held-out {fb['group_by']} groups "
                          f"(gp/floor cm: {groups}): {ok} of {len(rows)} joints kept within {TOLERANCE:.1%} of the "
-                         f"floor in every group; {fb['primary_cm']:.2f} cm on the primary folds "
-                         f"({fb['primary_uncalibrated_cm']:.2f} uncalibrated). Per joint (shrink/reach/knee): " + ", ".join(
+                         f"floor (the better of raw and mean-offset) in every group and primary fold; "
+                         f"{fb['primary_cm']:.2f} cm on the primary folds ({fb['primary_uncalibrated_cm']:.2f} "
+                         f"uncalibrated). Per joint (shrink/reach/knee, or pass-through: no correction): " + ", ".join(
+                             f"{j} pass-through" if r.get("pass_through") else
                              f"{j} {r['shrink']}/{r['reach']:g}/{r.get('knee', 1.0):g}" for j, r in rows.items()))
         if self.floor_joints:
             lines.append("per joint, the floor (gate 0) where it cross-validated lower: " + ", ".join(
@@ -591,7 +624,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     if calibrate:
         gates = [(s, c, k) for s in sorted({*CALIBRATION_SHRINKS, chosen.shrink} & {*shrinks, math.inf})
                  for c in reaches for k in knees
-                 if (k == 1.0 or c < 1.0) and not (math.isinf(s) and (c, k) != (1.0, 1.0))]
+                 if (k == 1.0 or c < 1.0) and not (math.isinf(s) and (c, k) != (1.0, 1.0))] + [PASS_THROUGH]
         extra = [g for g in gates if g[1:] != (1.0, 1.0)]
         lead_only = ((chosen.inputs, chosen.kernel),)
         if extra:     # the chosen predictor's fold models on the primary folds, with the shorter reaches
@@ -622,7 +655,8 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     floor_joints = {j: (round(pooled_stats[chosen].per_joint_cm().get(j, float("nan")), 4),
                         round(pooled_stats[floor_cand].per_joint_cm().get(j, float("nan")), 4)
                         if floor_cand in pooled_stats else float("nan"))
-                    for j, (s, _, _) in joint_gates.items() if math.isinf(s) and not math.isinf(chosen.shrink)}
+                    for j, g in joint_gates.items()
+                    if math.isinf(g[0]) and g != PASS_THROUGH and not math.isinf(chosen.shrink)}
     fold_models = [with_gates(with_shrink(m, *chosen.gate), joint_gates) for m in
                    chosen_models[(chosen.inputs, chosen.kernel)]]
     fold_models = [dataclasses.replace(m, energy=m.energy.replace(**SOLVER_OPTIONS[chosen.solver])) for m in fold_models]
