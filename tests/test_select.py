@@ -406,6 +406,7 @@ def test_per_joint_floor_is_what_the_cross_validation_preferred() -> None:
             assert (gp.shrink == np.inf) == (name in sel.fallback or name in sel.passed_through
                                              or np.isinf(sel.chosen.shrink))
             assert np.any(gp.prior != 0) == (name not in sel.passed_through)
+    assert set(model.passthrough) == set(sel.passed_through)
     # a floor GP predicts its prior exactly, in both engines
     gp = next(g for g in with_shrink(model, np.inf).gps if g is not None)
     x = np.random.default_rng(0).normal(size=(3, gp.input_dim))
@@ -472,10 +473,25 @@ def test_a_joint_whose_constant_offset_does_not_carry_to_the_next_person_is_pass
     from kinect_recon.selection.select import selected_config
     cfg, _ = selected_config(SMALL, sel)
     model = train_model(pairs, cfg, progress=False)
+    assert "left uncorrected" in model.describe() and "KneeLeft" in model.describe().split("left uncorrected")[1]
+    assert load_model_roundtrip(model).passthrough == model.passthrough
     out = Reconstructor(model).run(pairs[0].kinect.positions, pairs[0].kinect.states, pairs[0].kinect.time)
-    raw_knee = np.linalg.norm(pairs[0].kinect.positions[:, knee] - pairs[0].mocap.positions[:, knee], axis=1)
-    out_knee = np.linalg.norm(out[:, knee] - pairs[0].mocap.positions[:, knee], axis=1)
-    assert abs(out_knee.mean() - raw_knee.mean()) < 0.01
+    tracked = pairs[0].kinect.states[:, knee] != 0
+    assert tracked.sum() > 30
+    np.testing.assert_array_equal(out[tracked, knee], pairs[0].kinect.positions[tracked, knee])
+    assert model.passthrough == ("KneeLeft",) or "KneeLeft" in model.passthrough
+    # the NumPy reference passes it through the same way
+    ref = Reference(model).run(pairs[0].kinect.positions, pairs[0].kinect.states, pairs[0].kinect.time)
+    np.testing.assert_array_equal(ref[tracked, knee], pairs[0].kinect.positions[tracked, knee])
+    np.testing.assert_allclose(ref, out, atol=1e-6)
     raw_elbow = np.linalg.norm(pairs[0].kinect.positions[:, elbow] - pairs[0].mocap.positions[:, elbow], axis=1)
     out_elbow = np.linalg.norm(out[:, elbow] - pairs[0].mocap.positions[:, elbow], axis=1)
     assert out_elbow.mean() < 0.5 * raw_elbow.mean()
+
+
+def load_model_roundtrip(model):
+    """``model`` saved and loaded again."""
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        save_model(model, Path(d) / "m.npz")
+        return load_model(Path(d) / "m.npz")

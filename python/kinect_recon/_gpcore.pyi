@@ -87,6 +87,7 @@ class RustReconstructor:
         inferred: float = 0.3,
         combine: str = "product",
         absent: Sequence[int] = ...,
+        passthrough: Sequence[int] = ...,
     ) -> RustReconstructor: ...
     @property
     def n_joints(self) -> int: ...

@@ -291,7 +291,7 @@ impl PyReconstructor {
         gn_iterations = 5, gn_tol = 1e-6, bone_sd = 0.01, max_gap = 0.5, teleport_speed = 5.0,
         teleport_min = 0.3, frame_dt = 1.0 / 30.0,
         scale_offsets = true, dead_zone = 0.005, length_tol = 0.15, inferred = 0.3, combine = "product",
-        absent = Vec::new()
+        absent = Vec::new(), passthrough = Vec::new()
     ))]
     #[allow(clippy::too_many_arguments, clippy::fn_params_excessive_bools)] // one keyword per option
     fn new(
@@ -330,6 +330,7 @@ impl PyReconstructor {
         inferred: f64,
         combine: &str,
         absent: Vec<usize>,
+        passthrough: Vec<usize>,
     ) -> PyResult<Self> {
         let skeleton = Skeleton::new(&parents, root, (hip_left, hip_right), spine_top, shoulders).map_err(map_err)?;
         let n = skeleton.n_joints();
@@ -340,7 +341,10 @@ impl PyReconstructor {
             var_temporal: c_slice(&var_temporal, "var_temporal", &[Some(n)])?,
             var_offset: c_slice(&var_offset, "var_offset", &[Some(n)])?,
         };
-        let model = Model::new(skeleton, inputs, gps, arrays, parse_up(up)?).and_then(|m| m.with_absent(&absent)).map_err(map_err)?;
+        let model = Model::new(skeleton, inputs, gps, arrays, parse_up(up)?)
+            .and_then(|m| m.with_absent(&absent))
+            .and_then(|m| m.with_passthrough(&passthrough))
+            .map_err(map_err)?;
         let config = EnergyConfig {
             w_spatial,
             w_temporal,

@@ -132,6 +132,8 @@ pub struct Model {
     max_input_dim: usize,
     /// Per joint: the training sensor never gave it ([`Model::with_absent`]).
     absent: Vec<bool>,
+    /// Per joint: left uncorrected, its output the sensor's ([`Model::with_passthrough`]).
+    passthrough: Vec<bool>,
 }
 
 /// The model's per-joint arrays, all of length J (`ref_pose` row-major (J, 3)).
@@ -211,6 +213,7 @@ impl Model {
             max_inducing,
             max_input_dim,
             absent: vec![false; n],
+            passthrough: vec![false; n],
         })
     }
 
@@ -240,6 +243,32 @@ impl Model {
     /// Whether joint `j` is absent from the training sensor ([`Model::with_absent`]).
     pub fn is_absent(&self, j: usize) -> bool {
         self.absent[j]
+    }
+
+    /// The model with `joints` left uncorrected: a reconstructor computes everything as usual
+    /// (the joint is tracked, in the body frame, the reliability and other joints' GP inputs)
+    /// and then outputs the sensor's own position for it wherever the sensor tracks or infers
+    /// it. What training chooses where, on held-out people, even a constant offset did worse
+    /// than the sensor.
+    pub fn with_passthrough(mut self, joints: &[usize]) -> Result<Self, CoreError> {
+        let n = self.n_joints();
+        for &j in joints {
+            if j >= n {
+                return Err(CoreError::ShapeMismatch { what: "pass-through joint index", expected: n, got: j });
+            }
+            self.passthrough[j] = true;
+        }
+        Ok(self)
+    }
+
+    /// Whether joint `j` is left uncorrected ([`Model::with_passthrough`]).
+    pub fn passes_through(&self, j: usize) -> bool {
+        self.passthrough[j]
+    }
+
+    /// Whether any joint's output is the input: absent ones and those left uncorrected.
+    pub fn has_passed_joints(&self) -> bool {
+        self.absent.iter().chain(&self.passthrough).any(|&a| a)
     }
 
     /// Whether any joint is absent from the training sensor.

@@ -475,20 +475,22 @@ impl Reconstructor {
         };
         self.predict_all(info.scale);
         info.iterations = self.finish(&frame, time, info.scale, out);
-        self.pass_absent(positions, out);
+        self.pass_through(positions, states, out);
         self.info = info;
         Ok(info)
     }
 
     /// The joints absent from the training sensor ([`Model::with_absent`]) are passed through:
-    /// their output is the input wherever it is usable.
-    fn pass_absent(&self, positions: &[f64], out: &mut [f64]) {
-        if !self.model.has_absent() {
+    /// their output is the input wherever it is usable; so are the joints left uncorrected
+    /// ([`Model::with_passthrough`]) wherever the sensor also tracks or infers them.
+    fn pass_through(&self, positions: &[f64], states: &[u8], out: &mut [f64]) {
+        if !self.model.has_passed_joints() {
             return;
         }
         for j in 0..self.n_joints() {
             let p = load(positions, j);
-            if self.model.is_absent(j) && usable(p) {
+            let passed = self.model.is_absent(j) || (self.model.passes_through(j) && states[j] != NOT_TRACKED);
+            if passed && usable(p) {
                 store(out, j, p);
             }
         }
@@ -866,7 +868,7 @@ impl Reconstructor {
                 self.s.var.copy_from_slice(&blk.var[r.clone()]);
                 self.s.nov.copy_from_slice(&blk.nov[r]);
                 info.iterations = self.finish(&frame, times[i], info.scale, o);
-                self.pass_absent(&positions[3 * n * i..3 * n * (i + 1)], o);
+                self.pass_through(&positions[3 * n * i..3 * n * (i + 1)], &states[n * i..n * (i + 1)], o);
                 self.info = info;
                 sink.put(i, &info, self.novelty);
             }
@@ -1097,6 +1099,42 @@ mod run_tests {
         // A joint with a GP, or in another joint's input, cannot be absent.
         let full = kinect_v1_model(16, 2, UpMode::Camera);
         assert!((*full).clone().with_absent(&[7]).is_err());
+    }
+
+    /// A joint left uncorrected outputs the sensor's position wherever it is tracked or inferred
+    /// (its own correction where it is lost), and every other joint's output is bit for bit
+    /// that of the same model without it.
+    #[test]
+    fn a_passed_through_joint_is_the_sensors_and_moves_no_other_joint() {
+        const KNEE: usize = 13;
+        let t = 90;
+        let full = kinect_v1_model(16, 2, UpMode::Camera);
+        let passed = Arc::new((*full).clone().with_passthrough(&[KNEE]).unwrap());
+        let (pos, mut states, _) = kinect_v1_sequence(t, 4);
+        for i in (0..t).step_by(9) {
+            states[20 * i + KNEE] = NOT_TRACKED;
+        }
+        let times: Vec<f64> = (0..t).map(|i| i as f64 / 30.0).collect();
+        let mut outs = Vec::new();
+        for model in [full.clone(), passed] {
+            let mut rec = Reconstructor::new(model, EnergyConfig::default()).unwrap();
+            let mut out = vec![0.0; pos.len()];
+            rec.run(&pos, &states, &times, &mut out).unwrap();
+            outs.push(out);
+        }
+        for i in 0..t {
+            for j in 0..20 {
+                let k = 3 * (20 * i + j);
+                if j == KNEE && states[20 * i + j] != NOT_TRACKED {
+                    assert_eq!(&outs[1][k..k + 3], &pos[k..k + 3], "frame {i}: the knee is the sensor's");
+                } else {
+                    for c in 0..3 {
+                        assert_eq!(outs[0][k + c].to_bits(), outs[1][k + c].to_bits(), "frame {i} joint {j}");
+                    }
+                }
+            }
+        }
+        assert!((*full).clone().with_passthrough(&[20]).is_err());
     }
 
     /// `run` (blocked where the mode allows) against `step` frame by frame: the same bits, the

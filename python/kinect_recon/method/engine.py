@@ -72,7 +72,8 @@ def build_core(model: Model, config: EnergyConfig) -> _gpcore.RustReconstructor:
         max_gap=config.max_gap, teleport_speed=config.teleport_speed,
         teleport_min=config.teleport_min, frame_dt=config.frame_dt, scale_offsets=config.scale_offsets,
         dead_zone=rel.dead_zone, length_tol=rel.length_tol, inferred=rel.inferred,
-        combine=rel.combine, absent=sorted(model.absent_indices))
+        combine=rel.combine, absent=sorted(model.absent_indices),
+        passthrough=sorted(model.passthrough_indices))
 
 
 def _states(states: npt.ArrayLike) -> np.ndarray:

@@ -69,13 +69,18 @@ class Model:
     #: Joints the training sensor never gave (a data set whose sensor lacks them, e.g. UI-PRMD's
     #: Kinect has no hands): no GP, left out of the other joints' inputs, passed through.
     absent: tuple[str, ...] = ()
+    #: Joints left uncorrected (the selection's pass-through, ``train.PASS_THROUGH``): computed
+    #: as usual, then output as the sensor gave them wherever it tracks or infers them.
+    passthrough: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         J = self.skeleton.n_joints
         self.absent = tuple(self.absent)
-        unknown = [n for n in self.absent if n not in self.skeleton.joints]
-        if unknown:
-            raise ModelError(f"model lists absent joints {unknown} that {self.skeleton.name} does not have")
+        self.passthrough = tuple(self.passthrough)
+        for what, names in (("absent", self.absent), ("pass-through", self.passthrough)):
+            unknown = [n for n in names if n not in self.skeleton.joints]
+            if unknown:
+                raise ModelError(f"model lists {what} joints {unknown} that {self.skeleton.name} does not have")
         if len(self.gps) == J:
             with_gp = [n for n in self.absent if self.gps[self.skeleton.index(n)] is not None]
             if with_gp:
@@ -128,6 +133,9 @@ class Model:
                          + (f"{best['mean_cm']:.2f} cm (floor mean-offset {floor:.2f} cm)" if best and floor else ""))
         if self.absent:
             lines.append(f"  passed through (the training sensor never gave them): {', '.join(self.absent)}")
+        if self.passthrough:
+            lines.append(f"  left uncorrected, the sensor's position (on held-out data even a constant offset did "
+                         f"worse than the sensor): {', '.join(self.passthrough)}")
         without = [n for n in self.skeleton.joints if n not in with_gp and n not in self.absent]
         if without:
             lines.append(f"  no GP (no ground truth): {', '.join(without)}")
@@ -155,6 +163,11 @@ class Model:
     def absent_indices(self) -> frozenset[int]:
         """Indices of :attr:`absent`."""
         return frozenset(self.skeleton.index(n) for n in self.absent)
+
+    @property
+    def passthrough_indices(self) -> frozenset[int]:
+        """Indices of :attr:`passthrough`."""
+        return frozenset(self.skeleton.index(n) for n in self.passthrough)
 
 
 def _digest(arrays: dict[str, np.ndarray]) -> str:
@@ -185,7 +198,7 @@ def save_model(model: Model, path: str | os.PathLike[str]) -> None:
     meta = {
         "format": FORMAT_NAME, "version": FORMAT_VERSION, "skeleton": model.skeleton.name,
         "joints": list(model.skeleton.joints), "has_gp": has_gp, "up": model.up, "inputs": model.inputs,
-        "absent": list(model.absent), "energy": model.energy.to_dict(), "summary": model.summary, "extras": model.extras_meta,
+        "absent": list(model.absent), "passthrough": list(model.passthrough), "energy": model.energy.to_dict(), "summary": model.summary, "extras": model.extras_meta,
         "sha256": _digest(arrays),
     }
     tmp = path.with_name(f".{path.name}.tmp")
@@ -234,6 +247,7 @@ def load_model(path: str | os.PathLike[str], skeleton: str | None = None) -> Mod
                       var_temporal=data["var_temporal"], var_offset=data["var_offset"],
                       energy=EnergyConfig.from_dict(meta["energy"]), up=meta.get("up", "camera"),
                       inputs=meta.get("inputs", "neighbours"), absent=tuple(meta.get("absent", ())),
+                      passthrough=tuple(meta.get("passthrough", ())),
                       summary=meta.get("summary", {}), extras=extras, extras_meta=meta.get("extras", {}))
         _check_values(model)
         return model

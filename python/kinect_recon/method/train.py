@@ -420,5 +420,6 @@ def train_model(pairs: list[Pair], config: TrainConfig | None = None,
     return Model(skeleton=skel, ref_lengths=ts.ref_lengths, ref_pose=ts.ref_pose, gps=gps,
                  var_temporal=ts.var_temporal, var_offset=var_offset,
                  energy=energy or EnergyConfig(), up=config.up, inputs=config.inputs, summary=summary,
-                 absent=ts.absent,
+                 absent=ts.absent, passthrough=tuple(n for n, g in gates.items() if g == PASS_THROUGH
+                                                     and gps[skel.index(n)] is not None),
                  extras={"mean-offset/offset": mean_offset})

@@ -83,6 +83,8 @@ class Reconstructor:
         self._inputs = [np.array(model.input_joints(j)) for j in range(self.skeleton.n_joints)]
         self._absent = np.zeros(self.skeleton.n_joints, dtype=bool)
         self._absent[list(model.absent_indices)] = True
+        self._passthrough = np.zeros(self.skeleton.n_joints, dtype=bool)
+        self._passthrough[list(model.passthrough_indices)] = True
         self._fit = None
         if self.config.skeleton_fit:
             self._fit = model.output_fit(self.config, engine="reference")
@@ -239,8 +241,9 @@ class Reconstructor:
         st = st.astype(np.uint8)
         st[~nz.usable(X)] = NOT_TRACKED
         # Joints the training sensor never gave count as not tracked in everything below, and
-        # their output is the input (passed through) wherever it is usable.
-        passed = self._absent & (st != NOT_TRACKED)
+        # their output is the input (passed through) wherever it is usable; so is the output of
+        # the joints left uncorrected (computed as usual) wherever the sensor tracks or infers them.
+        passed = (self._absent | self._passthrough) & (st != NOT_TRACKED)
         given = X.copy()
         st[self._absent] = NOT_TRACKED
         X[st == NOT_TRACKED] = np.nan

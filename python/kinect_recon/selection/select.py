@@ -250,7 +250,9 @@ def with_shrink(model: Model, shrink: float, reach: float = 1.0, knee: float = 1
     """``model`` with every GP's fallback exponent set to ``shrink``, its reach to ``reach`` and
     its knee to ``knee`` (nothing is refitted; :data:`PASS_THROUGH`: no correction)."""
     gps = [None if gp is None else gated_gp(gp, shrink, reach, knee) for gp in model.gps]
-    return dataclasses.replace(model, gps=gps)
+    passed = tuple(n for n, gp in zip(model.skeleton.joints, gps) if gp is not None) \
+        if (shrink, reach, knee) == PASS_THROUGH else ()
+    return dataclasses.replace(model, gps=gps, passthrough=passed)
 
 
 def with_gates(model: Model, gates: dict[str, tuple[float, float, float]]) -> Model:
@@ -258,7 +260,9 @@ def with_gates(model: Model, gates: dict[str, tuple[float, float, float]]) -> Mo
     names = model.skeleton.joints
     gps = [gp if gp is None or names[j] not in gates else gated_gp(gp, *gates[names[j]])
            for j, gp in enumerate(model.gps)]
-    return dataclasses.replace(model, gps=gps)
+    passed = tuple(n for n, gp in zip(names, gps) if gp is not None and (
+        gates[n] == PASS_THROUGH if n in gates else n in model.passthrough))
+    return dataclasses.replace(model, gps=gps, passthrough=passed)
 
 
 def _errors(run: Callable[[Pair], np.ndarray], held: list[Pair], joints: tuple[str, ...],
