@@ -51,7 +51,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..errors import KinectReconError
-from ..evaluation.evaluate import ErrorStats, definition_free_errors, joint_errors
+from ..evaluation.evaluate import ErrorStats, joint_errors
 from ..io.csv_npz import Pair, comment_tags
 from ..method.model import Model
 from ..options import EnergyConfig
@@ -322,9 +322,9 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
             groups: dict[str, ErrorStats], folds: list[ErrorStats]) -> float:
         stats = ErrorStats(joints)
         for pair, out in zip(held, run(held)):
-            err, free = joint_errors(out, pair.mocap), definition_free_errors(out, pair.mocap)
+            err = joint_errors(out, pair.mocap)
             for st in (stats, pool, groups.setdefault(key_of[id(pair)], ErrorStats(joints))):
-                st.add(err, pair.kinect.states, definition_free=free)
+                st.add(err, pair.kinect.states)
         folds.append(stats)
         return stats.mean_cm
 
@@ -363,31 +363,16 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
 
 #: How the fallback's calibration chooses (the model summaries record it).
 FALLBACK_RULE = (f"per joint, among the fallbacks (exponent, reach and knee; the floor; the pass-through, no correction) "
-                 f"the one with the lowest error on the primary folds among those that keep the joint's error and its "
-                 f"definition-free error at most {TOLERANCE:.1%} above the better of raw and mean-offset in every "
-                 f"held-out group of the fallback folds (whole motions, or posture clusters) and in every primary "
-                 f"fold (whole people, where the files name them); where none does, the one whose worst group or "
-                 f"fold is closest to that floor")
+                 f"the one with the lowest error on the primary folds among those that keep the joint at most "
+                 f"{TOLERANCE:.1%} above the better of raw and mean-offset in every held-out group of the fallback "
+                 f"folds (whole motions, or posture clusters) and in every primary fold (whole people, where the files "
+                 f"name them); where none does, the one whose worst group or fold is closest to that floor")
 
 
 def _per_joint_floor(raw: ErrorStats, floor: ErrorStats) -> dict[str, float]:
     """Per joint, the better of the sensor (``raw``) and the constant offset (``floor``)."""
     r, f = raw.per_joint_cm(), floor.per_joint_cm()
     return {j: min(r.get(j, math.inf), f.get(j, math.inf)) for j in set(r) | set(f)}
-
-
-def _ratios(j: str, mine: list[ErrorStats], floors: list[tuple[ErrorStats, ErrorStats]]) -> list[float]:
-    """Joint ``j``'s error over its floor (:func:`_per_joint_floor`) in each held-out group or
-    fold (``mine[i]`` against ``floors[i]``, ``(raw, mean-offset)``): the error, and the
-    definition-free error (each recording's constant offset removed: the pose-dependent part,
-    which must not get worse either; a constant does not carry to another lab's mocap)."""
-    out = []
-    for st, (raw, off) in zip(mine, floors):
-        pairs = [(st.per_joint_cm(), _per_joint_floor(raw, off))]
-        if st.definition_free is not None and raw.definition_free is not None and off.definition_free is not None:
-            pairs.append((st.definition_free_per_joint_cm(), _per_joint_floor(raw.definition_free, off.definition_free)))
-        out += [e[j] / f[j] for e, f in pairs if j in e and 0 < f.get(j, math.inf) < math.inf]
-    return out
 
 
 def _calibrate_joints(chosen: Candidate, primary: _FoldScores, fb: _FoldScores, how: str,
@@ -402,13 +387,13 @@ def _calibrate_joints(chosen: Candidate, primary: _FoldScores, fb: _FoldScores, 
             and fb.groups[c] and c in primary.pooled]
     groups = sorted(fb.floor_groups)
     prim = {c: primary.pooled[c].per_joint_cm() for c in same}
-    # The held-out groups of the fallback folds, then the primary folds (whole people where the
-    # files name them), each with its floors (raw, mean-offset).
+    per_group = {c: {g: fb.groups[c][g].per_joint_cm() for g in groups if g in fb.groups[c]} for c in same}
+    floor = {g: _per_joint_floor(fb.raw_groups[g], fb.floor_groups[g]) for g in groups}
+    # The primary folds (whole people where the files name them) as more held-out groups.
     n_folds = len(primary.floor_folds.get("raw", []))
-    floors = [(fb.raw_groups[g], fb.floor_groups[g]) for g in groups] + \
-        [(primary.floor_folds["raw"][f], primary.floor_folds["mean-offset"][f]) for f in range(n_folds)]
-    held = {c: [fb.groups[c].get(g, ErrorStats(joints)) for g in groups] + primary.folds.get(c, [])[:n_folds]
-            for c in same}
+    fold_floor = [_per_joint_floor(primary.floor_folds["raw"][f], primary.floor_folds["mean-offset"][f])
+                  for f in range(n_folds)]
+    per_fold = {c: [st.per_joint_cm() for st in primary.folds.get(c, [])] for c in same}
     gates: dict[str, tuple[float, float, float]] = {}
     rows: dict[str, Any] = {}
     picked: dict[str, Candidate] = {}
@@ -417,7 +402,10 @@ def _calibrate_joints(chosen: Candidate, primary: _FoldScores, fb: _FoldScores, 
             continue
         cands = []
         for c in same:
-            ratios = _ratios(j, held[c], floors)
+            ratios = [per_group[c][g][j] / floor[g][j] for g in groups
+                      if j in per_group[c].get(g, {}) and 0 < floor[g].get(j, math.inf) < math.inf]
+            ratios += [fold[j] / fold_floor[f][j] for f, fold in enumerate(per_fold[c][:n_folds])
+                       if j in fold and 0 < fold_floor[f].get(j, math.inf) < math.inf]
             if j in prim[c] and math.isfinite(prim[c][j]):
                 cands.append((c, prim[c][j], max(ratios) if ratios else float("nan")))
         if not cands:
