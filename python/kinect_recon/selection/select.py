@@ -361,6 +361,12 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
     return out
 
 
+#: How the output stage is chosen (the model summaries record it).
+OUTPUT_RULE = (f"do no harm first: with sensor recordings without ground truth, an output that leaves fewer than "
+               f"95% of them no worse in bone-length variation and jitter is out where the other does not (where "
+               f"neither does, the closer); then the skeleton fit (constant bones) unless it is more than "
+               f"{TOLERANCE:.1%} less accurate than the free output")
+
 #: How the fallback's calibration chooses (the model summaries record it).
 FALLBACK_RULE = (f"per joint, among the fallbacks (exponent, reach and knee; the floor; the pass-through, no correction) "
                  f"the one with the lowest error on the primary folds among those that keep the joint at most "
@@ -491,8 +497,7 @@ class Selection:
                 "joint_gates": {j: {"shrink": "inf" if math.isinf(s) else s, "reach": r, "knee": k}
                                 for j, (s, r, k) in self.joint_gates.items()},
                 "output": {"skeleton_fit": bool(self.energy.get("skeleton_fit", False)), "table": self.output_table,
-                           "rule": f"the skeleton fit (constant bones) unless it is more than {TOLERANCE:.1%} "
-                                   f"less accurate than the free output"},
+                           "rule": OUTPUT_RULE},
                 "table": self.table, "floors": self.floors, "seconds": round(self.seconds, 1)}
 
     def format(self, top: int = 12) -> str:
@@ -546,10 +551,12 @@ class Selection:
                          + f": {ENERGY_RULE})")
         if len(self.output_table) == 2:
             free, fit = self.output_table
+            sensor = "".join(f"; {name} leaves {r['sensor_bone_sd_not_worse']:.0%} / {r['sensor_jitter_not_worse']:.0%} "
+                             f"of the sensor recordings no worse in bone-length sd / jitter"
+                             for name, r in (("free", free), ("fitted", fit)) if "sensor_bone_sd_not_worse" in r)
             lines.append(f"output, on the same folds: {'skeleton fit (constant bones)' if self.energy.get('skeleton_fit') else 'free'}"
                          f" (free {free['heldout_error_cm']:.2f} cm, bone-length sd {free['bone_sd_cm']:.2f} cm; fitted "
-                         f"{fit['heldout_error_cm']:.2f} cm, bone-length sd {fit['bone_sd_cm']:.2f} cm: the fit unless "
-                         f"more than {TOLERANCE:.1%} less accurate)")
+                         f"{fit['heldout_error_cm']:.2f} cm, bone-length sd {fit['bone_sd_cm']:.2f} cm{sensor}: {OUTPUT_RULE})")
         return "\n".join(lines)
 
 
@@ -676,15 +683,31 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         # The output stage, on the same folds: free positions, or the constant-bone skeleton fit
         # (offline over each held-out recording, as reconstruct gives it). Constant bones are
         # what an animation needs, so the fit wins unless it costs more than the tolerance.
+        # With sensor recordings (no ground truth), do no harm first: an output that leaves
+        # fewer than DO_NO_HARM_SHARE of them no worse in bone-length variation and jitter is
+        # out where the other does better (REAL MSR Action3D: the free output of a model trained
+        # on REAL UI-PRMD made the bones of every recording vary 3x as much, the fit of none).
+        from .tune import DO_NO_HARM_SHARE, sensor_shares
         from .tune import score_candidates as _score
         cands = [{**energy_choice, "skeleton_fit": fit} for fit in (False, True)]
         for cand, (err, smooth, not_worse) in zip(cands, _score(fold_models, [held for _, held in split], cands)):
             output_table.append({"skeleton_fit": cand["skeleton_fit"], "heldout_error_cm": err.mean_cm,
                                  "heldout_jitter": smooth.jitter, "bone_sd_cm": smooth.bone_sd_cm,
                                  "jitter_not_worse": not_worse})
+        if sensor:
+            for row, sh in zip(output_table, sensor_shares(fold_models, [seq for _, seq in sensor], cands)):
+                row.update({"sensor_jitter_not_worse": sh["jitter"], "sensor_bone_sd_not_worse": sh["bone_sd"]})
+        harm = [min(r.get("sensor_jitter_not_worse", 1.0), r.get("sensor_bone_sd_not_worse", 1.0))
+                for r in output_table]
         free, fit = output_table
-        energy_choice = {**energy_choice, "skeleton_fit":
-                         bool(fit["heldout_error_cm"] <= free["heldout_error_cm"] * (1 + TOLERANCE))}
+        accurate = bool(fit["heldout_error_cm"] <= free["heldout_error_cm"] * (1 + TOLERANCE))
+        if (harm[0] >= DO_NO_HARM_SHARE) != (harm[1] >= DO_NO_HARM_SHARE):
+            use_fit = harm[1] >= DO_NO_HARM_SHARE          # only one does no harm
+        elif harm[0] < DO_NO_HARM_SHARE and harm[0] != harm[1]:
+            use_fit = harm[1] > harm[0]                    # neither: the closer
+        else:
+            use_fit = accurate
+        energy_choice = {**energy_choice, "skeleton_fit": use_fit}
     return Selection(chosen=chosen, table=table, floors=floors, groups=len(set(keys)), floor_joints=floor_joints,
                      fallback_calibration=calibration, joint_gates=joint_gates,
                      energy=energy_choice, energy_table=energy_table, output_table=output_table,

@@ -133,21 +133,41 @@ def score_candidates(models: list[Model], held: list[list[Pair]], cands: list[di
 def _sensor_not_worse(models: list[Model], recordings: list[Sequence], cands: list[dict[str, Any]]
                       ) -> list[float]:
     """Per energy candidate, the share of (fold model, recording) whose output jitter is at most
-    the recording's own: sensor recordings without ground truth, reconstructed whole by every
-    fold model (the check needs no mocap, only the sensor the model is meant for)."""
+    the recording's own (:func:`sensor_shares`)."""
+    return [sh["jitter"] for sh in sensor_shares(models, recordings, cands, bones=False)]
+
+
+def sensor_shares(models: list[Model], recordings: list[Sequence], cands: list[dict[str, Any]],
+                  bones: bool = True) -> list[dict[str, float]]:
+    """Per candidate (reconstruction options), the share of (fold model, recording) whose output
+    jitter (``"jitter"``) and, with ``bones``, bone-length variation (``"bone_sd"``) are at most
+    the recording's own, on its present joints (as ``scripts/do_no_harm.py`` measures them):
+    sensor recordings without ground truth, reconstructed whole by every fold model (the check
+    needs no mocap, only the sensor the model is meant for)."""
     from ..method.engine import run_many
 
     j_in = [_jitter(seq.positions, seq) for seq in recordings]
+    b_in = [_bone_sd(seq.positions, seq) for seq in recordings] if bones else []
     shares = []
     for cand in cands:
-        ok = n = 0
+        ok_j = n_j = ok_b = n_b = 0
         for model in models:
-            for seq, ji, out in zip(recordings, j_in, run_many(model, recordings, **cand)):
-                if math.isfinite(ji) and ji > 0:
-                    n += 1
-                    ok += not (_jitter(out, seq) > ji)
-        shares.append(ok / max(n, 1))
+            for i, (seq, out) in enumerate(zip(recordings, run_many(model, recordings, **cand))):
+                if math.isfinite(j_in[i]) and j_in[i] > 0:
+                    n_j += 1
+                    ok_j += not (_jitter(out, seq) > j_in[i])
+                if bones and math.isfinite(b_in[i]) and b_in[i] > 0:
+                    n_b += 1
+                    ok_b += not (_bone_sd(out, seq) > b_in[i])
+        shares.append({"jitter": ok_j / max(n_j, 1), **({"bone_sd": ok_b / max(n_b, 1)} if bones else {})})
     return shares
+
+
+def _bone_sd(positions: np.ndarray, seq: Any) -> float:
+    """One recording's bone-length variation (cm) on the input's present joints."""
+    stats = SmoothnessStats(seq.skeleton)
+    stats.add(positions, seq.time, seq.states > 0)
+    return float(stats.bone_sd_cm)
 
 
 def _jitter(positions: np.ndarray, seq: Any) -> float:
