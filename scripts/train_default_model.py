@@ -38,12 +38,14 @@ Per joint set:
    no training pair) with the calibrated sensor and seed 0 (``default.SAMPLE_FILES``), what
    ``kinect-recon demo`` shows.
 
-Why these sources (README, "Bundled models"): the models trained on SIMULATED Kinect v2 pairs made
-REAL Kinect v2 recordings worse (UI-PRMD 5.33 -> 7.82 cm); no real pairs of a Kinect v1 or a
-NiTE2 sensor exist here, so for those the choice between the simulator and UI-PRMD mapped onto
-their joints was measured with this script's check (``--check-only``), on REAL KERAAL
-(``kinect-recon evaluate``'s definition-free error) and on REAL MSR Action3D
-(``scripts/do_no_harm.py``).
+Why these sources (``docs/results.md``, "Bundled models"): the models trained on SIMULATED pairs
+made REAL recordings worse, for every joint set (UI-PRMD's seven people mapped onto each: kinect_v2
+6.14 -> 8.22 cm, kinect_v1 6.26 -> 8.51, nite2 5.92 -> 7.63, worse than raw on 10-14 joints; REAL
+KERAAL's definition-free error 1.1-1.2 x raw). No real pairs of a Kinect v1 or a NiTE2 sensor
+exist here, so for those the choice between the simulator and UI-PRMD mapped onto their joints
+was measured with this script's check (``--check-only``), on REAL KERAAL (``kinect-recon
+evaluate``'s definition-free error) and on REAL MSR Action3D (``scripts/do_no_harm.py``):
+UI-PRMD did no harm where the simulator did, so all three learn from it.
 
 Licences: what is derived from the Bandai-Namco data carries CC BY-NC 4.0, the CMU data its
 terms, UI-PRMD is public domain (ODC-PDDL 1.0); see ``python/kinect_recon/data/ATTRIBUTION.md``.
@@ -73,7 +75,7 @@ SKELETONS = ("kinect_v1", "kinect_v2", "nite2")
 GROUP_BY = r"^dataset-\d_([a-z-]+)_|^(\d+)_"
 CANDIDATES = (("neighbours", "iso"), ("neighbours", "ard"))
 #: What each joint set's bundled model is trained on (decided by measurement: the module docstring).
-SOURCE = {"kinect_v1": "sim", "kinect_v2": "uiprmd", "nite2": "sim"}
+SOURCE = {"kinect_v1": "uiprmd", "kinect_v2": "uiprmd", "nite2": "uiprmd"}
 DATA_LABEL = {"uiprmd": ("REAL UI-PRMD (Kinect v2 + Vicon Plug-in Gait joint centres, subjects s01-s07, "
                          "ODC-PDDL 1.0) through kinect_recon.uiprmd, as {skeleton}"),
               "sim": ("SIMULATED {skeleton} (SimulatorConfig.for_sensor) from Bandai-Namco-Research-"

@@ -1,4 +1,4 @@
-"""`kinect-recon demo` and the bundled default model and SIMULATED sample."""
+"""`kinect-recon demo`, the bundled default models (trained on REAL UI-PRMD pairs) and the SIMULATED sample."""
 
 from __future__ import annotations
 
@@ -30,13 +30,17 @@ def test_demo_runs_with_no_arguments(tmp_path, monkeypatch, capsys):
         assert gif.n_frames == 100                    # 299 frames, every third
     doc = json.loads((out / "errors.json").read_text())
     assert set(doc["methods"]) == set(DEMO_METHODS) and "SIMULATED" in doc["data"]
-    # The same figures as `evaluate` on the bundled pair; the GP beats the raw sensor (held out).
+    # The same figures as `evaluate` on the bundled pair.
     pairs = [read_pair("simulated_sample", *default.sample_paths())]
     model = kr.load_default_model()
     overall, _ = evaluate_methods(pairs, {m: make_method(m, model) for m in DEMO_METHODS})
     for m in DEMO_METHODS:
         assert doc["methods"][m]["mean_error_cm"] == pytest.approx(overall[m].mean_cm, rel=1e-12)
-    assert overall["gp"].mean_cm < 0.8 * overall["raw"].mean_cm
+    # The model learned from REAL pairs: the demo says that the SIMULATED sample shows the
+    # pipeline, and gives the model's own check on REAL people it never saw.
+    check = model.summary["default_model"]["held_out_check"]
+    assert "note: this model learned from REAL Kinect v2 pairs" in printed
+    assert f"gp {check['gp_cm']:.2f} cm" in printed and "note:" in (out / "errors.txt").read_text()
 
 
 def test_demo_options_and_errors(tmp_path, capsys):
@@ -56,6 +60,16 @@ def test_bundled_files_are_small_attributed_and_held_out(skeleton):
     assert model.skeleton.name == skeleton and model.summary["train"]["inducing"] == 64
     meta = model.summary["default_model"]
     trained_on = model.summary["pairs"]
+    # Trained on REAL UI-PRMD pairs, after a check on REAL people held out of that check's training
+    # (scripts/train_default_model.py refuses to write a model worse than raw on any joint there).
+    assert meta["source"] == "uiprmd" and "REAL UI-PRMD" in meta["data"]
+    check = meta["held_out_check"]
+    assert check["worse_than_raw"] == [] and check["pairs"] > 100
+    assert check["gp_cm"] <= 0.75 * check["raw_cm"] and check["gp_cm"] < check["mean-offset_cm"]
+    per = check["per_joint_cm"]
+    assert all(per["gp"][j] <= per["raw"][j] for j in per["raw"])
+    hands = {"LeftHand", "RightHand"} if skeleton == "nite2" else {"HandLeft", "HandRight"}
+    assert hands <= set(model.absent)        # UI-PRMD's Kinect gives no hands: passed through
     assert meta["sample_clip"] not in trained_on
     assert not [p for p in trained_on if meta["held_out_style"] in p]
     text = (default.data_dir() / "ATTRIBUTION.md").read_text()
@@ -75,7 +89,8 @@ def test_demo_for_other_joint_sets(tmp_path, capsys, skeleton, joint):
     assert "SIMULATED" in printed and skeleton in printed
     doc = json.loads((tmp_path / "d" / "errors.json").read_text())
     assert doc["model"] == default.MODEL_FILES[skeleton]
-    assert doc["methods"]["gp"]["mean_error_cm"] < doc["methods"]["raw"]["mean_error_cm"]
+    assert "note: this model learned from REAL Kinect v2 pairs" in printed
+    assert (skeleton == "kinect_v2") == ("mapped onto" not in printed)
     assert main(["demo", "--skeleton", skeleton, "-o", str(tmp_path / "e"), "--no-gif", "-q",
                  "--joint", joint]) == 0
 

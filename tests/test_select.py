@@ -493,6 +493,18 @@ def test_a_joint_whose_constant_offset_does_not_carry_to_the_next_person_is_pass
     ref = Reference(model).run(pairs[0].kinect.positions, pairs[0].kinect.states, pairs[0].kinect.time)
     np.testing.assert_array_equal(ref[tracked, knee], pairs[0].kinect.positions[tracked, knee])
     np.testing.assert_allclose(ref, out, atol=1e-6)
+    # ... and with the constant-bone skeleton fit as the output stage, offline and streaming
+    from kinect_recon.method.engine import reconstruct_recording
+    fitted = reconstruct_recording(model, pairs[0].kinect, skeleton_fit=True)
+    np.testing.assert_array_equal(fitted[tracked, knee], pairs[0].kinect.positions[tracked, knee])
+    assert not np.allclose(fitted[:, elbow], out[:, elbow])          # the others are fitted
+    live = Reconstructor(model, skeleton_fit=True)
+    streamed = np.array([live.step(p, s, t) for p, s, t in zip(pairs[0].kinect.positions, pairs[0].kinect.states,
+                                                                 pairs[0].kinect.time)])
+    np.testing.assert_array_equal(streamed[tracked, knee], pairs[0].kinect.positions[tracked, knee])
+    whole = Reconstructor(model, skeleton_fit=True).run(pairs[0].kinect.positions, pairs[0].kinect.states,
+                                                        pairs[0].kinect.time)
+    np.testing.assert_array_equal(whole[tracked, knee], pairs[0].kinect.positions[tracked, knee])
     raw_elbow = np.linalg.norm(pairs[0].kinect.positions[:, elbow] - pairs[0].mocap.positions[:, elbow], axis=1)
     out_elbow = np.linalg.norm(out[:, elbow] - pairs[0].mocap.positions[:, elbow], axis=1)
     assert out_elbow.mean() < 0.5 * raw_elbow.mean()

@@ -24,6 +24,7 @@ from ..method.default import default_model_path, load_default_model, sample_path
 from ..evaluation.evaluate import ErrorStats, joint_errors
 from ..io.csv_npz import read_sequence
 from ..evaluation.methods import make_method
+from ..method.model import Model
 
 __all__ = ["DEMO_METHODS", "DemoResult", "run_demo"]
 
@@ -42,6 +43,20 @@ def label(skeleton: str = "kinect_v1") -> str:
 
 
 LABEL = label()
+
+
+def source_note(model: Model) -> str | None:
+    """What to know when the bundled model learned from REAL pairs: the SIMULATED sample's error
+    is the simulator's, not that sensor's, and where the model's own REAL check is."""
+    meta = model.summary.get("default_model") or {}
+    check = meta.get("held_out_check") or {}
+    if meta.get("source") != "uiprmd" or not check:
+        return None
+    mapped = "" if model.skeleton.name == "kinect_v2" else f", mapped onto the {model.skeleton.name} joints"
+    return (f"note: this model learned from REAL Kinect v2 pairs (UI-PRMD, 7 people{mapped}); the sample's error "
+            f"is the simulator's, so it shows the pipeline, not the accuracy. On REAL people it never saw "
+            f"({check.get('held_out', 'held out')}): raw {check['raw_cm']:.2f}, mean-offset "
+            f"{check['mean-offset_cm']:.2f}, gp {check['gp_cm']:.2f} cm (docs/results.md, 'Bundled models')")
 
 
 @dataclass
@@ -112,8 +127,11 @@ def run_demo(output: str | Path = DEFAULT_DIR, joint: str | None = None, gif: bo
                                      "gp": results["gp"], "gp + skeleton fit": results[FIT],
                                      "truth (mocap)": truth.positions},
                                     kinect.time, out / "skeletons.gif", text)
+    note = source_note(model)
+    if note:
+        files["table"].write_text(result.table() + "\n" + note + "\n")
     if stream is not None:
-        stream.write(result.table() + "\n")
+        stream.write(result.table() + "\n" + (note + "\n" if note else ""))
         stream.write("wrote " + ", ".join(str(p) for p in files.values()) + "\n")
     return result
 

@@ -1,11 +1,13 @@
 """The bundled default models and SIMULATED sample recordings (``kinect_recon/data/``), one per
 joint set.
 
-Each was made by ``scripts/train_default_model.py`` from the Bandai-Namco-Research-Motiondataset
-(and CMU subject 131) through the project's sensor simulator, calibrated per sensor against REAL
-recordings (``scripts/sim_realism.py``); they carry that data set's licence, CC BY-NC 4.0
-(non-commercial), and its attribution (``data/ATTRIBUTION.md``). Every command that takes
-``--model`` uses the default model of the input's joint set when none is given.
+Each model was made by ``scripts/train_default_model.py`` from REAL pairs: UI-PRMD's seven people
+(Kinect v2 + Vicon, public domain), mapped onto the kinect_v1 and nite2 joints for those models,
+after a check on REAL people held out of that check's training (the script refuses a model worse
+than raw on any joint there; the figures are in ``summary["default_model"]["held_out_check"]``).
+The samples are SIMULATED from the Bandai-Namco-Research-Motiondataset and carry its licence, CC
+BY-NC 4.0 (non-commercial), and its attribution (``data/ATTRIBUTION.md``). Every command that
+takes ``--model`` uses the default model of the input's joint set when none is given.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ def _joint_set(skeleton: str | None) -> str:
 
 def default_model_path(skeleton: str | None = None) -> Path:
     """The bundled default model of joint set ``skeleton`` (``None``: kinect_v1); M = 64, trained
-    on SIMULATED pairs of that sensor."""
+    on REAL UI-PRMD pairs as that joint set."""
     name = _joint_set(skeleton)
     path = data_dir() / MODEL_FILES[name]
     if not path.is_file():

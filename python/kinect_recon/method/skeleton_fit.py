@@ -55,7 +55,7 @@ from .. import _gpcore
 from ..errors import FormatError
 from ..reference import skeleton_fit as ref
 from ..reference.reconstructor import STATUS_NAMES
-from ..sequence import Sequence, real_array
+from ..sequence import NOT_TRACKED, Sequence, real_array
 from ..skeletons import Skeleton
 
 __all__ = ["FittedMotion", "OutputFit", "SkeletonFit", "bone_lengths", "fit_reconstruction", "fit_sequence",
@@ -263,6 +263,7 @@ class OutputFit:
         self.rotations = np.zeros((sk.n_joints, 4))
         self.rotations[:, 0] = 1.0
         self._buf = np.zeros((sk.n_joints, 3))
+        self._model = model
 
     def reset(self) -> None:
         self.fit.reset()
@@ -284,7 +285,7 @@ class OutputFit:
             p, _ = self.fit.step(M, out=self._buf, out_quats=self.rotations, tracked=bool(tracked))
         except FormatError:
             return M                        # non-finite positions: passed through unchanged
-        M[...] = p
+        M[...] = keep_passed(self._model, p, M, states)
         return M
 
     def run(self, M: np.ndarray, states: np.ndarray, status: np.ndarray) -> np.ndarray:
@@ -297,7 +298,7 @@ class OutputFit:
             seg = M[a:b]
             if np.all(np.isfinite(seg)) and not (status[a] == STATUS_HELD and self.fit.collected == 0):
                 p, q = self.fit.run(seg, tracked=tracked[a:b])
-                seg[...] = p
+                seg[...] = keep_passed(self._model, p, seg, states[a:b])
                 self.rotations[...] = q[-1]
             else:
                 for t in range(a, b):
@@ -368,20 +369,35 @@ def fit_sequence(seq: Sequence, offsets: npt.ArrayLike | None = None,
 
 
 def fit_reconstruction(model: Any, positions: npt.ArrayLike, status: npt.ArrayLike | None = None,
-                       engine: str = "rust") -> np.ndarray:
+                       engine: str = "rust", states: npt.ArrayLike | None = None) -> np.ndarray:
     """The output stage for a whole recording (``EnergyConfig.skeleton_fit`` in ``reconstruct``,
     ``evaluate``, batches and :func:`kinect_recon.engine.run_many`): a model's reconstruction
     ``positions`` ``(T, J, 3)`` fitted offline with :func:`model_weights`, one rest skeleton per
     user, each from all of that user's frames (a reset ``status``, 2, starts the next user), so
-    the bones are constant in every frame of a user. Returns the fitted positions."""
+    the bones are constant in every frame of a user; with the sensor's ``states``, the joints
+    left uncorrected keep the sensor's position (:func:`keep_passed`). Returns the fitted positions."""
     X = np.array(positions, dtype=np.float64)
+    free = X.copy()
     w = model_weights(model)
     for a, b in user_segments(status, X.shape[0]):
         seg = fill_missing(X[a:b])
         fit = SkeletonFit(model.skeleton, calib_frames=b - a, weights=w, engine=engine)
         fit.calibrate(seg)
         X[a:b] = fit.run(seg)[0]
+    if states is not None:
+        keep_passed(model, X, free, states)
     return X
+
+
+def keep_passed(model: Any, fitted: np.ndarray, free: np.ndarray, states: npt.ArrayLike) -> np.ndarray:
+    """The joints a model leaves uncorrected (``Model.passthrough``) keep the reconstructor's
+    output, the sensor's position, wherever the sensor tracks or infers them, after the fit too:
+    ``fitted[..., j, :] = free[..., j, :]`` there (``(J, 3)`` or ``(T, J, 3)``, in place)."""
+    passed = sorted(getattr(model, "passthrough_indices", ()))
+    if passed:
+        seen = np.asarray(states)[..., passed] != NOT_TRACKED
+        fitted[..., passed, :] = np.where(seen[..., None], free[..., passed, :], fitted[..., passed, :])
+    return fitted
 
 
 def model_weights(model: Any) -> np.ndarray | None:
