@@ -45,7 +45,15 @@ KERAAL's definition-free error 1.1-1.2 x raw). No real pairs of a Kinect v1 or a
 exist here, so for those the choice between the simulator and UI-PRMD mapped onto their joints
 was measured with this script's check (``--check-only``), on REAL KERAAL (``kinect-recon
 evaluate``'s definition-free error) and on REAL MSR Action3D (``scripts/do_no_harm.py``):
-UI-PRMD did no harm where the simulator did, so all three learn from it.
+
+- kinect_v2: UI-PRMD, the full correction (the check: raw 6.01 -> gp 4.33 cm, no joint worse).
+- nite2: UI-PRMD, the constant correction (:data:`CORRECTION`): the full one was worse than raw
+  on RightHip (4.50 against 4.46 cm); the constant one passes (5.82 -> 4.12, no joint worse).
+- kinect_v1: **refused**, both ways. The output stage the MSR Action3D do-no-harm rule needs (the
+  skeleton fit: the free output made the bones of every MSR recording vary 3x as much as the
+  sensor's) moves HipCenter to 4.05 cm against raw 4.00 (full and constant correction alike);
+  the SIMULATED model is worse than raw on 14 joints. The bundled kinect_v1 file is the previous
+  round's SIMULATED model, unchanged, until a candidate passes.
 
 Licences: what is derived from the Bandai-Namco data carries CC BY-NC 4.0, the CMU data its
 terms, UI-PRMD is public domain (ODC-PDDL 1.0); see ``python/kinect_recon/data/ATTRIBUTION.md``.
@@ -80,6 +88,12 @@ DATA_LABEL = {"uiprmd": ("REAL UI-PRMD (Kinect v2 + Vicon Plug-in Gait joint cen
                          "ODC-PDDL 1.0) through kinect_recon.uiprmd, as {skeleton}"),
               "sim": ("SIMULATED {skeleton} (SimulatorConfig.for_sensor) from Bandai-Namco-Research-"
                       "Motiondataset datasets 1-2 (CC BY-NC 4.0) and CMU subject 131")}
+#: What each joint set's bundled model corrects (decided by measurement: the module docstring):
+#: ``full``, the selected GP correction; ``constant``, only its pose-independent part, every
+#: joint's gate the floor (the mean training offset under the energy; the joints the selection
+#: left uncorrected stay so), the GPs kept for the novelty score.
+CORRECTION = {"kinect_v1": "full", "kinect_v2": "full", "nite2": "constant"}
+CORRECTIONS = ("full", "constant")
 #: The REAL UI-PRMD people the held-out check keeps out of the checked model's training.
 CHECK_PEOPLE = ("s06", "s07")
 #: kinect_v1 joints taken from the kinect_v2 joint of another name (the others keep their names).
@@ -166,8 +180,23 @@ def simulated_pairs(skeleton: str, shared: Path, tmp: Path) -> list:
     return load_pairs(folder)
 
 
-def train_default(pairs: list, skeleton: str, inducing: int, shared: Path, real: bool):
-    """``kinect-recon train``'s selection and final model with the bundled models' settings."""
+def as_constant(model):
+    """``model`` with every joint's GP gated to the floor (the mean training offset), but the
+    joints it leaves uncorrected; the selection's summary says so (``correction``)."""
+    import math
+
+    from kinect_recon.select import with_gates
+
+    gates = {n: (math.inf, 1.0, 1.0) for n, gp in zip(model.skeleton.joints, model.gps)
+             if gp is not None and n not in model.passthrough}
+    out = with_gates(model, gates)
+    out.summary = {**model.summary, "correction": "constant: every joint's GP gate the floor (mean offset)"}
+    return out
+
+
+def train_default(pairs: list, skeleton: str, inducing: int, shared: Path, real: bool, correction: str = "full"):
+    """``kinect-recon train``'s selection and final model with the bundled models' settings;
+    ``correction`` ``constant``: then :func:`as_constant`."""
     from kinect_recon.options import EnergyConfig
     from kinect_recon.select import select_predictor, selected_config
     from kinect_recon.train import TrainConfig, train_model
@@ -181,7 +210,7 @@ def train_default(pairs: list, skeleton: str, inducing: int, shared: Path, real:
     cfg, options = selected_config(base, sel)
     model = train_model(pairs, cfg, energy=EnergyConfig().replace(**options), progress=False)
     model.summary["selection"] = sel.summary()
-    return model, sel
+    return (as_constant(model) if correction == "constant" else model), sel
 
 
 def held_out_check(model, held: list, label: str) -> tuple[list[str], dict]:
@@ -214,9 +243,11 @@ def held_out_check(model, held: list, label: str) -> tuple[list[str], dict]:
     return worse, figures
 
 
-def train_one(skeleton: str, output: Path, inducing: int, shared: Path, source: str, check_only: bool) -> bool:
+def train_one(skeleton: str, output: Path, inducing: int, shared: Path, source: str, check_only: bool,
+              correction: str = "full") -> bool:
     """Train joint set ``skeleton``'s bundled model on ``source`` (``uiprmd``: REAL; ``sim``:
-    SIMULATED) after the held-out check; False (nothing written) where the check fails."""
+    SIMULATED; ``correction``: :data:`CORRECTION`) after the held-out check; False (nothing
+    written) where the check fails."""
     from kinect_recon.default import MODEL_FILES, SAMPLE_FILES
     from kinect_recon.model import save_model
     from kinect_recon.simulator import SimulatorConfig, simulate_paths
@@ -237,7 +268,8 @@ def train_one(skeleton: str, output: Path, inducing: int, shared: Path, source: 
         frames = sum(p.kinect.n_frames for p in pairs)
         print(f"{skeleton}: {len(pairs)} {'REAL UI-PRMD' if source == 'uiprmd' else 'SIMULATED'} training pairs "
               f"({frames} frames) ready in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-        checked, sel = train_default(fit_on, skeleton, inducing, shared, real=source == "uiprmd")
+        checked, sel = train_default(fit_on, skeleton, inducing, shared, real=source == "uiprmd",
+                                     correction=correction)
         worse, figures = held_out_check(checked, check, label)
         figures["trained_on_pairs"] = len(fit_on)
         if worse:
@@ -249,10 +281,11 @@ def train_one(skeleton: str, output: Path, inducing: int, shared: Path, source: 
             return True
         model = checked
         if fit_on is not pairs:      # the bundled model: the same training on every REAL pair
-            model, sel = train_default(pairs, skeleton, inducing, shared, real=True)
+            model, sel = train_default(pairs, skeleton, inducing, shared, real=True, correction=correction)
         print(sel.format(top=6), file=sys.stderr)
         model.summary["default_model"] = {
             "script": "scripts/train_default_model.py", "seed": SEED, "skeleton": skeleton, "source": source,
+            "correction": correction,
             "held_out_style": HELD_OUT_STYLE, "sample_clip": SAMPLE_CLIP, "pairs": len(pairs),
             "frames": frames, "held_out_check": figures,
             "sensor_recordings": (f"REAL MSR Action3D subjects {', '.join(map(str, MSR_SENSOR_SUBJECTS))}, "
@@ -278,6 +311,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skeleton", choices=SKELETONS + ("all",), default="all")
     ap.add_argument("--source", choices=("default", *DATA_LABEL), default="default",
                     help="what to train on: uiprmd (REAL), sim (SIMULATED), default: SOURCE's choice per joint set")
+    ap.add_argument("--correction", choices=("default", *CORRECTIONS), default="default",
+                    help="full (the selected GP correction) or constant (its pose-independent part only); "
+                         "default: CORRECTION's choice per joint set")
     ap.add_argument("--check-only", action="store_true", help="run the held-out check only; write nothing")
     ap.add_argument("--output", type=Path, default=DATA, help="folder to write (python/kinect_recon/data)")
     ap.add_argument("--shared", type=Path, default=SHARED, help="the shared data folder (../shared/data)")
@@ -289,7 +325,8 @@ def main(argv: list[str] | None = None) -> int:
     ok = True
     for skeleton in SKELETONS if args.skeleton == "all" else (args.skeleton,):
         source = SOURCE[skeleton] if args.source == "default" else args.source
-        ok &= train_one(skeleton, args.output, args.inducing, args.shared, source, args.check_only)
+        correction = CORRECTION[skeleton] if args.correction == "default" else args.correction
+        ok &= train_one(skeleton, args.output, args.inducing, args.shared, source, args.check_only, correction)
     print(f"done in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     return 0 if ok else 1
 

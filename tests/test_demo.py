@@ -36,11 +36,10 @@ def test_demo_runs_with_no_arguments(tmp_path, monkeypatch, capsys):
     overall, _ = evaluate_methods(pairs, {m: make_method(m, model) for m in DEMO_METHODS})
     for m in DEMO_METHODS:
         assert doc["methods"][m]["mean_error_cm"] == pytest.approx(overall[m].mean_cm, rel=1e-12)
-    # The model learned from REAL pairs: the demo says that the SIMULATED sample shows the
-    # pipeline, and gives the model's own check on REAL people it never saw.
-    check = model.summary["default_model"]["held_out_check"]
-    assert "note: this model learned from REAL Kinect v2 pairs" in printed
-    assert f"gp {check['gp_cm']:.2f} cm" in printed and "note:" in (out / "errors.txt").read_text()
+    # The kinect_v1 model is the SIMULATED one (scripts/train_default_model.py refuses the REAL
+    # candidate on one joint): held out of its training, the sample is corrected, and no note.
+    assert model.summary["default_model"].get("source", "sim") == "sim"
+    assert overall["gp"].mean_cm < 0.8 * overall["raw"].mean_cm and "note:" not in printed
 
 
 def test_demo_options_and_errors(tmp_path, capsys):
@@ -54,22 +53,14 @@ def test_demo_options_and_errors(tmp_path, capsys):
 
 @pytest.mark.parametrize("skeleton", ["kinect_v1", "kinect_v2", "nite2"])
 def test_bundled_files_are_small_attributed_and_held_out(skeleton):
+    """The files, their attribution, what they were trained on; the REAL-trained ones passed their
+    check on REAL people held out of it."""
     model_path = kr.default_model_path(skeleton)
     assert model_path.stat().st_size < 3_000_000
     model = kr.load_model(model_path)
     assert model.skeleton.name == skeleton and model.summary["train"]["inducing"] == 64
     meta = model.summary["default_model"]
     trained_on = model.summary["pairs"]
-    # Trained on REAL UI-PRMD pairs, after a check on REAL people held out of that check's training
-    # (scripts/train_default_model.py refuses to write a model worse than raw on any joint there).
-    assert meta["source"] == "uiprmd" and "REAL UI-PRMD" in meta["data"]
-    check = meta["held_out_check"]
-    assert check["worse_than_raw"] == [] and check["pairs"] > 100
-    assert check["gp_cm"] <= 0.75 * check["raw_cm"] and check["gp_cm"] < check["mean-offset_cm"]
-    per = check["per_joint_cm"]
-    assert all(per["gp"][j] <= per["raw"][j] for j in per["raw"])
-    hands = {"LeftHand", "RightHand"} if skeleton == "nite2" else {"HandLeft", "HandRight"}
-    assert hands <= set(model.absent)        # UI-PRMD's Kinect gives no hands: passed through
     assert meta["sample_clip"] not in trained_on
     assert not [p for p in trained_on if meta["held_out_style"] in p]
     text = (default.data_dir() / "ATTRIBUTION.md").read_text()
@@ -80,6 +71,20 @@ def test_bundled_files_are_small_attributed_and_held_out(skeleton):
     assert kinect.skeleton.name == mocap.skeleton.name == skeleton
     assert kinect.n_frames == mocap.n_frames and 9.0 < kinect.time[-1] - kinect.time[0] < 11.0
     np.testing.assert_array_equal(kinect.time, mocap.time)
+    if skeleton == "kinect_v1":       # the previous round's SIMULATED model (the REAL one was refused)
+        assert meta.get("source", "sim") == "sim" and "SIMULATED" in meta["data"]
+        return
+    # Trained on REAL UI-PRMD pairs, after a check on REAL people held out of that check's training
+    # (scripts/train_default_model.py refuses to write a model worse than raw on any joint there).
+    assert meta["source"] == "uiprmd" and "REAL UI-PRMD" in meta["data"]
+    assert meta["correction"] == ("constant" if skeleton == "nite2" else "full")
+    check = meta["held_out_check"]
+    assert check["worse_than_raw"] == [] and check["pairs"] > 100
+    assert check["gp_cm"] <= 0.75 * check["raw_cm"]
+    per = check["per_joint_cm"]
+    assert all(per["gp"][j] <= per["raw"][j] for j in per["raw"])
+    hands = {"LeftHand", "RightHand"} if skeleton == "nite2" else {"HandLeft", "HandRight"}
+    assert hands <= set(model.absent)        # UI-PRMD's Kinect gives no hands: passed through
 
 
 @pytest.mark.parametrize("skeleton, joint", [("kinect_v2", "HandTipRight"), ("nite2", "RightHand")])
