@@ -1,12 +1,14 @@
 """The bundled default models and SIMULATED sample recordings (``kinect_recon/data/``), one per
 joint set.
 
-Each model was made by ``scripts/train_default_model.py`` from REAL pairs: UI-PRMD's seven people
-(Kinect v2 + Vicon, public domain), mapped onto the kinect_v1 and nite2 joints for those models,
-after a check on REAL people held out of that check's training (the script refuses a model worse
-than raw on any joint there; the figures are in ``summary["default_model"]["held_out_check"]``).
-The samples are SIMULATED from the Bandai-Namco-Research-Motiondataset and carry its licence, CC
-BY-NC 4.0 (non-commercial), and its attribution (``data/ATTRIBUTION.md``). Every command that
+Each model was made by ``scripts/train_default_model.py``. kinect_v2 and nite2 from REAL pairs:
+UI-PRMD's seven people (Kinect v2 + Vicon, public domain; mapped onto the NiTE2 joints for
+nite2), after a check on REAL people held out of that check's training (the script refuses a
+model worse than raw on any joint there; the figures are in
+``summary["default_model"]["held_out_check"]``). kinect_v1 is the previous round's SIMULATED
+model (the script refuses every candidate for it). The samples and that model are SIMULATED from
+the Bandai-Namco-Research-Motiondataset and carry its licence, CC BY-NC 4.0 (non-commercial),
+and its attribution (``data/ATTRIBUTION.md``). Every command that
 takes ``--model`` uses the default model of the input's joint set when none is given.
 """
 
@@ -47,8 +49,8 @@ def _joint_set(skeleton: str | None) -> str:
 
 
 def default_model_path(skeleton: str | None = None) -> Path:
-    """The bundled default model of joint set ``skeleton`` (``None``: kinect_v1); M = 64, trained
-    on REAL UI-PRMD pairs as that joint set."""
+    """The bundled default model of joint set ``skeleton`` (``None``: kinect_v1); M = 64 (module
+    docstring: what each was trained on)."""
     name = _joint_set(skeleton)
     path = data_dir() / MODEL_FILES[name]
     if not path.is_file():
