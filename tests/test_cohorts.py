@@ -26,7 +26,7 @@ from kinect_recon.reference.reconstructor import Reconstructor as Reference  # n
 from kinect_recon.selection.select import (Candidate, _calibrate_joints, _FoldScores, auto_group,  # noqa: E402
                                  fallback_keys, group_keys, grouped_folds, posture_clusters,
                                  select_predictor)
-from kinect_recon.method.train import TrainConfig, absent_joints, train_model  # noqa: E402
+from kinect_recon.method.train import PASS_THROUGH, TrainConfig, absent_joints, train_model  # noqa: E402
 
 SMALL = TrainConfig(inducing=16, fit_frames=200, max_iter=15)
 HANDS = (7, 11)       # kinect_v1 HandLeft, HandRight
@@ -156,15 +156,18 @@ def test_fallback_rule_keeps_every_joint_at_or_below_the_floor_on_every_unseen_m
     # per shrink: (joint a, joint b) in motions m1 and m2; the floor is (4, 4) and (5, 5)
     per_motion = {0.25: ([3.0, 3.0], [6.0, 4.0]), 1.0: ([3.2, 3.5], [4.9, 4.5]), math.inf: ([4.0, 4.0], [5.0, 5.0])}
     primary_cm = {0.25: [2.0, 2.0], 1.0: [2.5, 2.9], math.inf: [4.0, 4.0]}
+    # one primary fold; the sensor (raw) is worse than the constant offset everywhere, at first
     primary = _FoldScores(scores={}, pooled={}, groups={}, floors={}, floor_groups={}, floor_pooled=_stats([4, 4]),
-                          models={})
+                          models={}, floor_folds={"raw": [_stats([9.0, 9.0])], "mean-offset": [_stats([4.0, 4.0])]})
     fb = _FoldScores(scores={}, pooled={}, groups={}, floors={},
                      floor_groups={"m1": _stats([4.0, 4.0]), "m2": _stats([5.0, 5.0])},
-                     floor_pooled=_stats([4.5, 4.5]), models={})
+                     floor_pooled=_stats([4.5, 4.5]), models={},
+                     raw_groups={"m1": _stats([9.0, 9.0]), "m2": _stats([9.0, 9.0])})
     for s, (m1, m2) in per_motion.items():
         fb.groups[cands[s]] = {"m1": _stats(m1), "m2": _stats(m2)}
         fb.pooled[cands[s]] = _stats(list((np.array(m1) + m2) / 2))
         primary.pooled[cands[s]] = _stats(primary_cm[s])
+        primary.folds[cands[s]] = [_stats(primary_cm[s])]
     gates, info = _calibrate_joints(cands[0.25], primary, fb, "motion", ("a", "b"), {"a", "b"})
     assert gates == {"a": (1.0, 1.0, 1.0), "b": (0.25, 1.0, 1.0)}
     assert info["joints"]["a"]["worst_over_floor"] == pytest.approx(4.9 / 5.0)
@@ -176,6 +179,24 @@ def test_fallback_rule_keeps_every_joint_at_or_below_the_floor_on_every_unseen_m
     fb.groups[cands[math.inf]]["m2"] = _stats([5.3, 5.0])
     gates, info = _calibrate_joints(cands[0.25], primary, fb, "motion", ("a", "b"), {"a", "b"})
     assert gates["a"] == (math.inf, 1.0, 1.0) and info["joints"]["a"]["feasible"] is False
+    # Where the sensor beats the constant offset on joint b (in a motion, and in the primary
+    # fold: the next person's offset unlike the trained people's), the floor is the sensor, and
+    # only the pass-through keeps b at it.
+    fb.raw_groups = {"m1": _stats([9.0, 3.5]), "m2": _stats([9.0, 3.9])}
+    primary.floor_folds["raw"] = [_stats([9.0, 1.9])]
+    passed = Candidate("posture", "ard", math.inf, "closed", *PASS_THROUGH[1:])
+    fb.groups[passed] = {"m1": _stats([9.0, 3.5]), "m2": _stats([9.0, 3.9])}
+    primary.pooled[passed] = _stats([9.0, 1.9])
+    primary.folds[passed] = [_stats([9.0, 1.9])]
+    gates, info = _calibrate_joints(cands[0.25], primary, fb, "motion", ("a", "b"), {"a", "b"})
+    assert gates["b"] == PASS_THROUGH and info["joints"]["b"]["pass_through"] is True
+    assert info["joints"]["b"]["feasible"] is True and gates["a"] == (math.inf, 1.0, 1.0)
+    # ... and where the primary fold says the sensor is no better than the gate, it is not needed
+    primary.floor_folds["raw"] = primary.folds[passed] = [_stats([9.0, 9.0])]
+    primary.pooled[passed] = _stats([9.0, 9.0])
+    fb.raw_groups = fb.groups[passed] = {"m1": _stats([9.0, 9.0]), "m2": _stats([9.0, 9.0])}
+    gates, _ = _calibrate_joints(cands[0.25], primary, fb, "motion", ("a", "b"), {"a", "b"})
+    assert gates["b"] != PASS_THROUGH
 
 
 def test_fallback_none_chooses_on_the_primary_folds_only(tmp_path, capsys) -> None:
@@ -212,7 +233,9 @@ def test_selection_on_people_calibrates_the_fallback_on_motions() -> None:
     assert "skipped" in sel2.fallback_calibration and "fallback not calibrated" in sel2.format()
     for j, gate in sel.joint_gates.items():      # the fold models carry the calibration
         gp = sel.fold_models[0].gps[pairs[0].kinect.skeleton.index(j)]
-        assert (gp.shrink, gp.reach, gp.knee) == gate
+        passed = gate == PASS_THROUGH
+        assert (gp.shrink, gp.reach, gp.knee) == ((math.inf, 1.0, 1.0) if passed else gate)
+        assert (j in sel.fold_models[0].passthrough) == passed
 
 
 # ------------------------------------------------------------------------------------------------
