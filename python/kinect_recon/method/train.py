@@ -312,9 +312,9 @@ def _posterior_rows(j: int, n: int, config: TrainConfig) -> np.ndarray:
     return _subset(rng, n, config.posterior_frames)
 
 
-def _fit_joint(j: int, X: np.ndarray, Y: np.ndarray, config: TrainConfig, shrink: float,
-               reach: float = 1.0, knee: float = 1.0) -> SparseGPModel:
-    """One joint's GP: hyper-parameters on a subset, then the posterior on (up to) all frames."""
+def _fit_joint(j: int, X: np.ndarray, Y: np.ndarray, config: TrainConfig) -> SparseGPModel:
+    """One joint's GP: hyper-parameters on a subset, then the posterior on (up to) all frames;
+    no fallback (:func:`gated_gp` gives it one)."""
     rng = np.random.default_rng([config.seed, j])
     fit_rows = _subset(rng, len(X), config.fit_frames)
     fitted = fit_sparse_gp(X[fit_rows], Y[fit_rows], M=config.inducing, method=config.method,
@@ -324,7 +324,7 @@ def _fit_joint(j: int, X: np.ndarray, Y: np.ndarray, config: TrainConfig, shrink
     params = scaled_params(fitted.params, config.t1_scale, config.noise_scale)
     return build_sparse_gp(X[post_rows], Y[post_rows], fitted.Z, params, config.method,
                            prior_mean=config.prior_mean, n_iter=fitted.n_iter,
-                           input_scale=fitted.input_scale, shrink=shrink, reach=reach, knee=knee)
+                           input_scale=fitted.input_scale)
 
 
 def rescaled_model(model: Model, ts: TrainingSet, config: TrainConfig, t1_scale: float,
@@ -379,8 +379,7 @@ def train_model(pairs: list[Pair], config: TrainConfig | None = None,
         shrink, reach, knee = gates.get(skel.joints[j], (config.shrink, config.reach, config.knee))
         if skel.joints[j] in config.floor_joints:
             shrink = float("inf")
-        gp = _fit_joint(j, ts.inputs[j], ts.targets[j], config, 0.0)
-        gp = gated_gp(gp, shrink, reach, knee)
+        gp = gated_gp(_fit_joint(j, ts.inputs[j], ts.targets[j], config), shrink, reach, knee)
         seconds[j] = _time.perf_counter() - t0
         if bar is not None:
             bar.update(1)

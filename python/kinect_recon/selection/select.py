@@ -57,7 +57,7 @@ from ..method.model import Model
 from ..options import EnergyConfig
 from ..sequence import Sequence
 from ..method.train import PASS_THROUGH, TrainConfig, gated_gp, train_model
-from .tune import ENERGY_RULE, sensor_sample
+from .tune import DO_NO_HARM_SHARE, ENERGY_RULE, score_candidates, sensor_sample, sensor_shares
 
 #: (inputs, kernel) candidates that need a fold model each, simplest first.
 TRAINED: tuple[tuple[str, str], ...] = (("neighbours", "iso"), ("neighbours", "ard"), ("extended", "ard"),
@@ -363,7 +363,7 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
 
 #: How the output stage is chosen (the model summaries record it).
 OUTPUT_RULE = (f"do no harm first: with sensor recordings without ground truth, an output that leaves fewer than "
-               f"95% of them no worse in bone-length variation and jitter is out where the other does not (where "
+               f"{DO_NO_HARM_SHARE:.0%} of them no worse in bone-length variation and jitter is out where the other does not (where "
                f"neither does, the closer); then the skeleton fit (constant bones) unless it is more than "
                f"{TOLERANCE:.1%} less accurate than the free output")
 
@@ -687,10 +687,9 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         # fewer than DO_NO_HARM_SHARE of them no worse in bone-length variation and jitter is
         # out where the other does better (REAL MSR Action3D: the free output of a model trained
         # on REAL UI-PRMD made the bones of every recording vary 3x as much, the fit of none).
-        from .tune import DO_NO_HARM_SHARE, sensor_shares
-        from .tune import score_candidates as _score
         cands = [{**energy_choice, "skeleton_fit": fit} for fit in (False, True)]
-        for cand, (err, smooth, not_worse) in zip(cands, _score(fold_models, [held for _, held in split], cands)):
+        for cand, (err, smooth, not_worse) in zip(cands, score_candidates(fold_models, [held for _, held in split],
+                                                                          cands)):
             output_table.append({"skeleton_fit": cand["skeleton_fit"], "heldout_error_cm": err.mean_cm,
                                  "heldout_jitter": smooth.jitter, "bone_sd_cm": smooth.bone_sd_cm,
                                  "jitter_not_worse": not_worse})

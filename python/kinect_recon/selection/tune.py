@@ -130,13 +130,6 @@ def score_candidates(models: list[Model], held: list[list[Pair]], cands: list[di
     return [(e, s, float(w / max(n, 1))) for (e, s), w in zip(out, not_worse)]
 
 
-def _sensor_not_worse(models: list[Model], recordings: list[Sequence], cands: list[dict[str, Any]]
-                      ) -> list[float]:
-    """Per energy candidate, the share of (fold model, recording) whose output jitter is at most
-    the recording's own (:func:`sensor_shares`)."""
-    return [sh["jitter"] for sh in sensor_shares(models, recordings, cands, bones=False)]
-
-
 def sensor_shares(models: list[Model], recordings: list[Sequence], cands: list[dict[str, Any]],
                   bones: bool = True) -> list[dict[str, float]]:
     """Per candidate (reconstruction options), the share of (fold model, recording) whose output
@@ -229,8 +222,8 @@ def cross_validate(pairs: list[Pair], config: TrainConfig, grid: dict[str, tuple
     table = [{**cand, "heldout_error_cm": e.mean_cm, "heldout_jitter": s.jitter, "jitter_not_worse": w}
              for cand, (e, s, w) in zip(cands, scores)]
     if sensor_recordings:
-        for row, share in zip(table, _sensor_not_worse(models, sensor_recordings, cands)):
-            row["sensor_not_worse"] = share
+        for row, share in zip(table, sensor_shares(models, sensor_recordings, cands, bones=False)):
+            row["sensor_not_worse"] = share["jitter"]
     return cands[choose(table)], table
 
 
