@@ -274,7 +274,9 @@ def test_selection_scores_every_candidate_and_is_deterministic() -> None:
                   solvers=("closed",), progress=False)
     a = select_predictor(pairs, SMALL, **kwargs)
     b = select_predictor(pairs, SMALL, **kwargs)
-    assert len([r for r in a.table if r["reach"] == 1.0]) == 4
+    # 2 trained candidates and their ensemble, x 2 exponents
+    assert len([r for r in a.table if r["reach"] == 1.0]) == 6
+    assert {r["inputs"] for r in a.table} == {"neighbours", "ensemble"}
     assert [r["mean_cm"] for r in a.table] == [r["mean_cm"] for r in b.table]
     assert a.floor_joints == b.floor_joints
     best = min(r["mean_cm"] for r in a.table)
@@ -308,15 +310,18 @@ def test_train_cli_selects_by_default_and_none_keeps_the_paper(tmp_path, capsys)
     assert all(0.0 <= row["sensor_not_worse"] <= 1.0 for row in sel["energy"]["table"])
     assert sel["group_by"] == "motion"
     plain = [r for r in sel["table"] if (r["reach"], r["knee"]) == (1.0, 1.0)]
-    # every trained candidate with the closed form; Gauss-Newton refines the best of them
-    assert len([r for r in plain if r["solver"] == "closed"]) == len(TRAINED) * len(SHRINKS)
+    # every trained candidate and their ensemble with the closed form; Gauss-Newton refines the
+    # best single one
+    assert len([r for r in plain if r["solver"] == "closed"]) == (len(TRAINED) + 1) * len(SHRINKS)
     gn = [r for r in plain if r["solver"] == "gauss-newton"]
     assert len(gn) == len(SHRINKS) and len({(r["inputs"], r["kernel"]) for r in gn}) == 1
+    assert gn[0]["inputs"] != "ensemble"
     # two motions are too few to calibrate the fallback on (it says so): no shorter reaches scored
     assert "needs 4" in sel["fallback"]["skipped"]
     assert not [r for r in sel["table"] if (r["reach"], r["knee"]) != (1.0, 1.0)]
     chosen = float(sel["chosen"]["shrink"])
-    for name, gp in zip(model.skeleton.joints, model.gps):
+    assert len(model.ensemble) == (len(TRAINED) if sel["chosen"]["inputs"] == "ensemble" else 1)
+    for name, gp in ((n, gp) for m in model.ensemble for n, gp in zip(model.skeleton.joints, m.gps)):
         if gp is not None:       # the per-joint calibration, else the chosen candidate's fallback
             gate = sel["joint_gates"].get(name, {"shrink": chosen, "reach": sel["chosen"]["reach"],
                                                  "knee": sel["chosen"]["knee"]})

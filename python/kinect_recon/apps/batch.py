@@ -269,13 +269,16 @@ def model_fingerprint(model: Model) -> str:
         h.update(f"{a.dtype}{a.shape}".encode())
         h.update(a.tobytes())
 
-    for a in (model.ref_lengths, model.ref_pose, model.var_temporal, model.var_offset):
-        add(a)
-    for gp in model.gps:
-        h.update(b"gp" if gp is not None else b"none")
-        for k, v in sorted((gp.to_arrays() if gp is not None else {}).items()):
-            h.update(k.encode())
-            add(v)
+    for i, m in enumerate(model.ensemble):       # an ensemble's members after the model itself
+        if i:
+            h.update(f"member {i} {m.inputs}".encode())
+        for a in (m.ref_lengths, m.ref_pose, m.var_temporal, m.var_offset):
+            add(a)
+        for gp in m.gps:
+            h.update(b"gp" if gp is not None else b"none")
+            for k, v in sorted((gp.to_arrays() if gp is not None else {}).items()):
+                h.update(k.encode())
+                add(v)
     for k, v in sorted(model.extras.items()):
         h.update(k.encode())
         add(v)

@@ -89,7 +89,9 @@ class Reconstructor:
     :class:`kinect_recon.options.EnergyConfig`; reliability options may be given flat).
     ``skeleton_fit=True`` (or a model trained to use it) makes every output frame the user's
     constant-bone skeleton (:class:`kinect_recon.skeleton_fit.OutputFit`); :attr:`rotations`
-    then gives the last frame's joint rotations.
+    then gives the last frame's joint rotations. An ensemble (:attr:`Model.members`) runs one
+    Rust reconstructor per model of :attr:`Model.ensemble`, all with these options, and outputs
+    the mean of their reconstructions (before the skeleton fit); the diagnostics are the first's.
     """
 
     def __init__(self, model: Model, **options: Any) -> None:
@@ -97,6 +99,7 @@ class Reconstructor:
         self.skeleton = model.skeleton
         self.config = model.energy_with(**options)
         self._core = build_core(model, self.config)
+        self._members = [build_core(m, self.config) for m in model.members]
         self._fit: OutputFit | None = OutputFit(model, self.config) if self.config.skeleton_fit else None
 
     @property
@@ -106,7 +109,8 @@ class Reconstructor:
 
     def reset(self) -> None:
         """Forget the user: history, bone lengths, vertical estimate (and fitted skeleton)."""
-        self._core.reset()
+        for core in (self._core, *self._members):
+            core.reset()
         if self._fit is not None:
             self._fit.reset()
 
@@ -155,6 +159,8 @@ class Reconstructor:
                               f"{self.skeleton.name}, got {X.shape} and {st.shape}")
         try:
             M = self._core.step(X, st, float(time), out)
+            if self._members:
+                M = _mean_into(M, [core.step(X, st, float(time)) for core in self._members])
         except _gpcore.CoreValueError as exc:
             # The package's error for bad frame data, as the reference raises (a ValueError too).
             raise FormatError(str(exc)) from None
@@ -164,7 +170,8 @@ class Reconstructor:
     def novelty(self) -> float:
         """How far the last frame lies from the model's training data, in [0, 1]: the mean over
         the joints with a GP of its latent variance at the frame's input relative to far from
-        every inducing input (:mod:`kinect_recon.novelty`); NaN for a frame without a body frame."""
+        every inducing input (:mod:`kinect_recon.novelty`); NaN for a frame without a body frame.
+        An ensemble's is its first model's."""
         return self._core.novelty
 
     def run(self, positions: npt.ArrayLike, states: npt.ArrayLike, times: npt.ArrayLike,
@@ -190,6 +197,8 @@ class Reconstructor:
         try:
             # real_array / _states above already gave C-contiguous float64 and uint8.
             out = self._core.run(positions, states, times, status, novelty)
+            if self._members:
+                out = _mean_into(out, [core.run(positions, states, times, None, None) for core in self._members])
         except _gpcore.CoreValueError as exc:
             raise FormatError(str(exc)) from None
         if self._fit is not None:
@@ -236,10 +245,18 @@ def run_many(model: Model, sequences: Seq[Sequence], threads: int = 0,
         from concurrent.futures import ThreadPoolExecutor
         with ThreadPoolExecutor(max_workers=threads or os.cpu_count() or 1) as pool:
             return list(pool.map(lambda s: reconstruct_recording(model, s, **options), sequences))
-    core = Reconstructor(model, **options).core
+    rec = Reconstructor(model, **options)
+    args = ([s.positions for s in sequences], [_states(s.states) for s in sequences], [s.time for s in sequences])
     try:
-        return _gpcore.run_many(core, [s.positions for s in sequences],
-                                [_states(s.states) for s in sequences],
-                                [s.time for s in sequences], threads=threads)
+        outs = [_gpcore.run_many(core, *args, threads=threads) for core in (rec.core, *rec._members)]
     except _gpcore.CoreValueError as exc:
         raise FormatError(str(exc)) from None
+    return [_mean_into(first, rest) for first, *rest in zip(*outs)]
+
+
+def _mean_into(first: np.ndarray, rest: list[np.ndarray]) -> np.ndarray:
+    """The mean of ``first`` and ``rest`` (an ensemble's reconstructions), written into ``first``."""
+    for r in rest:
+        first += r
+    first /= 1 + len(rest)
+    return first

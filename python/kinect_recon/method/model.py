@@ -3,7 +3,9 @@
 Layout: a NumPy ``.npz`` holding plain numeric arrays plus one JSON document ``meta`` with the
 format name and version, the skeleton, the energy options, the training summary and a SHA-256
 over every array (so a truncated or tampered file is refused, not half-read). Per joint ``j`` the
-GP's arrays (:meth:`SparseGPModel.to_arrays`) are stored as ``gp/{j}/{name}``.
+GP's arrays (:meth:`SparseGPModel.to_arrays`) are stored as ``gp/{j}/{name}``. An ensemble's further
+members (:attr:`Model.members`) are stored the same way under ``member/{k}/``, their metadata in
+``meta["members"]``.
 """
 
 from __future__ import annotations
@@ -72,11 +74,25 @@ class Model:
     #: Joints left uncorrected (the selection's pass-through, ``train.PASS_THROUGH``): computed
     #: as usual, then output as the sensor gave them wherever it tracks or infers them.
     passthrough: tuple[str, ...] = ()
+    #: The further members of an ensemble (the selection's ``ensemble`` candidate): models of the
+    #: same joint set and training data with other GP inputs or kernels. A model with members
+    #: reconstructs as the mean of its own reconstruction and each member's, every one with this
+    #: model's energy settings (:attr:`ensemble`; both engines). Members have no members.
+    members: tuple["Model", ...] = ()
 
     def __post_init__(self) -> None:
         J = self.skeleton.n_joints
         self.absent = tuple(self.absent)
         self.passthrough = tuple(self.passthrough)
+        self.members = tuple(self.members)
+        for k, m in enumerate(self.members):
+            if not isinstance(m, Model) or m.skeleton.name != self.skeleton.name:
+                raise ModelError(f"ensemble member {k + 1} must be a model of {self.skeleton.name}")
+            if m.members:
+                raise ModelError(f"ensemble member {k + 1} has members of its own")
+            if set(m.absent) != set(self.absent) or set(m.passthrough) != set(self.passthrough):
+                raise ModelError(f"ensemble member {k + 1} passes other joints through than the ensemble "
+                                 f"(absent {list(m.absent)}, uncorrected {list(m.passthrough)})")
         for what, names in (("absent", self.absent), ("pass-through", self.passthrough)):
             unknown = [n for n in names if n not in self.skeleton.joints]
             if unknown:
@@ -99,6 +115,19 @@ class Model:
     def __repr__(self) -> str:
         return f"<kinect_recon.Model {self.describe(short=True)}>"
 
+    @property
+    def ensemble(self) -> tuple["Model", ...]:
+        """Every model whose reconstructions are averaged: this one, then :attr:`members`."""
+        return (self, *self.members)
+
+    @property
+    def predictor(self) -> str:
+        """``inputs/kernel`` of each model of :attr:`ensemble`, joined by ``+``."""
+        def one(m: Model) -> str:
+            train = m.summary.get("train", {}) if isinstance(m.summary, dict) else {}
+            return f"{m.inputs}/{train.get('kernel', 'iso')}"
+        return " + ".join(one(m) for m in self.ensemble)
+
     def describe(self, short: bool = False) -> str:
         """A few lines a person reads (``print(model)``, ``kinect-recon info``): joint set, joints
         with a GP, inducing inputs, inputs and kernel chosen, what it was trained on, energy."""
@@ -110,8 +139,10 @@ class Model:
         reaches = sorted({gp.reach for gp in self.gps if gp is not None and not np.isinf(gp.shrink)})
         pairs = self.summary.get("pairs", []) if isinstance(self.summary, dict) else []
         e = self.energy
+        predictor = (f"inputs {self.inputs}, kernel {kernel}" if not self.members else
+                     f"ensemble of {len(self.ensemble)} (mean of {self.predictor})")
         head = (f"{self.skeleton.name}, GPs on {len(with_gp)}/{self.skeleton.n_joints} joints, "
-                f"M={'/'.join(map(str, ms)) or '-'}, inputs {self.inputs}, kernel {kernel}, "
+                f"M={'/'.join(map(str, ms)) or '-'}, {predictor}, "
                 f"shrink {'/'.join(f'{v:g}' for v in shrinks) or '-'}"
                 + (f" (reach {'/'.join(f'{v:g}' for v in reaches)})" if reaches and reaches != [1.0] else "")
                 + f", solver {e.solver}")
@@ -180,25 +211,37 @@ def _digest(arrays: dict[str, np.ndarray]) -> str:
     return h.hexdigest()
 
 
-def save_model(model: Model, path: str | os.PathLike[str]) -> None:
-    """Write ``model`` to ``path`` (through a temporary name, renamed when complete)."""
-    path = Path(path)
+def _gp_arrays(model: Model, prefix: str = "") -> tuple[dict[str, np.ndarray], list[bool]]:
+    """The arrays of ``model``'s reference skeleton, energy scales and GPs (names after ``prefix``)."""
     arrays: dict[str, np.ndarray] = {
-        "ref_lengths": model.ref_lengths, "ref_pose": model.ref_pose,
-        "var_temporal": model.var_temporal, "var_offset": model.var_offset,
+        f"{prefix}ref_lengths": model.ref_lengths, f"{prefix}ref_pose": model.ref_pose,
+        f"{prefix}var_temporal": model.var_temporal, f"{prefix}var_offset": model.var_offset,
     }
     has_gp = []
     for j, gp in enumerate(model.gps):
         has_gp.append(gp is not None)
         if gp is not None:
-            arrays.update({f"gp/{j}/{k}": v for k, v in gp.to_arrays().items()})
+            arrays.update({f"{prefix}gp/{j}/{k}": v for k, v in gp.to_arrays().items()})
+    return arrays, has_gp
+
+
+def save_model(model: Model, path: str | os.PathLike[str]) -> None:
+    """Write ``model`` to ``path`` (through a temporary name, renamed when complete)."""
+    path = Path(path)
+    arrays, has_gp = _gp_arrays(model)
+    members = []
+    for k, m in enumerate(model.members):
+        more, m_has = _gp_arrays(m, f"member/{k}/")
+        arrays.update(more)
+        members.append({"has_gp": m_has, "up": m.up, "inputs": m.inputs, "summary": m.summary})
     for k, v in model.extras.items():
         arrays[f"extra/{k}"] = np.asarray(v)
     arrays = {k: np.asarray(v).copy(order="C") for k, v in arrays.items()}
     meta = {
         "format": FORMAT_NAME, "version": FORMAT_VERSION, "skeleton": model.skeleton.name,
         "joints": list(model.skeleton.joints), "has_gp": has_gp, "up": model.up, "inputs": model.inputs,
-        "absent": list(model.absent), "passthrough": list(model.passthrough), "energy": model.energy.to_dict(), "summary": model.summary, "extras": model.extras_meta,
+        "absent": list(model.absent), "passthrough": list(model.passthrough), "energy": model.energy.to_dict(),
+        "summary": model.summary, "extras": model.extras_meta, "members": members,
         "sha256": _digest(arrays),
     }
     tmp = path.with_name(f".{path.name}.tmp")
@@ -238,18 +281,24 @@ def load_model(path: str | os.PathLike[str], skeleton: str | None = None) -> Mod
         skel = get_skeleton(meta["skeleton"])
         if skeleton is not None and skeleton != skel.name:
             raise ModelError(f"{path}: model is for skeleton {skel.name!r}, the input is {skeleton!r}")
-        if len(meta["has_gp"]) != skel.n_joints:
-            raise ModelError(f"has_gp lists {len(meta['has_gp'])} joints, skeleton {skel.name!r} has "
-                             f"{skel.n_joints}")
-        gps = [_joint_gp(skel, j, data) if has else None for j, has in enumerate(meta["has_gp"])]
+        energy = EnergyConfig.from_dict(meta["energy"])
+        absent, passthrough = tuple(meta.get("absent", ())), tuple(meta.get("passthrough", ()))
+
+        def part(doc: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+            if len(doc["has_gp"]) != skel.n_joints:
+                raise ModelError(f"has_gp lists {len(doc['has_gp'])} joints, skeleton {skel.name!r} has "
+                                 f"{skel.n_joints}")
+            return dict(skeleton=skel, ref_lengths=data[f"{prefix}ref_lengths"], ref_pose=data[f"{prefix}ref_pose"],
+                        gps=[_joint_gp(skel, j, data, prefix) if has else None for j, has in enumerate(doc["has_gp"])],
+                        var_temporal=data[f"{prefix}var_temporal"], var_offset=data[f"{prefix}var_offset"],
+                        energy=energy, up=doc.get("up", "camera"), inputs=doc.get("inputs", "neighbours"),
+                        absent=absent, passthrough=passthrough, summary=doc.get("summary", {}))
+
+        members = tuple(Model(**part(doc, f"member/{k}/")) for k, doc in enumerate(meta.get("members", ())))
         extras = {k[len("extra/"):]: v for k, v in data.items() if k.startswith("extra/")}
-        model = Model(skeleton=skel, ref_lengths=data["ref_lengths"], ref_pose=data["ref_pose"], gps=gps,
-                      var_temporal=data["var_temporal"], var_offset=data["var_offset"],
-                      energy=EnergyConfig.from_dict(meta["energy"]), up=meta.get("up", "camera"),
-                      inputs=meta.get("inputs", "neighbours"), absent=tuple(meta.get("absent", ())),
-                      passthrough=tuple(meta.get("passthrough", ())),
-                      summary=meta.get("summary", {}), extras=extras, extras_meta=meta.get("extras", {}))
-        _check_values(model)
+        model = Model(**part(meta), extras=extras, extras_meta=meta.get("extras", {}), members=members)
+        for m in model.ensemble:
+            _check_values(m)
         return model
     except KinectReconError as exc:
         msg = str(exc)
@@ -258,10 +307,10 @@ def load_model(path: str | os.PathLike[str], skeleton: str | None = None) -> Mod
         raise ModelError(f"{path}: malformed model file ({exc})") from None
 
 
-def _joint_gp(skel: Skeleton, j: int, data: dict[str, np.ndarray]) -> SparseGPModel:
+def _joint_gp(skel: Skeleton, j: int, data: dict[str, np.ndarray], prefix: str = "") -> SparseGPModel:
+    head = f"{prefix}gp/{j}/"
     try:
-        return SparseGPModel.from_arrays({k.split("/", 2)[2]: v for k, v in data.items()
-                                          if k.startswith(f"gp/{j}/")})
+        return SparseGPModel.from_arrays({k[len(head):]: v for k, v in data.items() if k.startswith(head)})
     except (ModelError, ValueError, TypeError) as exc:
         raise ModelError(f"GP of joint {skel.joints[j]}: {exc}") from None
 

@@ -5,7 +5,7 @@ latent variance at this frame's input relative to its value far from every induc
 (:meth:`~kinect_recon.reference.sparse_gp.SparseGPModel.relative_variance`): 0 on the training
 data, 1 where the GP knows nothing. The input is the gp method's (:func:`~.baselines.learned.
 normalise_sequence`: causal user size, body frame, lost joints imputed, retargeted). Frames
-before the first body frame are NaN.
+before the first body frame are NaN. An ensemble's (:attr:`Model.members`) is its first model's.
 
 Measured (REAL KERAAL, Kinect v2, the offset study's splits): about 0.09 on a held-out repetition
 of the trained exercises, 0.5-0.6 on an exercise training never saw. A recording whose median

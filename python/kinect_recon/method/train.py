@@ -31,7 +31,7 @@ import numpy as np
 
 from ..errors import KinectReconError
 from ..io.csv_npz import Pair
-from .model import Model, gp_input_joints
+from .model import INPUT_MODES, Model, gp_input_joints
 from ..options import EnergyConfig
 from ..reference import normalize as nz
 from ..reference.sparse_gp import KERNELS, GPParams, SparseGPModel, build_sparse_gp, fit_sparse_gp
@@ -92,6 +92,10 @@ class TrainConfig:
     knee: float = 1.0                # the fallback's knee: max(0, 1 - (r/reach)^knee)^shrink, >= 1
     floor_joints: tuple[str, ...] = ()   # joints whose GP mean is the floor (shrink inf; the selection sets joint_gates)
     joint_gates: tuple[tuple[str, float, float, float], ...] = ()   # per joint (name, shrink, reach, knee): the selection's
+    #: (inputs, kernel) of each model of an ensemble (the first is the model, the rest its
+    #: ``members``; :attr:`Model.members`), every one trained with this config otherwise; empty:
+    #: one model of ``inputs`` and ``kernel``.
+    ensemble: tuple[tuple[str, str], ...] = ()
     t1_scale: float = 1.0            # multiplies the fitted t1 (> 1: shorter length scale)
     noise_scale: float = 1.0         # multiplies the fitted noise variance 1/beta
     seed: int = 0
@@ -113,8 +117,12 @@ class TrainConfig:
                 raise KinectReconError(f"TrainConfig: the fallback of {j} needs shrink >= 0, reach in (0, 1] and "
                                        f"knee >= 1 (or, per joint, the pass-through {PASS_THROUGH}), got {s!r}, "
                                        f"{r!r}, {k!r}")
-        if self.kernel not in KERNELS:
-            raise KinectReconError(f"unknown kernel {self.kernel!r} (known: {', '.join(KERNELS)})")
+        object.__setattr__(self, "ensemble", tuple((str(i), str(k)) for i, k in self.ensemble))
+        for inputs, kernel in ((self.inputs, self.kernel), *self.ensemble):
+            if kernel not in KERNELS:
+                raise KinectReconError(f"unknown kernel {kernel!r} (known: {', '.join(KERNELS)})")
+            if inputs not in INPUT_MODES:
+                raise KinectReconError(f"unknown GP input mode {inputs!r} (known: {', '.join(INPUT_MODES)})")
 
 
 @dataclass
@@ -362,6 +370,15 @@ def train_model(pairs: list[Pair], config: TrainConfig | None = None,
 
     config = config or TrainConfig()
     t_start = _time.perf_counter()
+    if config.ensemble:
+        import dataclasses
+
+        head, *rest = [train_model(pairs, dataclasses.replace(config, inputs=inputs, kernel=kernel, ensemble=()),
+                                   energy=energy, progress=progress, jobs=jobs) for inputs, kernel in config.ensemble]
+        head.members = tuple(rest)
+        head.summary["train"] = {**head.summary["train"], "ensemble": [list(e) for e in config.ensemble]}
+        head.summary["wall_seconds"] = round(_time.perf_counter() - t_start, 2)
+        return head
     ts = build_training_set(pairs, config)
     skel = ts.skeleton
     J = skel.n_joints

@@ -72,7 +72,10 @@ class Reconstructor:
     """Online reconstruction of one user's skeleton stream with a trained :class:`Model`.
 
     ``Reconstructor(model, **options)``: options override the model's energy settings (see
-    :class:`kinect_recon.options.EnergyConfig`; reliability options may be given flat).
+    :class:`kinect_recon.options.EnergyConfig`; reliability options may be given flat). An
+    ensemble (``model.members``) reconstructs with one reconstructor per model of
+    ``model.ensemble``, all with these settings, and outputs the mean of their reconstructions
+    (before the skeleton fit); the diagnostics are the first's.
     """
 
     def __init__(self, model: Any, **options: Any) -> None:
@@ -88,6 +91,9 @@ class Reconstructor:
         self._fit = None
         if self.config.skeleton_fit:
             self._fit = model.output_fit(self.config, engine="reference")
+        self._members = [Reconstructor(m, skeleton_fit=False) for m in getattr(model, "members", ())]
+        for r in self._members:
+            r.config = self.config.replace(skeleton_fit=False)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -108,6 +114,8 @@ class Reconstructor:
         self.info = FrameInfo()
         if self._fit is not None:
             self._fit.reset()
+        for r in getattr(self, "_members", ()):
+            r.reset()
 
     @property
     def rotations(self) -> np.ndarray | None:
@@ -222,6 +230,8 @@ class Reconstructor:
     def step(self, positions: np.ndarray, states: np.ndarray, time: float) -> np.ndarray:
         """Reconstruct one frame: positions (J,3) metres camera space, states (J,), time (s)."""
         M = self._reconstruct(positions, states, time)
+        if self._members:
+            M = np.mean([M, *(r._reconstruct(positions, states, time) for r in self._members)], axis=0)
         if self._fit is not None:
             M = self._fit.step(np.array(M), np.asarray(states), self.status_code)
         return M

@@ -62,6 +62,12 @@ from .tune import DO_NO_HARM_SHARE, ENERGY_RULE, score_candidates, sensor_sample
 #: (inputs, kernel) candidates that need a fold model each, simplest first.
 TRAINED: tuple[tuple[str, str], ...] = (("neighbours", "iso"), ("neighbours", "ard"), ("extended", "ard"),
                                         ("posture", "iso"), ("posture", "ard"))
+#: The ensemble candidate: the mean of the reconstructions of one model per other trained
+#: candidate (:attr:`Model.members`); its fold models are theirs, so it costs no training on the
+#: primary folds. REAL UI-PRMD, 3 folds of whole people over s01-s05: 4.31 cm against 4.39 for
+#: the best single predictor (posture/ARD), whose rank changes from fold to fold; people s06 and
+#: s07, never seen: 3.85 against 4.08-4.43 (docs/method.md).
+ENSEMBLE: tuple[str, str] = ("ensemble", "mean")
 #: Fallback exponents tried on every fold model (all > 0: the floor holds by construction);
 #: ``inf`` is the floor itself (the gate is 0: the mean training offset under the energy).
 SHRINKS: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, math.inf)
@@ -111,11 +117,12 @@ class Candidate:
 
     @property
     def label(self) -> str:
+        predictor = "ensemble" if (self.inputs, self.kernel) == ENSEMBLE else f"{self.inputs}/{self.kernel}"
         if self.gate == PASS_THROUGH:
-            return f"{self.inputs}/{self.kernel}/pass-through/{self.solver}"
+            return f"{predictor}/pass-through/{self.solver}"
         reach = "" if self.reach == 1.0 else f" reach {self.reach:g}"
         knee = "" if self.knee == 1.0 else f" knee {self.knee:g}"
-        return f"{self.inputs}/{self.kernel}/shrink {self.shrink:g}{reach}{knee}/{self.solver}"
+        return f"{predictor}/shrink {self.shrink:g}{reach}{knee}/{self.solver}"
 
     def as_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -126,7 +133,9 @@ class Candidate:
 def candidate_order(c: Candidate) -> tuple[int, int, float, float, float]:
     """Simplest first: the closed form, then fewer trained parameters, then a stronger fallback
     (the floor itself, ``shrink`` inf, the simplest of all; then a shorter reach)."""
-    return (SOLVERS.index(c.solver), TRAINED.index((c.inputs, c.kernel)), -c.shrink, c.reach, c.knee)
+    predictor = (c.inputs, c.kernel)
+    rank = TRAINED.index(predictor) if predictor in TRAINED else len(TRAINED)   # the ensemble: the most parameters
+    return (SOLVERS.index(c.solver), rank, -c.shrink, c.reach, c.knee)
 
 
 #: ``group_by`` values that name a tag of the pairs (``# subject:`` / ``# motion:`` comments).
@@ -252,7 +261,8 @@ def with_shrink(model: Model, shrink: float, reach: float = 1.0, knee: float = 1
     gps = [None if gp is None else gated_gp(gp, shrink, reach, knee) for gp in model.gps]
     passed = tuple(n for n, gp in zip(model.skeleton.joints, gps) if gp is not None) \
         if (shrink, reach, knee) == PASS_THROUGH else ()
-    return dataclasses.replace(model, gps=gps, passthrough=passed)
+    return dataclasses.replace(model, gps=gps, passthrough=passed,
+                               members=tuple(with_shrink(m, shrink, reach, knee) for m in model.members))
 
 
 def with_gates(model: Model, gates: dict[str, tuple[float, float, float]]) -> Model:
@@ -262,7 +272,8 @@ def with_gates(model: Model, gates: dict[str, tuple[float, float, float]]) -> Mo
            for j, gp in enumerate(model.gps)]
     passed = tuple(n for n, gp in zip(names, gps) if gp is not None and (
         gates[n] == PASS_THROUGH if n in gates else n in model.passthrough))
-    return dataclasses.replace(model, gps=gps, passthrough=passed)
+    return dataclasses.replace(model, gps=gps, passthrough=passed,
+                               members=tuple(with_gates(m, gates) for m in model.members))
 
 
 def _errors(run: Callable[[Pair], np.ndarray], held: list[Pair], joints: tuple[str, ...],
@@ -306,10 +317,12 @@ def _pooled_by(split: list[tuple[list[Pair], list[Pair]]], values: list[float]) 
 def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, str], config: TrainConfig,
                  energy: EnergyConfig, trained: tuple[tuple[str, str], ...], gates: list[tuple[float, float, float]],
                  solvers: tuple[str, ...], fold_fit_frames: int, joints: tuple[str, ...], bar: Any,
-                 out: _FoldScores | None = None) -> _FoldScores:
+                 out: _FoldScores | None = None, unscored: tuple[tuple[str, str], ...] = ()) -> _FoldScores:
     """Train a fold model per (trained candidate, fold) and score every fallback ``(shrink,
     reach, knee)`` of ``gates`` and solver on the fold's held-out pairs, with the floors ``raw`` and
-    ``mean-offset`` beside them; ``key_of``: each pair's group, by ``id``. With ``out`` (what an
+    ``mean-offset`` beside them; ``key_of``: each pair's group, by ``id``. :data:`ENSEMBLE` in
+    ``trained`` (after the others): the fold's models of the others as one ensemble, no training.
+    ``unscored``: candidates trained (for the ensemble) but not scored. With ``out`` (what an
     earlier call on the same folds returned), its fold models are scored on more gates, into it."""
     from ..evaluation.baselines.mean_offset import make_mean_offset
     from ..method.engine import run_many
@@ -333,12 +346,20 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
         for inputs, kernel in trained:
             if again:
                 model = out.models[(inputs, kernel)][f]
+            elif (inputs, kernel) == ENSEMBLE:
+                head, *rest = [out.models[t][f] for t in trained if t != ENSEMBLE]
+                model = dataclasses.replace(head, members=tuple(rest))
+                out.models[ENSEMBLE].append(model)
             else:
                 cfg = dataclasses.replace(config, inputs=inputs, kernel=kernel, shrink=0.0,
                                           fit_frames=min(config.fit_frames, fold_fit_frames))
                 model = train_model(rest, cfg, energy=energy, progress=False)
                 out.models[(inputs, kernel)].append(model)
             floor_model = floor_model or model
+            if (inputs, kernel) in unscored:
+                if bar is not None:
+                    bar.update(1)
+                continue
             for shrink, reach, knee in gates:
                 shrunk = with_shrink(model, shrink, reach, knee)
                 for solver in solvers:
@@ -348,7 +369,7 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
                     out.scores.setdefault(cand, []).append(add(run, held, out.pooled.setdefault(cand, ErrorStats(joints)),
                                                                out.groups.setdefault(cand, {}),
                                                                out.folds.setdefault(cand, [])))
-            if bar is not None and not again:
+            if bar is not None and not again and (inputs, kernel) != ENSEMBLE:
                 bar.update(1)
         if again:
             continue
@@ -473,6 +494,8 @@ class Selection:
     fallback_calibration: dict[str, Any] = dataclasses.field(default_factory=dict)
     #: Per joint ``(shrink, reach, knee)`` where it differs from the chosen candidate's.
     joint_gates: dict[str, tuple[float, float, float]] = dataclasses.field(default_factory=dict)
+    #: Where the :data:`ENSEMBLE` is chosen: the (inputs, kernel) of its models, in order.
+    members: tuple[tuple[str, str], ...] = ()
 
     @property
     def fallback(self) -> tuple[str, ...]:
@@ -486,7 +509,8 @@ class Selection:
         return tuple(j for j, g in self.joint_gates.items() if g == PASS_THROUGH)
 
     def summary(self) -> dict[str, Any]:
-        return {"chosen": self.chosen.as_dict(), "rule": f"lowest cross-validated mean error; within "
+        return {"chosen": self.chosen.as_dict(), "ensemble": [list(m) for m in self.members],
+                "rule": f"lowest cross-validated mean error; within "
                 f"{TOLERANCE:.1%} of it the simplest (closed form, fewer parameters, stronger fallback)",
                 "group_by": self.group_by, "groups": self.groups, "folds": self.folds,
                 "floor_joints": {j: {"chosen_cm": a, "floor_cm": b} for j, (a, b) in self.floor_joints.items()},
@@ -523,6 +547,9 @@ class Selection:
                f"within {TOLERANCE:.1%} of the lowest ({best['mean_cm']:.2f} cm, {best['label']}) and simpler")
         lines.append(f"chosen: {self.chosen.label} ({chosen['mean_cm']:.2f} cm): {why}; "
                      f"floor mean-offset {self.floors['mean-offset']['mean_cm']:.2f} cm")
+        if self.members:
+            lines.append(f"the ensemble: the mean of the reconstructions of {len(self.members)} models, "
+                         + ", ".join(f"{i}/{k}" for i, k in self.members))
         fb = self.fallback_calibration
         if fb.get("skipped"):
             lines.append(f"fallback not calibrated on held-out motions: {fb['skipped']} (chosen on the folds above)")
@@ -567,12 +594,14 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
                      reaches: tuple[float, ...] = REACHES, knees: tuple[float, ...] = KNEES,
                      fold_fit_frames: int = FOLD_FIT_FRAMES, tune_energy: bool = True,
                      choose_output: bool = True, progress: bool = True, fallback: str = "auto",
-                     sensor_recordings: list[tuple[str, Sequence]] | None = None) -> Selection:
+                     sensor_recordings: list[tuple[str, Sequence]] | None = None,
+                     ensemble: bool = True) -> Selection:
     """Cross-validate every candidate on the training ``pairs`` (module docstring);
     ``sensor_recordings``: ``(name, sequence)`` of recordings without ground truth from the sensor
     the model is for, of the pairs' joint set, for the energy's do-no-harm rule (at most
     :data:`kinect_recon.tune.SENSOR_FRAMES` frames of them, :func:`kinect_recon.tune.sensor_sample`;
-    the summary names those used)."""
+    the summary names those used). ``ensemble``: score :data:`ENSEMBLE` too (with two or more
+    ``trained``)."""
     from ..evaluation.baselines.mean_offset import make_mean_offset
     from ..method.engine import Reconstructor
 
@@ -610,12 +639,15 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     key_of = {id(p): k for p, k in zip(pairs, keys)}
     plain = [(s, 1.0, 1.0) for s in shrinks]
     first, rest_solvers = solvers[:1], solvers[1:]
-    primary = _fold_scores(split, key_of, config, energy, trained, plain, first, fold_fit_frames, joints, bar)
+    members = tuple(t for t in trained if t != ENSEMBLE)
+    scored = (*members, ENSEMBLE) if ensemble and len(members) >= 2 else members
+    primary = _fold_scores(split, key_of, config, energy, scored, plain, first, fold_fit_frames, joints, bar)
     scores, pooled_stats, chosen_models = primary.scores, primary.pooled, primary.models
     if rest_solvers:
         # The other solvers (Gauss-Newton: several times the closed form's cost with coupled
-        # posture inputs) refine the best predictor of the first solver, on its fold models.
-        lead = min(scores, key=lambda c: (_pooled_by(split, scores[c]), candidate_order(c)))
+        # posture inputs) refine the best single predictor of the first solver, on its fold models.
+        lead = min((c for c in scores if (c.inputs, c.kernel) != ENSEMBLE),
+                   key=lambda c: (_pooled_by(split, scores[c]), candidate_order(c)))
         _fold_scores(split, key_of, config, energy, ((lead.inputs, lead.kernel),), plain, rest_solvers,
                      fold_fit_frames, joints, None, out=primary)
 
@@ -638,14 +670,20 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
                  if (k == 1.0 or c < 1.0) and not (math.isinf(s) and (c, k) != (1.0, 1.0))] + [PASS_THROUGH]
         extra = [g for g in gates if g[1:] != (1.0, 1.0)]
         lead_only = ((chosen.inputs, chosen.kernel),)
+        fit_only: tuple[tuple[str, str], ...] = ()
+        if lead_only == (ENSEMBLE,):      # every member is trained on the fallback folds, the ensemble scored
+            lead_only, fit_only = (*members, ENSEMBLE), members
+            if bar is not None and fb_split is not split:
+                bar.total += (len(members) - 1) * len(fb_split)
+                bar.refresh()
         if extra:     # the chosen predictor's fold models on the primary folds, with the shorter reaches
-            _fold_scores(split, key_of, config, energy, lead_only, extra, (chosen.solver,), fold_fit_frames,
-                         joints, None, out=primary)
+            _fold_scores(split, key_of, config, energy, ((chosen.inputs, chosen.kernel),), extra, (chosen.solver,),
+                         fold_fit_frames, joints, None, out=primary)
         if fb_split is split:
             fb = primary
         else:
             fb = _fold_scores(fb_split, {id(p): k for p, k in zip(pairs, fb_keys)}, config, energy, lead_only,
-                              gates, (chosen.solver,), fold_fit_frames, joints, bar)
+                              gates, (chosen.solver,), fold_fit_frames, joints, bar, unscored=fit_only)
     if bar is not None:
         bar.close()
     table = [{**c.as_dict(), "label": c.label, "folds_cm": [round(v, 4) for v in v_], "mean_cm": pooled(v_)}
@@ -708,6 +746,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
             use_fit = accurate
         energy_choice = {**energy_choice, "skeleton_fit": use_fit}
     return Selection(chosen=chosen, table=table, floors=floors, groups=len(set(keys)), floor_joints=floor_joints,
+                     members=members if (chosen.inputs, chosen.kernel) == ENSEMBLE else (),
                      fallback_calibration=calibration, joint_gates=joint_gates,
                      energy=energy_choice, energy_table=energy_table, output_table=output_table,
                      sensor_recordings=[name for name, _ in sensor],
@@ -719,6 +758,8 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
 def selected_config(config: TrainConfig, selection: Selection) -> tuple[TrainConfig, dict[str, Any]]:
     """The training config and the energy options of the chosen candidate."""
     c = selection.chosen
-    return (dataclasses.replace(config, inputs=c.inputs, kernel=c.kernel, shrink=c.shrink, reach=c.reach,
+    inputs, kernel = selection.members[0] if selection.members else (c.inputs, c.kernel)
+    return (dataclasses.replace(config, inputs=inputs, kernel=kernel, ensemble=selection.members,
+                                shrink=c.shrink, reach=c.reach,
                                 knee=c.knee, joint_gates=tuple((j, *g) for j, g in selection.joint_gates.items())),
             {**SOLVER_OPTIONS[c.solver], **selection.energy})

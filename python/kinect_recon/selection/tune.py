@@ -259,13 +259,17 @@ def cross_validate_training(pairs: list[Pair], config: TrainConfig,
         for rest, _ in split:
             fitted = train_model(rest, cfg, energy=base, progress=False)
             # The unscaled candidate is the fitted model itself; the others rebuild its posteriors.
-            ts = None
+            # Per model of an ensemble (one model otherwise): its config and training set.
+            parts = [dataclasses.replace(cfg, inputs=i, kernel=k, ensemble=()) for i, k in cfg.ensemble] or [cfg]
+            sets: list[Any] = []
             for h, hyper in enumerate(hypers):
                 if (hyper["t1_scale"], hyper["noise_scale"]) == (1.0, 1.0):
                     per_hyper[h].append(fitted)
                     continue
-                ts = ts or build_training_set(rest, cfg)
-                per_hyper[h].append(rescaled_model(fitted, ts, cfg, hyper["t1_scale"], hyper["noise_scale"]))
+                sets = sets or [build_training_set(rest, c) for c in parts]
+                head, *more = [rescaled_model(m, ts, c, hyper["t1_scale"], hyper["noise_scale"])
+                               for m, ts, c in zip(fitted.ensemble, sets, parts)]
+                per_hyper[h].append(dataclasses.replace(head, members=tuple(more)))
             if bar is not None:
                 bar.update(1)
         for h, hyper in enumerate(hypers):

@@ -1,0 +1,104 @@
+"""The ensemble (``Model.members``, the selection's ``ensemble`` candidate): a model whose
+reconstruction is the mean of its models' reconstructions, in both engines, through the model
+file, the gates and the selection."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from synthetic import synthetic_pair  # noqa: E402
+
+from kinect_recon.errors import ModelError  # noqa: E402
+from kinect_recon.method.engine import Reconstructor, reconstruct_recording, run_many  # noqa: E402
+from kinect_recon.method.model import load_model, save_model  # noqa: E402
+from kinect_recon.method.train import PASS_THROUGH, TrainConfig, train_model  # noqa: E402
+from kinect_recon.selection.select import (ENSEMBLE, Candidate, candidate_order, select_predictor,  # noqa: E402
+                                           selected_config, with_gates, with_shrink)
+
+SMALL = TrainConfig(inducing=16, fit_frames=200, max_iter=15)
+MEMBERS = (("neighbours", "iso"), ("posture", "ard"))
+
+
+def _pairs(n: int = 4, frames: int = 90):
+    return [synthetic_pair(f"take{i}_{'ab'[i % 2]}", i, frames=frames) for i in range(n)]
+
+
+@pytest.fixture(scope="module")
+def ensemble():
+    pairs = _pairs()
+    model = train_model(pairs, dataclasses.replace(SMALL, ensemble=MEMBERS, shrink=2.0), progress=False)
+    return model, pairs
+
+
+def _single(model, member):
+    """One model of the ensemble on its own, with the ensemble's energy settings."""
+    return dataclasses.replace(member, members=(), energy=model.energy)
+
+
+def test_an_ensemble_is_the_mean_of_its_models_in_both_engines(ensemble) -> None:
+    model, pairs = ensemble
+    assert len(model.ensemble) == 2 and model.inputs == "neighbours" and model.members[0].inputs == "posture"
+    assert "ensemble of 2" in model.describe()
+    seq = pairs[1].kinect
+    rust = reconstruct_recording(model, seq)
+    parts = [reconstruct_recording(_single(model, m), seq) for m in model.ensemble]
+    assert np.max(np.abs(parts[0] - parts[1])) > 1e-3          # the models differ: the mean is not either
+    np.testing.assert_allclose(rust, np.mean(parts, axis=0), atol=1e-12)
+    np.testing.assert_allclose(reconstruct_recording(model, seq, engine="reference"), rust, atol=1e-8)
+    np.testing.assert_allclose(run_many(model, [seq])[0], rust, atol=1e-12)
+    rec = Reconstructor(model)
+    stepped = np.array([rec.step(seq.positions[t], seq.states[t], seq.time[t]) for t in range(seq.n_frames)])
+    np.testing.assert_allclose(stepped, rust, atol=1e-12)
+    rec.reset()                                                 # every model of the ensemble forgets the user
+    np.testing.assert_allclose(rec.run(seq.positions, seq.states, seq.time), rust, atol=1e-12)
+
+
+def test_an_ensemble_survives_the_model_file(ensemble, tmp_path) -> None:
+    model, pairs = ensemble
+    save_model(model, tmp_path / "e.npz")
+    back = load_model(tmp_path / "e.npz")
+    assert [m.inputs for m in back.ensemble] == ["neighbours", "posture"]
+    seq = pairs[0].kinect
+    np.testing.assert_array_equal(reconstruct_recording(back, seq), reconstruct_recording(model, seq))
+
+
+def test_gates_reach_every_model_of_an_ensemble(ensemble) -> None:
+    model, _ = ensemble
+    name = model.skeleton.joints[4]
+    gated = with_gates(model, {name: PASS_THROUGH})
+    assert all(name in m.passthrough for m in gated.ensemble)
+    assert all(math.isinf(gp.shrink) for m in with_shrink(model, math.inf).ensemble for gp in m.gps if gp is not None)
+
+
+def test_members_must_match_the_ensemble(ensemble) -> None:
+    model, _ = ensemble
+    with pytest.raises(ModelError, match="members of its own"):
+        dataclasses.replace(model, members=(model,))
+    with pytest.raises(ModelError, match="passes other joints through"):
+        dataclasses.replace(model, members=(dataclasses.replace(model.members[0],
+                                                                passthrough=(model.skeleton.joints[3],)),))
+
+
+def test_the_selection_scores_the_ensemble_and_trains_what_it_chose() -> None:
+    pairs = _pairs(4, frames=60)
+    sel = select_predictor(pairs, SMALL, trained=MEMBERS, shrinks=(1.0,), solvers=("closed",), progress=False,
+                           tune_energy=False, choose_output=False)
+    rows = {r["label"]: r for r in sel.table}
+    assert "ensemble/shrink 1/closed" in rows and len(rows["ensemble/shrink 1/closed"]["folds_cm"]) == 3
+    # the ensemble is the most complex candidate: it wins ties with none
+    ens = Candidate(*ENSEMBLE, 1.0, "closed")
+    assert max([ens, Candidate("posture", "ard", 1.0, "closed")], key=candidate_order) == ens
+    chosen = dataclasses.replace(sel, chosen=ens, members=MEMBERS)
+    cfg, _ = selected_config(SMALL, chosen)
+    assert cfg.ensemble == MEMBERS and (cfg.inputs, cfg.kernel) == MEMBERS[0]
+    assert "ensemble" in chosen.format() and chosen.summary()["ensemble"] == [list(m) for m in MEMBERS]
+    single = select_predictor(pairs, SMALL, trained=MEMBERS, shrinks=(1.0,), solvers=("closed",), progress=False,
+                              tune_energy=False, choose_output=False, ensemble=False)
+    assert not any(r["inputs"] == "ensemble" for r in single.table)
