@@ -81,7 +81,8 @@ TRAIN_CONFIG = dict(inducing=64, method="fitc", fit_frames=2000, max_iter=100, s
 SKELETONS = ("kinect_v1", "kinect_v2", "nite2")
 #: The motion of a clip: Bandai ``dataset-1_bow_...`` -> ``bow``; CMU ``131_01`` -> ``131``.
 GROUP_BY = r"^dataset-\d_([a-z-]+)_|^(\d+)_"
-CANDIDATES = (("neighbours", "iso"), ("neighbours", "ard"))
+#: Every trained predictor of the selection, so that it can choose their ensemble (docs/method.md).
+CANDIDATES = (("neighbours", "iso"), ("neighbours", "ard"), ("extended", "ard"), ("posture", "iso"), ("posture", "ard"))
 #: What each joint set's bundled model is trained on (decided by measurement: the module docstring).
 SOURCE = {"kinect_v1": "uiprmd", "kinect_v2": "uiprmd", "nite2": "uiprmd"}
 DATA_LABEL = {"uiprmd": ("REAL UI-PRMD (Kinect v2 + Vicon Plug-in Gait joint centres, subjects s01-s07, "

@@ -7,6 +7,7 @@ The data are the small SIMULATED stick figures of ``tests/synthetic.py``.
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 import warnings
 from pathlib import Path
@@ -325,7 +326,12 @@ def test_train_cli_selects_by_default_and_none_keeps_the_paper(tmp_path, capsys)
         if gp is not None:       # the per-joint calibration, else the chosen candidate's fallback
             gate = sel["joint_gates"].get(name, {"shrink": chosen, "reach": sel["chosen"]["reach"],
                                                  "knee": sel["chosen"]["knee"]})
-            assert (gp.shrink, gp.reach, gp.knee) == (float(gate["shrink"]), gate["reach"], gate["knee"])
+            if (float(gate["shrink"]), gate["reach"], gate["knee"]) == PASS_THROUGH:
+                assert name in model.passthrough and math.isinf(gp.shrink)
+            else:
+                assert (gp.shrink, gp.reach, gp.knee) == (float(gate["shrink"]), gate["reach"], gate["knee"])
+    last = sel["fallback"].get("passed_through_last", [])
+    assert all(name in model.passthrough for name in last)
     assert model.energy.solver == sel["chosen"]["solver"]
     energy = sel["energy"]["chosen"]
     assert set(energy) == {"w_temporal", "w_reliability", "w_continuity", "skeleton_fit"}
@@ -521,3 +527,16 @@ def load_model_roundtrip(model):
     with tempfile.TemporaryDirectory() as d:
         save_model(model, Path(d) / "m.npz")
         return load_model(Path(d) / "m.npz")
+
+
+def test_the_last_do_no_harm_pass_names_the_joints_the_final_settings_leave_worse_than_raw() -> None:
+    from kinect_recon.selection.select import _worse_than_raw
+
+    joints = ("a", "b", "c")
+    chosen, raw1, raw2 = ErrorStats(joints), ErrorStats(joints), ErrorStats(joints)
+    chosen.add(np.array([[0.040, 0.020, 0.5], [0.042, 0.020, 0.5]]))
+    raw1.add(np.array([[0.041, 0.030, 0.1]]))      # pooled over the folds: a 0.04, b 0.03, c 0.1
+    raw2.add(np.array([[0.039, 0.030, 0.1]]))
+    # a: 4.1 cm against the sensor's 4.0 (worse); b better; c worse but without a GP (nothing to pass through)
+    assert _worse_than_raw(chosen, [raw1, raw2], {"a", "b"}) == ["a"]
+    assert _worse_than_raw(chosen, [raw1, raw2], {"b"}) == []

@@ -466,6 +466,16 @@ def _calibrate_joints(chosen: Candidate, primary: _FoldScores, fb: _FoldScores, 
     return gates, info
 
 
+def _worse_than_raw(chosen: ErrorStats, raw_folds: list[ErrorStats], has_gp: set[str]) -> list[str]:
+    """The joints with a GP whose pooled error in ``chosen`` is above the sensor's (``raw_folds``,
+    the same held-out folds), in joint order."""
+    sums = sum(st.sums for st in raw_folds)
+    counts = sum(st.counts for st in raw_folds)
+    return [j for k, j in enumerate(chosen.joints)
+            if j in has_gp and chosen.counts[k] and counts[k]
+            and chosen.sums[k] / chosen.counts[k] > sums[k] / counts[k]]
+
+
 def _joint_errors_of_many(picks: dict[int, ErrorStats]) -> float:
     """The mean error (cm) of a combination: joint ``j``'s errors from ``picks[j]``."""
     sums = sum(float(st.sums[j]) for j, st in picks.items())
@@ -584,6 +594,10 @@ class Selection:
             lines.append(f"output, on the same folds: {'skeleton fit (constant bones)' if self.energy.get('skeleton_fit') else 'free'}"
                          f" (free {free['heldout_error_cm']:.2f} cm, bone-length sd {free['bone_sd_cm']:.2f} cm; fitted "
                          f"{fit['heldout_error_cm']:.2f} cm, bone-length sd {fit['bone_sd_cm']:.2f} cm{sensor}: {OUTPUT_RULE})")
+        last = self.fallback_calibration.get("passed_through_last")
+        if last:
+            lines.append(f"passed through last (the chosen energy and output left them worse than the sensor on the "
+                         f"held-out folds): {', '.join(last)}")
         return "\n".join(lines)
 
 
@@ -726,8 +740,10 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         # out where the other does better (REAL MSR Action3D: the free output of a model trained
         # on REAL UI-PRMD made the bones of every recording vary 3x as much, the fit of none).
         cands = [{**energy_choice, "skeleton_fit": fit} for fit in (False, True)]
+        errs: list[ErrorStats] = []
         for cand, (err, smooth, not_worse) in zip(cands, score_candidates(fold_models, [held for _, held in split],
                                                                           cands)):
+            errs.append(err)
             output_table.append({"skeleton_fit": cand["skeleton_fit"], "heldout_error_cm": err.mean_cm,
                                  "heldout_jitter": smooth.jitter, "bone_sd_cm": smooth.bone_sd_cm,
                                  "jitter_not_worse": not_worse})
@@ -745,6 +761,15 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         else:
             use_fit = accurate
         energy_choice = {**energy_choice, "skeleton_fit": use_fit}
+        # Do no harm, last: the energy and output were chosen on the mean over the joints, so a
+        # joint the chosen settings leave worse than the sensor on the held-out folds (pooled) is
+        # passed through (REAL UI-PRMD: the strong temporal term made the floor of the root lag
+        # it, 4.003 against the sensor's 4.001 cm on two people never seen).
+        harmed = _worse_than_raw(errs[int(use_fit)], primary.floor_folds["raw"], has_gp)
+        for j in harmed:
+            joint_gates[j] = PASS_THROUGH
+        if harmed:
+            calibration = {**calibration, "passed_through_last": harmed}
     return Selection(chosen=chosen, table=table, floors=floors, groups=len(set(keys)), floor_joints=floor_joints,
                      members=members if (chosen.inputs, chosen.kernel) == ENSEMBLE else (),
                      fallback_calibration=calibration, joint_gates=joint_gates,
