@@ -27,9 +27,9 @@ Per joint set:
 2. **The bundled model**: the same training on all of its pairs. Training is
    ``kinect-recon train``'s: the predictor selected by cross-validation (``kinect_recon.select``;
    REAL pairs: folds of whole people, the fallback calibrated on folds of whole movements;
-   SIMULATED: folds of whole motions, ``GROUP_BY``) over the candidates ``CANDIDATES`` (the
-   paper's neighbour inputs, isotropic or ARD, keeping the files small), FITC with M = 64
-   inducing inputs per joint (``TRAIN_CONFIG``). For kinect_v1 the energy's do-no-harm rule is
+   SIMULATED: folds of whole motions, ``GROUP_BY``) over the candidates ``CANDIDATES`` (every
+   trained predictor, so that their ensemble can be chosen), FITC with M = 64 inducing inputs
+   per joint (``TRAIN_CONFIG``, keeping the files small). For kinect_v1 the energy's do-no-harm rule is
    also asked of REAL recordings of that sensor without ground truth (``train
    --sensor-recordings``): MSR Action3D's odd subjects (``MSR_SENSOR_SUBJECTS``); the even
    subjects are never seen, and ``scripts/do_no_harm.py`` reports them apart. The check's
@@ -46,14 +46,19 @@ exist here, so for those the choice between the simulator and UI-PRMD mapped ont
 was measured with this script's check (``--check-only``), on REAL KERAAL (``kinect-recon
 evaluate``'s definition-free error) and on REAL MSR Action3D (``scripts/do_no_harm.py``):
 
-- kinect_v2: UI-PRMD, the full correction (the check: raw 6.01 -> gp 4.33 cm, no joint worse).
+- kinect_v2: UI-PRMD, the full correction; the selection chose the ensemble of the five
+  predictors (the check: raw 6.01 -> gp 3.89 cm, 35% below raw, ``mean-offset`` 4.43, no joint
+  worse; before the ensemble 4.33).
 - nite2: UI-PRMD, the constant correction (:data:`CORRECTION`): the full one was worse than raw
   on RightHip (4.50 against 4.46 cm); the constant one passes (5.82 -> 4.12, no joint worse).
 - kinect_v1: **refused**, both ways. The output stage the MSR Action3D do-no-harm rule needs (the
   skeleton fit: the free output made the bones of every MSR recording vary 3x as much as the
   sensor's) moves HipCenter to 4.05 cm against raw 4.00 (full and constant correction alike);
   the SIMULATED model is worse than raw on 14 joints. The bundled kinect_v1 file is the previous
-  round's SIMULATED model, unchanged, until a candidate passes.
+  round's SIMULATED model, unchanged, until a candidate passes. With the ensemble and the
+  selection's last do-no-harm pass the REAL candidate now passes the check (``--check-only``:
+  raw 6.13 -> gp 4.11 cm, 33% below raw, no joint worse); it is not bundled yet: its MSR
+  Action3D do-no-harm figures (``scripts/do_no_harm.py --models DIR``) are not measured.
 
 Licences: what is derived from the Bandai-Namco data carries CC BY-NC 4.0, the CMU data its
 terms, UI-PRMD is public domain (ODC-PDDL 1.0); see ``python/kinect_recon/data/ATTRIBUTION.md``.

@@ -56,7 +56,9 @@ def test_bundled_files_are_small_attributed_and_held_out(skeleton):
     """The files, their attribution, what they were trained on; the REAL-trained ones passed their
     check on REAL people held out of it."""
     model_path = kr.default_model_path(skeleton)
-    assert model_path.stat().st_size < 3_000_000
+    # the bundled kinect_v2 model is an ensemble of five models at M = 64 (3.8 MB): the limit
+    # keeps the wheel small, not one model per file
+    assert model_path.stat().st_size < 5_000_000
     model = kr.load_model(model_path)
     assert model.skeleton.name == skeleton and model.summary["train"]["inducing"] == 64
     meta = model.summary["default_model"]
