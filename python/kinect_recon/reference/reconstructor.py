@@ -114,7 +114,7 @@ class Reconstructor:
         self.info = FrameInfo()
         if self._fit is not None:
             self._fit.reset()
-        for r in getattr(self, "_members", ()):
+        for r in self._members:
             r.reset()
 
     @property

@@ -768,6 +768,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         harmed = _worse_than_raw(errs[int(use_fit)], primary.floor_folds["raw"], has_gp)
         for j in harmed:
             joint_gates[j] = PASS_THROUGH
+            floor_joints.pop(j, None)      # no longer held at the floor
         if harmed:
             calibration = {**calibration, "passed_through_last": harmed}
     return Selection(chosen=chosen, table=table, floors=floors, groups=len(set(keys)), floor_joints=floor_joints,
