@@ -98,7 +98,7 @@ DATA_LABEL = {"uiprmd": ("REAL UI-PRMD (Kinect v2 + Vicon Plug-in Gait joint cen
 #: ``full``, the selected GP correction; ``constant``, only its pose-independent part, every
 #: joint's gate the floor (the mean training offset under the energy; the joints the selection
 #: left uncorrected stay so), the GPs kept for the novelty score.
-CORRECTION = {"kinect_v1": "full", "kinect_v2": "full", "nite2": "constant"}
+CORRECTION = {"kinect_v1": "full", "kinect_v2": "full", "nite2": "full"}
 CORRECTIONS = ("full", "constant")
 #: The REAL UI-PRMD people the held-out check keeps out of the checked model's training.
 CHECK_PEOPLE = ("s06", "s07")

@@ -341,8 +341,10 @@ def test_train_cli_selects_by_default_and_none_keeps_the_paper(tmp_path, capsys)
     # The output stage: both rows scored on the folds, the rule applied, the choice in the model.
     free, fit = sel["output"]["table"]
     assert (free["skeleton_fit"], fit["skeleton_fit"]) == (False, True) and fit["bone_sd_cm"] < free["bone_sd_cm"]
-    # with sensor recordings, do no harm to them first (bone-length sd and jitter), then accuracy
-    harm = [min(r["sensor_bone_sd_not_worse"], r["sensor_jitter_not_worse"]) for r in (free, fit)]
+    # do no harm first (bone-length sd and jitter, to the held-out recordings' sensor side and to
+    # the sensor recordings without ground truth), then accuracy
+    harm = [min(r["bone_sd_not_worse"], r["jitter_not_worse"], r["sensor_bone_sd_not_worse"],
+                r["sensor_jitter_not_worse"]) for r in (free, fit)]
     assert all(0.0 <= h <= 1.0 for h in harm)
     if (harm[0] >= 0.95) != (harm[1] >= 0.95):
         expected = harm[1] >= 0.95
@@ -351,7 +353,8 @@ def test_train_cli_selects_by_default_and_none_keeps_the_paper(tmp_path, capsys)
     else:
         expected = fit["heldout_error_cm"] <= free["heldout_error_cm"] * (1 + TOLERANCE)
     assert model.energy.skeleton_fit == energy["skeleton_fit"] == expected
-    assert fit["sensor_bone_sd_not_worse"] == 1.0      # constant bones never vary more than the sensor's
+    # constant bones never vary more than the sensor's
+    assert fit["sensor_bone_sd_not_worse"] == fit["bone_sd_not_worse"] == 1.0
     assert "output, on the same folds:" in text and "of the sensor recordings no worse in bone-length sd" in text
     assert main(["info", str(out)]) == 0
     assert "selected by 2-fold cross-validation" in capsys.readouterr().out

@@ -383,8 +383,9 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
 
 
 #: How the output stage is chosen (the model summaries record it).
-OUTPUT_RULE = (f"do no harm first: with sensor recordings without ground truth, an output that leaves fewer than "
-               f"{DO_NO_HARM_SHARE:.0%} of them no worse in bone-length variation and jitter is out where the other does not (where "
+OUTPUT_RULE = (f"do no harm first: an output that leaves fewer than {DO_NO_HARM_SHARE:.0%} of the held-out recordings "
+               f"(their sensor side), or of the sensor recordings without ground truth where given, no worse in "
+               f"bone-length variation and jitter is out where the other does not (where "
                f"neither does, the closer); then the skeleton fit (constant bones) unless it is more than "
                f"{TOLERANCE:.1%} less accurate than the free output")
 
@@ -588,9 +589,12 @@ class Selection:
                          + f": {ENERGY_RULE})")
         if len(self.output_table) == 2:
             free, fit = self.output_table
-            sensor = "".join(f"; {name} leaves {r['sensor_bone_sd_not_worse']:.0%} / {r['sensor_jitter_not_worse']:.0%} "
-                             f"of the sensor recordings no worse in bone-length sd / jitter"
-                             for name, r in (("free", free), ("fitted", fit)) if "sensor_bone_sd_not_worse" in r)
+            sensor = "".join(f"; {name} leaves {r['bone_sd_not_worse']:.0%} / {r['jitter_not_worse']:.0%} "
+                             f"of the held-out recordings no worse in bone-length sd / jitter"
+                             for name, r in (("free", free), ("fitted", fit)) if "bone_sd_not_worse" in r)
+            sensor += "".join(f"; {name} leaves {r['sensor_bone_sd_not_worse']:.0%} / {r['sensor_jitter_not_worse']:.0%} "
+                              f"of the sensor recordings no worse in bone-length sd / jitter"
+                              for name, r in (("free", free), ("fitted", fit)) if "sensor_bone_sd_not_worse" in r)
             lines.append(f"output, on the same folds: {'skeleton fit (constant bones)' if self.energy.get('skeleton_fit') else 'free'}"
                          f" (free {free['heldout_error_cm']:.2f} cm, bone-length sd {free['bone_sd_cm']:.2f} cm; fitted "
                          f"{fit['heldout_error_cm']:.2f} cm, bone-length sd {fit['bone_sd_cm']:.2f} cm{sensor}: {OUTPUT_RULE})")
@@ -735,23 +739,24 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         # The output stage, on the same folds: free positions, or the constant-bone skeleton fit
         # (offline over each held-out recording, as reconstruct gives it). Constant bones are
         # what an animation needs, so the fit wins unless it costs more than the tolerance.
-        # With sensor recordings (no ground truth), do no harm first: an output that leaves
-        # fewer than DO_NO_HARM_SHARE of them no worse in bone-length variation and jitter is
-        # out where the other does better (REAL MSR Action3D: the free output of a model trained
-        # on REAL UI-PRMD made the bones of every recording vary 3x as much, the fit of none).
+        # Do no harm first: an output that leaves fewer than DO_NO_HARM_SHARE of the held-out
+        # recordings (their sensor side) or of the sensor recordings without ground truth no
+        # worse in bone-length variation and jitter is out where the other does better (REAL MSR
+        # Action3D: the free output of a model trained on REAL UI-PRMD made the bones of every
+        # recording vary 3x as much, the fit of none; REAL KERAAL, the same with Kinect v2).
         cands = [{**energy_choice, "skeleton_fit": fit} for fit in (False, True)]
         errs: list[ErrorStats] = []
         for cand, (err, smooth, not_worse) in zip(cands, score_candidates(fold_models, [held for _, held in split],
-                                                                          cands)):
+                                                                          cands, bones=True)):
             errs.append(err)
             output_table.append({"skeleton_fit": cand["skeleton_fit"], "heldout_error_cm": err.mean_cm,
                                  "heldout_jitter": smooth.jitter, "bone_sd_cm": smooth.bone_sd_cm,
-                                 "jitter_not_worse": not_worse})
+                                 "jitter_not_worse": not_worse["jitter"], "bone_sd_not_worse": not_worse["bone_sd"]})
         if sensor:
             for row, sh in zip(output_table, sensor_shares(fold_models, [seq for _, seq in sensor], cands)):
                 row.update({"sensor_jitter_not_worse": sh["jitter"], "sensor_bone_sd_not_worse": sh["bone_sd"]})
-        harm = [min(r.get("sensor_jitter_not_worse", 1.0), r.get("sensor_bone_sd_not_worse", 1.0))
-                for r in output_table]
+        harm = [min(r["jitter_not_worse"], r["bone_sd_not_worse"], r.get("sensor_jitter_not_worse", 1.0),
+                    r.get("sensor_bone_sd_not_worse", 1.0)) for r in output_table]
         free, fit = output_table
         accurate = bool(fit["heldout_error_cm"] <= free["heldout_error_cm"] * (1 + TOLERANCE))
         if (harm[0] >= DO_NO_HARM_SHARE) != (harm[1] >= DO_NO_HARM_SHARE):

@@ -108,26 +108,34 @@ def _folds(pairs: list[Pair], folds: int, seed: int) -> list[tuple[list[Pair], l
             for f in range(folds)]
 
 
-def score_candidates(models: list[Model], held: list[list[Pair]], cands: list[dict[str, Any]]
-           ) -> list[tuple[ErrorStats, SmoothnessStats, float]]:
+def score_candidates(models: list[Model], held: list[list[Pair]], cands: list[dict[str, Any]],
+                     bones: bool = False) -> list[tuple[ErrorStats, SmoothnessStats, dict[str, float]]]:
     """Pooled held-out error and jitter of every energy candidate over the folds' models, and the
-    share of held-out recordings whose output jitter is at most the input's (on the input's
-    present joints, as ``scripts/do_no_harm.py`` measures it)."""
+    shares of held-out recordings whose output leaves the input's jitter (``"jitter"``) and, with
+    ``bones``, its bone-length variation (``"bone_sd"``) no worse (on the input's present joints,
+    as ``scripts/do_no_harm.py`` measures them; :func:`sensor_shares` for recordings without
+    ground truth)."""
     skeleton = models[0].skeleton
     out = [(ErrorStats(skeleton.joints), SmoothnessStats(skeleton)) for _ in cands]
     not_worse = np.zeros(len(cands))
-    n = 0
+    bone_ok = np.zeros(len(cands))
+    n = n_b = 0
     for model, pairs in zip(models, held):
         j_in = [_jitter(pair.kinect.positions, pair.kinect) for pair in pairs]
+        b_in = [_bone_sd(pair.kinect.positions, pair.kinect) if bones else math.nan for pair in pairs]
         n += len(pairs)
+        n_b += sum(math.isfinite(b) and b > 0 for b in b_in)
         for c, ((errors, smooth), cand) in enumerate(zip(out, cands)):
             # every held-out recording of the fold at once, in parallel (reconstruct_recording of each)
-            for pair, ji, rec in zip(pairs, j_in, run_many(model, [p.kinect for p in pairs], **cand)):
+            for pair, ji, bi, rec in zip(pairs, j_in, b_in, run_many(model, [p.kinect for p in pairs], **cand)):
                 k = pair.kinect
                 errors.add(joint_errors(rec, pair.mocap), k.states)
                 smooth.add(rec, k.time, k.states > 0)
                 not_worse[c] += not (_jitter(rec, k) > ji)
-    return [(e, s, float(w / max(n, 1))) for (e, s), w in zip(out, not_worse)]
+                if math.isfinite(bi) and bi > 0:
+                    bone_ok[c] += not (_bone_sd(rec, k) > bi)
+    return [(e, s, {"jitter": float(w / max(n, 1)), **({"bone_sd": float(b / max(n_b, 1))} if bones else {})})
+            for (e, s), w, b in zip(out, not_worse, bone_ok)]
 
 
 def sensor_shares(models: list[Model], recordings: list[Sequence], cands: list[dict[str, Any]],
@@ -219,7 +227,7 @@ def cross_validate(pairs: list[Pair], config: TrainConfig, grid: dict[str, tuple
             fold_iter = tqdm(fold_iter, desc="tuning folds", unit="fold")
         models = [train_model(rest, config, energy=base, progress=False) for rest, _ in fold_iter]
     scores = score_candidates(models, [held for _, held in split], cands)
-    table = [{**cand, "heldout_error_cm": e.mean_cm, "heldout_jitter": s.jitter, "jitter_not_worse": w}
+    table = [{**cand, "heldout_error_cm": e.mean_cm, "heldout_jitter": s.jitter, "jitter_not_worse": w["jitter"]}
              for cand, (e, s, w) in zip(cands, scores)]
     if sensor_recordings:
         for row, share in zip(table, sensor_shares(models, sensor_recordings, cands, bones=False)):
