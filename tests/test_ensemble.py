@@ -16,7 +16,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from synthetic import synthetic_pair  # noqa: E402
 
 from kinect_recon.errors import ModelError  # noqa: E402
-from kinect_recon.method.engine import Reconstructor, reconstruct_recording, run_many  # noqa: E402
+from kinect_recon.method.engine import Reconstructor, reconstruct_recording, run_many, run_many_settings  # noqa: E402
 from kinect_recon.method.model import load_model, save_model  # noqa: E402
 from kinect_recon.method.train import PASS_THROUGH, TrainConfig, train_model  # noqa: E402
 from kinect_recon.selection.select import (ENSEMBLE, Candidate, candidate_order, select_predictor,  # noqa: E402
@@ -58,6 +58,26 @@ def test_an_ensemble_is_the_mean_of_its_models_in_both_engines(ensemble) -> None
     np.testing.assert_allclose(stepped, rust, atol=1e-12)
     rec.reset()                                                 # every model of the ensemble forgets the user
     np.testing.assert_allclose(rec.run(seq.positions, seq.states, seq.time), rust, atol=1e-12)
+
+
+def test_run_many_settings_equals_run_many_of_each_setting(ensemble) -> None:
+    """The energy search's shortcut: the body frames and GP predictions made once for many
+    settings give every setting's run_many bit for bit, an ensemble's mean included; settings
+    it cannot share (the skeleton fit, another max_gap) run on their own, in their place."""
+    model, pairs = ensemble
+    seqs = [p.kinect for p in pairs[:3]]
+    settings = [{}, {"w_temporal": 5.0, "w_continuity": 3.0, "w_reliability": 0.0},
+                {"skeleton_fit": True}, {"w_temporal": 0.0}, {"max_gap": 0.01},
+                {"solver": "gauss-newton", "w_bone": 1.0, "gn_iterations": 2}]
+    got = run_many_settings(model, seqs, settings)
+    assert len(got) == len(settings)
+    for opts, outs in zip(settings, got):
+        want = run_many(model, seqs, **opts)
+        assert len(outs) == len(seqs)
+        for a, b in zip(outs, want):
+            np.testing.assert_array_equal(a, b)
+    assert np.max(np.abs(got[0][0] - got[1][0])) > 1e-4        # the settings do differ
+    assert run_many_settings(model, seqs, []) == []
 
 
 def test_an_ensemble_survives_the_model_file(ensemble, tmp_path) -> None:

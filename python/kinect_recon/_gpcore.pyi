@@ -138,6 +138,14 @@ def run_many(
     threads: int = 0,
 ) -> list[npt.NDArray[np.float64]]: ...
 
+def run_many_settings(
+    reconstructors: Sequence[RustReconstructor],
+    positions: Sequence[npt.NDArray[np.float64]],
+    states: Sequence[npt.NDArray[np.uint8]],
+    times: Sequence[npt.NDArray[np.float64]],
+    threads: int = 0,
+) -> list[list[npt.NDArray[np.float64]]]: ...
+
 @final
 class RustSkeletonFit:
     """The constant-bone skeleton fit of one user's stream (``kinect_recon.skeleton_fit``)."""

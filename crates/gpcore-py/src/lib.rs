@@ -560,17 +560,83 @@ fn run_many<'py>(
         let this = PyReconstructor::borrow(reconstructor)?;
         (Arc::clone(this.core.model()), *this.core.config())
     };
+    let seqs = sequence_refs(model.n_joints(), &positions, &states, &times, "run_many")?;
+    let outs = zeros_like(py, &seqs, model.n_joints());
+    with_slices(&outs, |slices| py.detach(|| gpcore::run_many(&model, &config, &seqs, slices, threads)).map_err(map_run_err))?;
+    Ok(outs)
+}
+
+/// run_many_settings(reconstructors, positions, states, times, threads=0) -> list of lists of (T_i, J, 3)
+///
+/// `run_many` with each reconstructor's options at once (one list of outputs per reconstructor,
+/// the same bits as `run_many` of each): every sequence's body frames and GP predictions are
+/// made once for all. The model is the first reconstructor's (the others give their options
+/// only: build them from the same model); they must agree on `max_gap`, `teleport_speed`,
+/// `teleport_min` and `scale_offsets`, none with coupled GP inputs.
+#[pyfunction]
+#[pyo3(signature = (reconstructors, positions, states, times, threads = 0))]
+fn run_many_settings<'py>(
+    py: Python<'py>,
+    reconstructors: Vec<Bound<'py, PyReconstructor>>,
+    positions: Vec<PyReadonlyArrayDyn<'py, f64>>,
+    states: Vec<PyReadonlyArrayDyn<'py, u8>>,
+    times: Vec<PyReadonlyArrayDyn<'py, f64>>,
+    threads: usize,
+) -> PyResult<Vec<Vec<Bound<'py, PyArray3<f64>>>>> {
+    let mut configs = Vec::with_capacity(reconstructors.len());
+    let mut model: Option<Arc<gpcore::Model>> = None;
+    for r in &reconstructors {
+        let this = PyReconstructor::borrow(r)?;
+        if model.is_none() {
+            model = Some(Arc::clone(this.core.model()));
+        }
+        configs.push(*this.core.config());
+    }
+    let Some(model) = model else {
+        return Ok(Vec::new());
+    };
     let n = model.n_joints();
+    let seqs = sequence_refs(n, &positions, &states, &times, "run_many_settings")?;
+    let outs: Vec<Vec<Bound<'py, PyArray3<f64>>>> = configs.iter().map(|_| zeros_like(py, &seqs, n)).collect();
+    let mut guards = Vec::with_capacity(outs.len());
+    for per_config in &outs {
+        let mut g = Vec::with_capacity(per_config.len());
+        for o in per_config {
+            g.push(o.try_readwrite().map_err(|e| PyValueError::new_err(e.to_string()))?);
+        }
+        guards.push(g);
+    }
+    // (sequence, config) as the core takes them
+    let mut by_seq: Vec<Vec<&mut [f64]>> = (0..seqs.len()).map(|_| Vec::with_capacity(configs.len())).collect();
+    for g in &mut guards {
+        for (i, o) in g.iter_mut().enumerate() {
+            by_seq[i].push(o.as_slice_mut().map_err(|e| PyValueError::new_err(e.to_string()))?);
+        }
+    }
+    py.detach(|| gpcore::run_many_settings(&model, &configs, &seqs, &mut by_seq, threads)).map_err(map_run_err)?;
+    drop(by_seq);
+    drop(guards);
+    Ok(outs)
+}
+
+/// The sequences of `run_many` and `run_many_settings`, their shapes checked.
+fn sequence_refs<'a, 'py>(
+    n: usize,
+    positions: &'a [PyReadonlyArrayDyn<'py, f64>],
+    states: &'a [PyReadonlyArrayDyn<'py, u8>],
+    times: &'a [PyReadonlyArrayDyn<'py, f64>],
+    what: &str,
+) -> PyResult<Vec<SequenceRef<'a>>> {
     if states.len() != positions.len() || times.len() != positions.len() {
         return Err(PyValueError::new_err(format!(
-            "run_many needs as many states and times arrays as positions arrays, got {}, {} and {}",
+            "{what} needs as many states and times arrays as positions arrays, got {}, {} and {}",
             positions.len(),
             states.len(),
             times.len()
         )));
     }
     let mut seqs = Vec::with_capacity(positions.len());
-    for (i, ((p, s), t)) in positions.iter().zip(&states).zip(&times).enumerate() {
+    for (i, ((p, s), t)) in positions.iter().zip(states).zip(times).enumerate() {
         let tm = c_slice(t, &format!("times[{i}]"), &[None])?;
         let k = tm.len();
         seqs.push(SequenceRef {
@@ -579,25 +645,32 @@ fn run_many<'py>(
             times: tm,
         });
     }
-    let outs: Vec<Bound<'py, PyArray3<f64>>> = seqs.iter().map(|s| PyArray3::<f64>::zeros(py, [s.times.len(), n, 3], false)).collect();
-    {
-        let mut guards = Vec::with_capacity(outs.len());
-        for o in &outs {
-            guards.push(o.try_readwrite().map_err(|e| PyValueError::new_err(e.to_string()))?);
-        }
-        let mut slices = Vec::with_capacity(guards.len());
-        for g in &mut guards {
-            slices.push(g.as_slice_mut().map_err(|e| PyValueError::new_err(e.to_string()))?);
-        }
-        py.detach(|| gpcore::run_many(&model, &config, &seqs, &mut slices, threads)).map_err(map_run_err)?;
+    Ok(seqs)
+}
+
+/// One zero (T_i, J, 3) output array per sequence.
+fn zeros_like<'py>(py: Python<'py>, seqs: &[SequenceRef<'_>], n: usize) -> Vec<Bound<'py, PyArray3<f64>>> {
+    seqs.iter().map(|s| PyArray3::<f64>::zeros(py, [s.times.len(), n, 3], false)).collect()
+}
+
+/// `f` on the writable data of `outs`.
+fn with_slices<'py>(outs: &[Bound<'py, PyArray3<f64>>], f: impl FnOnce(&mut [&mut [f64]]) -> PyResult<()>) -> PyResult<()> {
+    let mut guards = Vec::with_capacity(outs.len());
+    for o in outs {
+        guards.push(o.try_readwrite().map_err(|e| PyValueError::new_err(e.to_string()))?);
     }
-    Ok(outs)
+    let mut slices = Vec::with_capacity(guards.len());
+    for g in &mut guards {
+        slices.push(g.as_slice_mut().map_err(|e| PyValueError::new_err(e.to_string()))?);
+    }
+    f(&mut slices)
 }
 
 #[pymodule]
 fn _gpcore(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(kernel_matrix, m)?)?;
     m.add_function(wrap_pyfunction!(run_many, m)?)?;
+    m.add_function(wrap_pyfunction!(run_many_settings, m)?)?;
     m.add_class::<PySparseGp>()?;
     m.add_class::<PyReconstructor>()?;
     m.add_class::<skeleton_fit_py::PySkeletonFit>()?;

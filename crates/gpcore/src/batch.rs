@@ -30,7 +30,7 @@ pub fn run_many(
         return Err(CoreError::ShapeMismatch { what: "number of output arrays", expected: sequences.len(), got: outs.len() }.into());
     }
     config.validate()?;
-    let mut work = || -> Vec<Result<(), RunError>> {
+    let work = || -> Vec<Result<(), RunError>> {
         sequences
             .par_iter()
             .zip(outs.par_iter_mut())
@@ -41,6 +41,39 @@ pub fn run_many(
             })
             .collect()
     };
+    in_pool(threads, work)
+}
+
+/// [`run_many`] with every config of `configs` at once: `outs[i][k]` (T_i, J, 3) gets sequence
+/// `i` reconstructed with config `k`, bit for bit as [`run_many`] with that config gives it,
+/// each sequence's body frames and GP predictions made once for all configs
+/// ([`Reconstructor::run_settings`], which says what the configs must share).
+pub fn run_many_settings(
+    model: &Arc<Model>,
+    configs: &[EnergyConfig],
+    sequences: &[SequenceRef<'_>],
+    outs: &mut [Vec<&mut [f64]>],
+    threads: usize,
+) -> Result<(), RunError> {
+    if outs.len() != sequences.len() {
+        return Err(CoreError::ShapeMismatch { what: "number of output lists", expected: sequences.len(), got: outs.len() }.into());
+    }
+    for c in configs {
+        c.validate()?;
+    }
+    let work = || -> Vec<Result<(), RunError>> {
+        sequences
+            .par_iter()
+            .zip(outs.par_iter_mut())
+            .enumerate()
+            .map(|(i, (seq, out))| Reconstructor::run_settings(model, configs, seq.positions, seq.states, seq.times, out).map_err(|e| e.in_sequence(i)))
+            .collect()
+    };
+    in_pool(threads, work)
+}
+
+/// `work` on `threads` workers (0: rayon's default pool); the first error in input order.
+fn in_pool(threads: usize, work: impl FnOnce() -> Vec<Result<(), RunError>> + Send) -> Result<(), RunError> {
     let results = if threads == 0 {
         work()
     } else {

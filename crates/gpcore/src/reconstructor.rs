@@ -797,83 +797,133 @@ impl Reconstructor {
     /// frame is that of [`Self::step`], so the bits are too); pass 3 runs the sequential
     /// rest (temporal prediction, reliability, solve).
     fn run_blocked(&mut self, positions: &[f64], states: &[u8], times: &[f64], out: &mut [f64], sink: &mut FrameSink<'_>) -> Result<(), RunError> {
-        let n = self.n_joints();
         let total = times.len();
-        let cap = total.min(RUN_BLOCK);
-        let mut blk = Block {
-            xl: vec![ZERO; cap * n],
-            xc: vec![ZERO; cap * n],
-            f: vec![ZERO; cap * n],
-            st: vec![0; cap * n],
-            user_len: vec![0.0; cap * n],
-            mu: vec![ZERO; cap * n],
-            var: vec![0.0; cap * n],
-            nov: vec![f64::NAN; cap * n],
-            frames: Vec::with_capacity(cap),
-        };
+        let mut blk = Block::new(total.min(RUN_BLOCK), self.n_joints());
         // The history's newest time as pass 1 sees it (pass 3 pushes later).
         let mut last = (self.hist.len > 0).then(|| self.hist.times[self.hist.newest]);
         let mut start = 0;
         while start < total {
             let end = (start + RUN_BLOCK).min(total);
-            blk.frames.clear();
-            let mut failed = None;
-            // Pass 1.
-            for i in start..end {
-                let (pos, st) = (&positions[3 * n * i..3 * n * (i + 1)], &states[n * i..n * (i + 1)]);
-                match self.prepare(pos, st, times[i], last) {
-                    Err(e) => {
-                        failed = Some(RunError::new(e).at_frame(i));
-                        break;
-                    }
-                    Ok((info, frame)) => {
-                        let b = blk.frames.len();
-                        if info.reset {
-                            last = None;
-                        }
-                        if frame.is_some() {
-                            last = Some(times[i]);
-                            let r = b * n..(b + 1) * n;
-                            blk.xl[r.clone()].copy_from_slice(&self.s.xl);
-                            blk.xc[r.clone()].copy_from_slice(&self.s.xc);
-                            blk.f[r.clone()].copy_from_slice(&self.s.f);
-                            blk.st[r.clone()].copy_from_slice(&self.s.st);
-                            blk.user_len[r].copy_from_slice(&self.s.user_len);
-                        }
-                        blk.frames.push((info, frame));
-                    }
-                }
-            }
-            // Pass 2.
-            self.predict_block(&mut blk);
-            // Pass 3.
-            for (b, &(mut info, frame)) in blk.frames.iter().enumerate() {
-                let i = start + b;
-                let o = &mut out[3 * n * i..3 * n * (i + 1)];
-                if info.reset {
-                    self.hist.len = 0;
-                }
-                let Some(frame) = frame else {
-                    self.unanchored_output(&info, &positions[3 * n * i..3 * n * (i + 1)], o);
-                    self.info = info;
-                    sink.put(i, &info, self.novelty);
-                    continue;
-                };
-                let r = b * n..(b + 1) * n;
-                self.s.xl.copy_from_slice(&blk.xl[r.clone()]);
-                self.s.xc.copy_from_slice(&blk.xc[r.clone()]);
-                self.s.st.copy_from_slice(&blk.st[r.clone()]);
-                self.s.user_len.copy_from_slice(&blk.user_len[r.clone()]);
-                self.s.mu.copy_from_slice(&blk.mu[r.clone()]);
-                self.s.var.copy_from_slice(&blk.var[r.clone()]);
-                self.s.nov.copy_from_slice(&blk.nov[r]);
-                info.iterations = self.finish(&frame, times[i], info.scale, o);
-                self.pass_through(&positions[3 * n * i..3 * n * (i + 1)], &states[n * i..n * (i + 1)], o);
-                self.info = info;
-                sink.put(i, &info, self.novelty);
-            }
+            let failed = self.prepare_block(positions, states, times, start..end, &mut last, &mut blk);
+            self.finish_block(&blk, start, positions, states, times, out, sink);
             if let Some(e) = failed {
                 // The last good frame's scratch is what `step` would have left.
+                return Err(e);
+            }
+            start = end;
+        }
+        Ok(())
+    }
+
+    /// Passes 1 and 2 of [`Self::run_blocked`] for the frames `range` into `blk`; `last` is the
+    /// history's newest time as pass 1 sees it. The error of the first failing frame, if any
+    /// (`blk` then holds the frames before it).
+    fn prepare_block(&mut self, positions: &[f64], states: &[u8], times: &[f64], range: std::ops::Range<usize>, last: &mut Option<f64>, blk: &mut Block) -> Option<RunError> {
+        let n = self.n_joints();
+        blk.frames.clear();
+        let mut failed = None;
+        for i in range {
+            let (pos, st) = (&positions[3 * n * i..3 * n * (i + 1)], &states[n * i..n * (i + 1)]);
+            match self.prepare(pos, st, times[i], *last) {
+                Err(e) => {
+                    failed = Some(RunError::new(e).at_frame(i));
+                    break;
+                }
+                Ok((info, frame)) => {
+                    let b = blk.frames.len();
+                    if info.reset {
+                        *last = None;
+                    }
+                    if frame.is_some() {
+                        *last = Some(times[i]);
+                        let r = b * n..(b + 1) * n;
+                        blk.xl[r.clone()].copy_from_slice(&self.s.xl);
+                        blk.xc[r.clone()].copy_from_slice(&self.s.xc);
+                        blk.f[r.clone()].copy_from_slice(&self.s.f);
+                        blk.st[r.clone()].copy_from_slice(&self.s.st);
+                        blk.user_len[r].copy_from_slice(&self.s.user_len);
+                    }
+                    blk.frames.push((info, frame));
+                }
+            }
+        }
+        self.predict_block(blk);
+        failed
+    }
+
+    /// Pass 3 of [`Self::run_blocked`]: the block's frames, the first of which is frame `start`.
+    #[allow(clippy::too_many_arguments)]
+    fn finish_block(&mut self, blk: &Block, start: usize, positions: &[f64], states: &[u8], times: &[f64], out: &mut [f64], sink: &mut FrameSink<'_>) {
+        let n = self.n_joints();
+        for (b, &(mut info, frame)) in blk.frames.iter().enumerate() {
+            let i = start + b;
+            let o = &mut out[3 * n * i..3 * n * (i + 1)];
+            if info.reset {
+                self.hist.len = 0;
+            }
+            let Some(frame) = frame else {
+                self.unanchored_output(&info, &positions[3 * n * i..3 * n * (i + 1)], o);
+                self.info = info;
+                sink.put(i, &info, self.novelty);
+                continue;
+            };
+            let r = b * n..(b + 1) * n;
+            self.s.xl.copy_from_slice(&blk.xl[r.clone()]);
+            self.s.xc.copy_from_slice(&blk.xc[r.clone()]);
+            self.s.st.copy_from_slice(&blk.st[r.clone()]);
+            self.s.user_len.copy_from_slice(&blk.user_len[r.clone()]);
+            self.s.mu.copy_from_slice(&blk.mu[r.clone()]);
+            self.s.var.copy_from_slice(&blk.var[r.clone()]);
+            self.s.nov.copy_from_slice(&blk.nov[r]);
+            info.iterations = self.finish(&frame, times[i], info.scale, o);
+            self.pass_through(&positions[3 * n * i..3 * n * (i + 1)], &states[n * i..n * (i + 1)], o);
+            self.info = info;
+            sink.put(i, &info, self.novelty);
+        }
+    }
+
+    /// One sequence reconstructed with each of `configs` (fresh states, the same model) into
+    /// `outs` (one (T, J, 3) array per config): the outputs of [`Self::run`] of a fresh
+    /// reconstructor per config, bit for bit, with the part that precedes the solve (body
+    /// frame, retargeting, the GP predictions, most of the cost) done once. So the configs
+    /// must agree on what that part reads (`max_gap`, `teleport_speed`, `teleport_min`,
+    /// `scale_offsets`) and keep the GP inputs at the observation (the closed form, or
+    /// Gauss-Newton without coupled inputs); they may differ in the weights, the solver and
+    /// the reliability settings. The error of the first failing frame (every output holds the
+    /// frames before it).
+    pub fn run_settings(model: &Arc<Model>, configs: &[EnergyConfig], positions: &[f64], states: &[u8], times: &[f64], outs: &mut [&mut [f64]]) -> Result<(), RunError> {
+        if outs.len() != configs.len() {
+            return Err(CoreError::ShapeMismatch { what: "number of output arrays", expected: configs.len(), got: outs.len() }.into());
+        }
+        let Some(first) = configs.first() else {
+            return Ok(());
+        };
+        for c in configs {
+            if c.solver == SolverKind::GaussNewton && c.coupled_inputs {
+                return Err(CoreError::InvalidParameter { what: "run_settings needs GP inputs at the observation (no coupled inputs)" }.into());
+            }
+            if (c.max_gap, c.teleport_speed, c.teleport_min, c.scale_offsets) != (first.max_gap, first.teleport_speed, first.teleport_min, first.scale_offsets) {
+                return Err(CoreError::InvalidParameter { what: "run_settings needs the same max_gap, teleport_speed, teleport_min and scale_offsets in every config" }.into());
+            }
+        }
+        let mut recs = configs.iter().map(|c| Reconstructor::new(Arc::clone(model), *c)).collect::<Result<Vec<_>, _>>()?;
+        let n = recs[0].n_joints();
+        let t = times.len();
+        check_len("positions (T x J x 3)", 3 * n * t, positions.len())?;
+        check_len("states (T x J)", n * t, states.len())?;
+        for o in outs.iter() {
+            check_len("out (T x J x 3)", 3 * n * t, o.len())?;
+        }
+        let mut blk = Block::new(t.min(RUN_BLOCK), n);
+        let mut last = None;
+        let mut start = 0;
+        while start < t {
+            let end = (start + RUN_BLOCK).min(t);
+            let failed = recs[0].prepare_block(positions, states, times, start..end, &mut last, &mut blk);
+            for (rec, out) in recs.iter_mut().zip(outs.iter_mut()) {
+                rec.finish_block(&blk, start, positions, states, times, out, &mut FrameSink { status: None, novelty: None });
+            }
+            if let Some(e) = failed {
                 return Err(e);
             }
             start = end;
@@ -897,6 +947,23 @@ struct Block {
     var: Vec<f64>,
     nov: Vec<f64>,
     frames: Vec<(FrameInfo, Option<BodyFrame>)>,
+}
+
+impl Block {
+    /// Room for `cap` frames of `n` joints.
+    fn new(cap: usize, n: usize) -> Self {
+        Self {
+            xl: vec![ZERO; cap * n],
+            xc: vec![ZERO; cap * n],
+            f: vec![ZERO; cap * n],
+            st: vec![0; cap * n],
+            user_len: vec![0.0; cap * n],
+            mu: vec![ZERO; cap * n],
+            var: vec![0.0; cap * n],
+            nov: vec![f64::NAN; cap * n],
+            frames: Vec::with_capacity(cap),
+        }
+    }
 }
 
 impl Block {
@@ -1135,6 +1202,60 @@ mod run_tests {
             }
         }
         assert!((*full).clone().with_passthrough(&[20]).is_err());
+    }
+
+    /// `run_settings` against a fresh `run` per config: the same bits for every config, over
+    /// block boundaries, a gap, lost joints and a passed-through start; the configs it refuses.
+    #[test]
+    fn run_settings_equals_a_run_per_config() {
+        let t = RUN_BLOCK + 41;
+        let model = kinect_v1_model(16, 2, UpMode::Auto);
+        let (pos, mut states, _) = kinect_v1_sequence(t, 5);
+        let mut times: Vec<f64> = (0..t).map(|i| i as f64 / 30.0).collect();
+        for j in [0, 12, 16] {
+            states[j] = NOT_TRACKED;
+        }
+        for time in &mut times[70..] {
+            *time += 1.0;
+        }
+        for i in 20..40 {
+            states[20 * i + 9] = NOT_TRACKED;
+        }
+        let base = EnergyConfig::default();
+        let configs = [
+            base,
+            EnergyConfig { w_temporal: 5.0, w_continuity: 3.0, w_reliability: 0.0, ..base },
+            EnergyConfig { w_temporal: 0.0, form: Form::Paper, ..base },
+            EnergyConfig { solver: SolverKind::GaussNewton, w_bone: 0.5, gn_iterations: 3, ..base },
+        ];
+        let mut outs = vec![vec![0.0; 60 * t]; configs.len()];
+        {
+            let mut slices: Vec<&mut [f64]> = outs.iter_mut().map(|o| o.as_mut_slice()).collect();
+            Reconstructor::run_settings(&model, &configs, &pos, &states, &times, &mut slices).unwrap();
+        }
+        for (cfg, got) in configs.iter().zip(&outs) {
+            let mut want = vec![0.0; 60 * t];
+            Reconstructor::new(Arc::clone(&model), *cfg).unwrap().run(&pos, &states, &times, &mut want).unwrap();
+            assert!(got.iter().zip(&want).all(|(x, y)| x.to_bits() == y.to_bits()), "{cfg:?}");
+        }
+        assert_ne!(outs[0], outs[1]);
+        let mut one = vec![0.0; 60 * t];
+        let coupled = EnergyConfig { solver: SolverKind::GaussNewton, coupled_inputs: true, ..base };
+        let gap = EnergyConfig { max_gap: 0.1, ..base };
+        for bad in [[base, coupled], [base, gap]] {
+            let mut slices: Vec<&mut [f64]> = vec![&mut one[..], &mut []];
+            assert!(Reconstructor::run_settings(&model, &bad, &pos, &states, &times, &mut slices).is_err());
+        }
+        // A failing frame: every config's output holds the frames before it.
+        let mut broken = times.clone();
+        broken[RUN_BLOCK + 5] = broken[RUN_BLOCK + 4];
+        let mut outs2 = vec![vec![0.0; 60 * t]; 2];
+        let mut slices: Vec<&mut [f64]> = outs2.iter_mut().map(|o| o.as_mut_slice()).collect();
+        let err = Reconstructor::run_settings(&model, &configs[..2], &pos, &states, &broken, &mut slices).unwrap_err();
+        assert!(err.to_string().contains(&format!("{}", RUN_BLOCK + 5)), "{err}");
+        for (k, o) in outs2.iter().enumerate() {
+            assert!(o[..60 * (RUN_BLOCK + 5)].iter().zip(&outs[k]).all(|(x, y)| x.to_bits() == y.to_bits()));
+        }
     }
 
     /// `run` (blocked where the mode allows) against `step` frame by frame: the same bits, the

@@ -254,6 +254,41 @@ def run_many(model: Model, sequences: Seq[Sequence], threads: int = 0,
     return [_mean_into(first, rest) for first, *rest in zip(*outs)]
 
 
+def run_many_settings(model: Model, sequences: Seq[Sequence], settings: Seq[dict[str, Any]],
+                      threads: int = 0) -> list[list[np.ndarray]]:
+    """:func:`run_many` of ``sequences`` with each of ``settings`` (option dicts, as
+    ``run_many(model, sequences, **options)`` takes them): one list of reconstructions per
+    setting, the same as :func:`run_many` of each gives. The settings that keep the GP inputs at
+    the observation and share the part before the solve (``max_gap``, ``teleport_speed``,
+    ``teleport_min``, ``scale_offsets``) with the first such setting are reconstructed together:
+    each sequence's body frames and GP predictions are made once for all of them (most of the
+    cost; the energy weights only change the solve). The others, and those with the skeleton
+    fit, run one by one."""
+    configs = [model.energy_with(**opts) for opts in settings]
+    shared_keys = ("max_gap", "teleport_speed", "teleport_min", "scale_offsets")
+    together = [k for k, c in enumerate(configs)
+                if not c.skeleton_fit and not (c.solver == "gauss-newton" and c.coupled_inputs)]
+    if together:
+        first = configs[together[0]]
+        together = [k for k in together if all(getattr(configs[k], a) == getattr(first, a) for a in shared_keys)]
+    out: list[list[np.ndarray] | None] = [None] * len(configs)
+    if len(together) > 1:
+        args = ([s.positions for s in sequences], [_states(s.states) for s in sequences], [s.time for s in sequences])
+        per_model = []
+        try:
+            for m in model.ensemble:
+                cores = [build_core(m, configs[k]) for k in together]
+                per_model.append(_gpcore.run_many_settings(cores, *args, threads=threads))
+        except _gpcore.CoreValueError as exc:
+            raise FormatError(str(exc)) from None
+        for i, k in enumerate(together):
+            out[k] = [_mean_into(first_out, rest) for first_out, *rest in zip(*(pm[i] for pm in per_model))]
+    for k, opts in enumerate(settings):
+        if out[k] is None:
+            out[k] = run_many(model, sequences, threads=threads, **opts)
+    return [o for o in out if o is not None]
+
+
 def _mean_into(first: np.ndarray, rest: list[np.ndarray]) -> np.ndarray:
     """The mean of ``first`` and ``rest`` (an ensemble's reconstructions), written into ``first``."""
     for r in rest:

@@ -35,12 +35,12 @@ trained on all pairs with it. Test data never enters: callers pass training pair
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
 from ..evaluation.baselines.tuning import candidates
-from ..method.engine import run_many
+from ..method.engine import run_many_settings
 from ..errors import KinectReconError
 from ..evaluation.evaluate import ErrorStats, joint_errors
 from ..io.csv_npz import Pair
@@ -125,9 +125,8 @@ def score_candidates(models: list[Model], held: list[list[Pair]], cands: list[di
         b_in = [_bone_sd(pair.kinect.positions, pair.kinect) if bones else math.nan for pair in pairs]
         n += len(pairs)
         n_b += sum(math.isfinite(b) and b > 0 for b in b_in)
-        for c, ((errors, smooth), cand) in enumerate(zip(out, cands)):
-            # every held-out recording of the fold at once, in parallel (reconstruct_recording of each)
-            for pair, ji, bi, rec in zip(pairs, j_in, b_in, run_many(model, [p.kinect for p in pairs], **cand)):
+        for c, ((errors, smooth), recs) in enumerate(zip(out, _runs(model, [p.kinect for p in pairs], cands))):
+            for pair, ji, bi, rec in zip(pairs, j_in, b_in, recs):
                 k = pair.kinect
                 errors.add(joint_errors(rec, pair.mocap), k.states)
                 smooth.add(rec, k.time, k.states > 0)
@@ -145,23 +144,30 @@ def sensor_shares(models: list[Model], recordings: list[Sequence], cands: list[d
     the recording's own, on its present joints (as ``scripts/do_no_harm.py`` measures them):
     sensor recordings without ground truth, reconstructed whole by every fold model (the check
     needs no mocap, only the sensor the model is meant for)."""
-    from ..method.engine import run_many
-
     j_in = [_jitter(seq.positions, seq) for seq in recordings]
     b_in = [_bone_sd(seq.positions, seq) for seq in recordings] if bones else []
-    shares = []
-    for cand in cands:
-        ok_j = n_j = ok_b = n_b = 0
-        for model in models:
-            for i, (seq, out) in enumerate(zip(recordings, run_many(model, recordings, **cand))):
+    counts = np.zeros((len(cands), 4))        # ok_j, n_j, ok_b, n_b
+    for model in models:
+        for c, outs in enumerate(_runs(model, recordings, cands)):
+            for i, (seq, out) in enumerate(zip(recordings, outs)):
                 if math.isfinite(j_in[i]) and j_in[i] > 0:
-                    n_j += 1
-                    ok_j += not (_jitter(out, seq) > j_in[i])
+                    counts[c, :2] += (not (_jitter(out, seq) > j_in[i]), 1)
                 if bones and math.isfinite(b_in[i]) and b_in[i] > 0:
-                    n_b += 1
-                    ok_b += not (_bone_sd(out, seq) > b_in[i])
-        shares.append({"jitter": ok_j / max(n_j, 1), **({"bone_sd": ok_b / max(n_b, 1)} if bones else {})})
-    return shares
+                    counts[c, 2:] += (not (_bone_sd(out, seq) > b_in[i]), 1)
+    return [{"jitter": float(ok_j / max(n_j, 1)), **({"bone_sd": float(ok_b / max(n_b, 1))} if bones else {})}
+            for ok_j, n_j, ok_b, n_b in counts]
+
+
+#: Settings reconstructed together by :func:`_runs` (bounds the reconstructions held at once).
+SETTINGS_CHUNK = 16
+
+
+def _runs(model: Model, sequences: list[Sequence], cands: list[dict[str, Any]]) -> Iterator[list[np.ndarray]]:
+    """The reconstructions of ``sequences`` with each of ``cands`` in turn (``run_many`` of each,
+    in parallel over the sequences), :data:`SETTINGS_CHUNK` settings at a time sharing each
+    sequence's GP predictions (:func:`~kinect_recon.engine.run_many_settings`)."""
+    for start in range(0, len(cands), SETTINGS_CHUNK):
+        yield from run_many_settings(model, sequences, cands[start:start + SETTINGS_CHUNK])
 
 
 def _bone_sd(positions: np.ndarray, seq: Any) -> float:
