@@ -220,8 +220,9 @@ impl Model {
     /// The model with `absent` marked as joints its training sensor never gave (a data set whose
     /// sensor lacks them): a reconstructor treats them as not tracked in everything it computes
     /// (so what a sensor that does give them reports moves no other joint) and passes the
-    /// input through as their output. Such a joint may have no GP and be in no other joint's
-    /// input.
+    /// input through as their output wherever the sensor tracks or infers them (elsewhere the
+    /// output is their imputed position). Such a joint may have no GP and be in no other
+    /// joint's input.
     pub fn with_absent(mut self, absent: &[usize]) -> Result<Self, CoreError> {
         let n = self.n_joints();
         for &j in absent {

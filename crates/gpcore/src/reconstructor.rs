@@ -480,16 +480,17 @@ impl Reconstructor {
         Ok(info)
     }
 
-    /// The joints absent from the training sensor ([`Model::with_absent`]) are passed through:
-    /// their output is the input wherever it is usable; so are the joints left uncorrected
-    /// ([`Model::with_passthrough`]) wherever the sensor also tracks or infers them.
+    /// The joints absent from the training sensor ([`Model::with_absent`]) and the joints left
+    /// uncorrected ([`Model::with_passthrough`]) are passed through: their output is the input
+    /// wherever the sensor tracks or infers them and the position is usable (elsewhere, as for
+    /// any lost joint, the imputed position: the NumPy reference's rule).
     fn pass_through(&self, positions: &[f64], states: &[u8], out: &mut [f64]) {
         if !self.model.has_passed_joints() {
             return;
         }
         for j in 0..self.n_joints() {
             let p = load(positions, j);
-            let passed = self.model.is_absent(j) || (self.model.passes_through(j) && states[j] != NOT_TRACKED);
+            let passed = (self.model.is_absent(j) || self.model.passes_through(j)) && states[j] != NOT_TRACKED;
             if passed && usable(p) {
                 store(out, j, p);
             }
