@@ -1,6 +1,7 @@
-"""The energy search's cost: many energy settings of one model on the same recordings, one
-``run_many`` per setting against ``run_many_settings`` (each recording's body frames and GP
-predictions made once for all settings), with the ratio, on the same machine in the same run.
+"""The selection's scoring cost: many energy settings, and many fallback gates, of one model on
+the same recordings, one ``run_many`` per setting or gated model against ``run_many_settings`` /
+``run_many_variants`` (each recording's body frames and raw GP predictions made once for all),
+with the ratios, on the same machine in the same run.
 
     .venv/bin/python benches/bench_settings.py [--model MODEL] [--settings 16] [--recordings 60]
                                                [--repeat 3]
@@ -8,13 +9,16 @@ predictions made once for all settings), with the ratio, on the same machine in 
 The recordings are REAL UI-PRMD Kinect v2 takes (``../shared/data/ui_prmd``, through
 ``kinect_recon.uiprmd``; their mocap is not used) and the model is the bundled kinect_v2 one
 (an ensemble of five) unless ``--model`` names another kinect_v2 model. The settings are the
-first ``--settings`` of ``train``'s energy grid (``tune.GRID``). Every output is checked equal,
-bit for bit, to ``run_many``'s. Best of ``--repeat`` for each.
+first ``--settings`` of ``train``'s energy grid (``tune.GRID``); the gates, every fallback the
+selection's calibration scores (``select.CALIBRATION_SHRINKS`` x reaches x knees and the
+pass-through). Every output is checked equal, bit for bit, to ``run_many``'s. Best of
+``--repeat`` for each.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import tempfile
 import time
@@ -24,8 +28,10 @@ import numpy as np
 
 from kinect_recon.default import default_model_path
 from kinect_recon.evaluation.baselines.tuning import candidates
-from kinect_recon.method.engine import run_many, run_many_settings
+from kinect_recon.method.engine import run_many, run_many_settings, run_many_variants
 from kinect_recon.method.model import load_model
+from kinect_recon.method.train import PASS_THROUGH
+from kinect_recon.selection.select import CALIBRATION_SHRINKS, with_shrink
 from kinect_recon.selection.tune import GRID
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,16 +65,26 @@ def main(argv: list[str] | None = None) -> int:
         import_uiprmd(UIPRMD, Path(tmp), progress=False)
         seqs = [p.kinect for p in load_pairs(tmp)[:args.recordings]]
     settings = candidates(GRID)[:args.settings]
+    gates = [(sh, r, k) for sh in CALIBRATION_SHRINKS for r in (1.0, 0.5, 0.25) for k in (1.0, 2.0)
+             if not math.isinf(sh) and (k == 1.0 or r < 1.0)] + [PASS_THROUGH]
+    gated = [with_shrink(model, *g) for g in gates]
     frames = sum(s.n_frames for s in seqs)
-    t_each, each = best_of(args.repeat, lambda: [run_many(model, seqs, **c) for c in settings])
-    t_shared, shared = best_of(args.repeat, lambda: run_many_settings(model, seqs, settings))
-    same = all(np.array_equal(a, b) for u, v in zip(each, shared) for a, b in zip(u, v))
-    print(f"{len(seqs)} REAL UI-PRMD recordings ({frames} frames), {len(settings)} energy settings, "
-          f"model of {len(model.ensemble)} (ensemble); best of {args.repeat}")
-    print(f"  run_many per setting   {t_each:7.2f} s  ({frames * len(settings) / t_each / 1e3:6.1f}k frame-settings/s)")
-    print(f"  run_many_settings      {t_shared:7.2f} s  ({frames * len(settings) / t_shared / 1e3:6.1f}k frame-settings/s)")
-    print(f"  ratio                  {t_each / t_shared:7.2f}x   outputs bit for bit equal: {same}")
-    return 0 if same else 1
+    print(f"{len(seqs)} REAL UI-PRMD recordings ({frames} frames), model of {len(model.ensemble)} "
+          f"(ensemble); best of {args.repeat}")
+    ok = True
+    for what, n, each_fn, shared_fn in (
+            (f"{len(settings)} energy settings", len(settings),
+             lambda: [run_many(model, seqs, **c) for c in settings], lambda: run_many_settings(model, seqs, settings)),
+            (f"{len(gates)} fallback gates", len(gates),
+             lambda: [run_many(m, seqs) for m in gated], lambda: run_many_variants(gated, seqs, [{}] * len(gated)))):
+        t_each, each = best_of(args.repeat, each_fn)
+        t_shared, shared = best_of(args.repeat, shared_fn)
+        same = all(np.array_equal(a, b) for u, v in zip(each, shared) for a, b in zip(u, v))
+        ok &= same
+        print(f"{what}: one run_many each {t_each:6.2f} s, shared {t_shared:6.2f} s, "
+              f"ratio {t_each / t_shared:5.2f}x ({frames * n / t_shared / 1e3:.1f}k frame-settings/s); "
+              f"outputs bit for bit equal: {same}")
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":

@@ -15,8 +15,9 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from synthetic import synthetic_pair  # noqa: E402
 
-from kinect_recon.errors import ModelError  # noqa: E402
-from kinect_recon.method.engine import Reconstructor, reconstruct_recording, run_many, run_many_settings  # noqa: E402
+from kinect_recon.errors import FormatError, ModelError  # noqa: E402
+from kinect_recon.method.engine import (Reconstructor, reconstruct_recording, run_many, run_many_settings,  # noqa: E402
+                                        run_many_variants)
 from kinect_recon.method.model import load_model, save_model  # noqa: E402
 from kinect_recon.method.train import PASS_THROUGH, TrainConfig, train_model  # noqa: E402
 from kinect_recon.selection.select import (ENSEMBLE, Candidate, candidate_order, select_predictor,  # noqa: E402
@@ -78,6 +79,26 @@ def test_run_many_settings_equals_run_many_of_each_setting(ensemble) -> None:
             np.testing.assert_array_equal(a, b)
     assert np.max(np.abs(got[0][0] - got[1][0])) > 1e-4        # the settings do differ
     assert run_many_settings(model, seqs, []) == []
+
+
+def test_run_many_variants_equals_run_many_of_each_gated_model(ensemble) -> None:
+    """The gate scoring's shortcut: models that differ only in their fallbacks (and the joints
+    they leave uncorrected) share the raw GP predictions; each still gives run_many's bits."""
+    model, pairs = ensemble
+    seqs = [p.kinect for p in pairs[:2]]
+    gates = [(0.0, 1.0, 1.0), (2.0, 1.0, 1.0), (0.5, 0.25, 2.0), PASS_THROUGH, (2.0, 1.0, 1.0)]
+    models = [with_shrink(model, *g) for g in gates]
+    settings = [{}, {}, {"w_temporal": 5.0}, {}, {"solver": "gauss-newton", "coupled_inputs": True}]
+    got = run_many_variants(models, seqs, settings)
+    for m, opts, outs in zip(models, settings, got):
+        for a, b in zip(outs, run_many(m, seqs, **opts)):
+            np.testing.assert_array_equal(a, b)
+    assert np.max(np.abs(got[0][0] - got[1][0])) > 1e-6        # the gates do differ
+    other = train_model(_pairs(3), dataclasses.replace(SMALL, ensemble=MEMBERS, seed=5), progress=False)
+    with pytest.raises(FormatError, match="one model"):
+        run_many_variants([model, other], seqs, [{}, {}])
+    with pytest.raises(ValueError, match="one option dict per model"):
+        run_many_variants([model], seqs, [{}, {}])
 
 
 def test_an_ensemble_survives_the_model_file(ensemble, tmp_path) -> None:

@@ -7,7 +7,7 @@ import numpy as np
 import numpy.typing as npt
 
 __all__ = ["CoreValueError", "RustReconstructor", "SparseGP", "__version__", "kernel_matrix",
-           "run_many"]
+           "run_many", "run_many_variants"]
 __all__ += ["RustSkeletonFit"]
 __version__: str
 
@@ -138,7 +138,7 @@ def run_many(
     threads: int = 0,
 ) -> list[npt.NDArray[np.float64]]: ...
 
-def run_many_settings(
+def run_many_variants(
     reconstructors: Sequence[RustReconstructor],
     positions: Sequence[npt.NDArray[np.float64]],
     states: Sequence[npt.NDArray[np.uint8]],

@@ -566,16 +566,16 @@ fn run_many<'py>(
     Ok(outs)
 }
 
-/// run_many_settings(reconstructors, positions, states, times, threads=0) -> list of lists of (T_i, J, 3)
+/// run_many_variants(reconstructors, positions, states, times, threads=0) -> list of lists of (T_i, J, 3)
 ///
-/// `run_many` with each reconstructor's options at once (one list of outputs per reconstructor,
-/// the same bits as `run_many` of each): every sequence's body frames and GP predictions are
-/// made once for all. The model is the first reconstructor's (the others give their options
-/// only: build them from the same model); they must agree on `max_gap`, `teleport_speed`,
-/// `teleport_min` and `scale_offsets`, none with coupled GP inputs.
+/// `run_many` with each reconstructor's model and options at once (one list of outputs per
+/// reconstructor, the same bits as `run_many` of each): every sequence's body frames and raw GP
+/// predictions are made once for all. The models must be one model but for their GPs'
+/// fallbacks and the joints left uncorrected, the options must agree on `max_gap`,
+/// `teleport_speed`, `teleport_min` and `scale_offsets`, none with coupled GP inputs.
 #[pyfunction]
 #[pyo3(signature = (reconstructors, positions, states, times, threads = 0))]
-fn run_many_settings<'py>(
+fn run_many_variants<'py>(
     py: Python<'py>,
     reconstructors: Vec<Bound<'py, PyReconstructor>>,
     positions: Vec<PyReadonlyArrayDyn<'py, f64>>,
@@ -583,43 +583,39 @@ fn run_many_settings<'py>(
     times: Vec<PyReadonlyArrayDyn<'py, f64>>,
     threads: usize,
 ) -> PyResult<Vec<Vec<Bound<'py, PyArray3<f64>>>>> {
-    let mut configs = Vec::with_capacity(reconstructors.len());
-    let mut model: Option<Arc<gpcore::Model>> = None;
+    let mut variants = Vec::with_capacity(reconstructors.len());
     for r in &reconstructors {
         let this = PyReconstructor::borrow(r)?;
-        if model.is_none() {
-            model = Some(Arc::clone(this.core.model()));
-        }
-        configs.push(*this.core.config());
+        variants.push((Arc::clone(this.core.model()), *this.core.config()));
     }
-    let Some(model) = model else {
+    let Some((first, _)) = variants.first() else {
         return Ok(Vec::new());
     };
-    let n = model.n_joints();
-    let seqs = sequence_refs(n, &positions, &states, &times, "run_many_settings")?;
-    let outs: Vec<Vec<Bound<'py, PyArray3<f64>>>> = configs.iter().map(|_| zeros_like(py, &seqs, n)).collect();
+    let n = first.n_joints();
+    let seqs = sequence_refs(n, &positions, &states, &times, "run_many_variants")?;
+    let outs: Vec<Vec<Bound<'py, PyArray3<f64>>>> = variants.iter().map(|_| zeros_like(py, &seqs, n)).collect();
     let mut guards = Vec::with_capacity(outs.len());
-    for per_config in &outs {
-        let mut g = Vec::with_capacity(per_config.len());
-        for o in per_config {
+    for per_variant in &outs {
+        let mut g = Vec::with_capacity(per_variant.len());
+        for o in per_variant {
             g.push(o.try_readwrite().map_err(|e| PyValueError::new_err(e.to_string()))?);
         }
         guards.push(g);
     }
-    // (sequence, config) as the core takes them
-    let mut by_seq: Vec<Vec<&mut [f64]>> = (0..seqs.len()).map(|_| Vec::with_capacity(configs.len())).collect();
+    // (sequence, variant) as the core takes them
+    let mut by_seq: Vec<Vec<&mut [f64]>> = (0..seqs.len()).map(|_| Vec::with_capacity(variants.len())).collect();
     for g in &mut guards {
         for (i, o) in g.iter_mut().enumerate() {
             by_seq[i].push(o.as_slice_mut().map_err(|e| PyValueError::new_err(e.to_string()))?);
         }
     }
-    py.detach(|| gpcore::run_many_settings(&model, &configs, &seqs, &mut by_seq, threads)).map_err(map_run_err)?;
+    py.detach(|| gpcore::run_many_variants(&variants, &seqs, &mut by_seq, threads)).map_err(map_run_err)?;
     drop(by_seq);
     drop(guards);
     Ok(outs)
 }
 
-/// The sequences of `run_many` and `run_many_settings`, their shapes checked.
+/// The sequences of `run_many` and `run_many_variants`, their shapes checked.
 fn sequence_refs<'a, 'py>(
     n: usize,
     positions: &'a [PyReadonlyArrayDyn<'py, f64>],
@@ -670,7 +666,7 @@ fn with_slices<'py>(outs: &[Bound<'py, PyArray3<f64>>], f: impl FnOnce(&mut [&mu
 fn _gpcore(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(kernel_matrix, m)?)?;
     m.add_function(wrap_pyfunction!(run_many, m)?)?;
-    m.add_function(wrap_pyfunction!(run_many_settings, m)?)?;
+    m.add_function(wrap_pyfunction!(run_many_variants, m)?)?;
     m.add_class::<PySparseGp>()?;
     m.add_class::<PyReconstructor>()?;
     m.add_class::<skeleton_fit_py::PySkeletonFit>()?;

@@ -44,13 +44,12 @@ pub fn run_many(
     in_pool(threads, work)
 }
 
-/// [`run_many`] with every config of `configs` at once: `outs[i][k]` (T_i, J, 3) gets sequence
-/// `i` reconstructed with config `k`, bit for bit as [`run_many`] with that config gives it,
-/// each sequence's body frames and GP predictions made once for all configs
-/// ([`Reconstructor::run_settings`], which says what the configs must share).
-pub fn run_many_settings(
-    model: &Arc<Model>,
-    configs: &[EnergyConfig],
+/// [`run_many`] with every variant (a model and its options) at once: `outs[i][k]` (T_i, J, 3)
+/// gets sequence `i` reconstructed with variant `k`, bit for bit as [`run_many`] with it gives
+/// it, each sequence's body frames and raw GP predictions made once for all variants
+/// ([`Reconstructor::run_variants`], which says what the variants must share).
+pub fn run_many_variants(
+    variants: &[(Arc<Model>, EnergyConfig)],
     sequences: &[SequenceRef<'_>],
     outs: &mut [Vec<&mut [f64]>],
     threads: usize,
@@ -58,7 +57,7 @@ pub fn run_many_settings(
     if outs.len() != sequences.len() {
         return Err(CoreError::ShapeMismatch { what: "number of output lists", expected: sequences.len(), got: outs.len() }.into());
     }
-    for c in configs {
+    for (_, c) in variants {
         c.validate()?;
     }
     let work = || -> Vec<Result<(), RunError>> {
@@ -66,7 +65,7 @@ pub fn run_many_settings(
             .par_iter()
             .zip(outs.par_iter_mut())
             .enumerate()
-            .map(|(i, (seq, out))| Reconstructor::run_settings(model, configs, seq.positions, seq.states, seq.times, out).map_err(|e| e.in_sequence(i)))
+            .map(|(i, (seq, out))| Reconstructor::run_variants(variants, seq.positions, seq.states, seq.times, out).map_err(|e| e.in_sequence(i)))
             .collect()
     };
     in_pool(threads, work)

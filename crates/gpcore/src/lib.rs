@@ -28,7 +28,7 @@ pub mod sparse_gp;
 pub mod synthetic;
 pub mod vec3;
 
-pub use batch::{run_many, run_many_settings, SequenceRef};
+pub use batch::{run_many, run_many_variants, SequenceRef};
 pub use error::{CoreError, RunError};
 pub use kernel::{kernel_matrix, KernelParams};
 pub use model::{EnergyConfig, Form, Model, ModelArrays, SolverKind, UpMode};

@@ -241,6 +241,39 @@ impl Model {
         Ok(self)
     }
 
+    /// The model with every GP's fallback set: exponent `shrink`, `reach` and `knee`
+    /// ([`SparseGp::with_refinements`], [`SparseGp::with_reach`]; the input scales kept).
+    pub fn with_gates(mut self, shrink: f64, reach: f64, knee: f64) -> Result<Self, CoreError> {
+        for slot in &mut self.gps {
+            if let Some(gp) = slot.take() {
+                *slot = Some(gp.with_refinements(None, shrink)?.with_reach(reach, knee)?);
+            }
+        }
+        Ok(self)
+    }
+
+    /// Whether this model's reconstructions follow from what `base` computes before the gates
+    /// (body frame, retargeting, the GPs' raw predictions): `base` but for its GPs' fallbacks
+    /// ([`SparseGp::can_gate_from`]) and the joints it leaves uncorrected.
+    #[allow(clippy::float_cmp)] // the same bits: one model gated two ways
+    pub fn can_gate_from(&self, base: &Model) -> bool {
+        std::ptr::eq(self, base)
+            || (self.skeleton == base.skeleton
+                && self.inputs == base.inputs
+                && self.up == base.up
+                && self.absent == base.absent
+                && self.ref_lengths == base.ref_lengths
+                && self.ref_pose == base.ref_pose
+                && self.var_temporal == base.var_temporal
+                && self.var_offset == base.var_offset
+                && self.gps.len() == base.gps.len()
+                && self.gps.iter().zip(&base.gps).all(|(a, b)| match (a, b) {
+                    (None, None) => true,
+                    (Some(a), Some(b)) => a.can_gate_from(b),
+                    _ => false,
+                }))
+    }
+
     /// Whether joint `j` is absent from the training sensor ([`Model::with_absent`]).
     pub fn is_absent(&self, j: usize) -> bool {
         self.absent[j]

@@ -745,21 +745,17 @@ impl Reconstructor {
         Ok(())
     }
 
-    /// Pass 2 of [`Self::run_blocked`]: every frame's GP means and variances, joint by joint.
+    /// Pass 2 of [`Self::run_blocked`], first half: every frame's raw GP prediction (mean
+    /// without the fallback, latent variance), joint by joint; [`gate_block`] applies a
+    /// model's fallbacks to them.
     fn predict_block(&mut self, blk: &mut Block) {
         let n = self.n_joints();
         // As `predict_all` frame by frame; four frames share each sweep over the
-        // joint's `W` (`predict4_into` gives each frame the bits of `predict_into`).
+        // joint's `W` (`raw_predict4_into` gives each frame the bits of `raw_predict_into`).
         let model = &*self.model;
         let md = model.max_input_dim();
         for j in 0..n {
             let Some(gp) = model.gp(j) else {
-                for (b, (_, frame)) in blk.frames.iter().enumerate() {
-                    if frame.is_some() {
-                        blk.mu[b * n + j] = ZERO;
-                        blk.var[b * n + j] = 1.0;
-                    }
-                }
                 continue;
             };
             let d = gp.input_dim();
@@ -774,18 +770,15 @@ impl Reconstructor {
                 np += 1;
                 if np == 4 {
                     let fe = &self.s.feat4;
-                    let res = gp.predict4_into([&fe[..d], &fe[md..md + d], &fe[2 * md..2 * md + d], &fe[3 * md..3 * md + d]], &mut self.s.k, true);
+                    let res = gp.raw_predict4_into([&fe[..d], &fe[md..md + d], &fe[2 * md..2 * md + d], &fe[3 * md..3 * md + d]], &mut self.s.k);
                     for (&bb, r) in pending.iter().zip(res) {
-                        let sc = blk.frames[bb].0.scale;
-                        blk.put(gp, bb * n + j, sc, r);
+                        blk.raw[bb * n + j] = r;
                     }
                     np = 0;
                 }
             }
             for (f, &bb) in pending[..np].iter().enumerate() {
-                let r = gp.predict_into(&self.s.feat4[f * md..f * md + d], &mut self.s.k, true);
-                let sc = blk.frames[bb].0.scale;
-                blk.put(gp, bb * n + j, sc, r);
+                blk.raw[bb * n + j] = gp.raw_predict_into(&self.s.feat4[f * md..f * md + d], &mut self.s.k);
             }
         }
     }
@@ -849,6 +842,7 @@ impl Reconstructor {
             }
         }
         self.predict_block(blk);
+        gate_block(&self.model, blk);
         failed
     }
 
@@ -883,31 +877,35 @@ impl Reconstructor {
         }
     }
 
-    /// One sequence reconstructed with each of `configs` (fresh states, the same model) into
-    /// `outs` (one (T, J, 3) array per config): the outputs of [`Self::run`] of a fresh
-    /// reconstructor per config, bit for bit, with the part that precedes the solve (body
-    /// frame, retargeting, the GP predictions, most of the cost) done once. So the configs
-    /// must agree on what that part reads (`max_gap`, `teleport_speed`, `teleport_min`,
-    /// `scale_offsets`) and keep the GP inputs at the observation (the closed form, or
-    /// Gauss-Newton without coupled inputs); they may differ in the weights, the solver and
-    /// the reliability settings. The error of the first failing frame (every output holds the
-    /// frames before it).
-    pub fn run_settings(model: &Arc<Model>, configs: &[EnergyConfig], positions: &[f64], states: &[u8], times: &[f64], outs: &mut [&mut [f64]]) -> Result<(), RunError> {
-        if outs.len() != configs.len() {
-            return Err(CoreError::ShapeMismatch { what: "number of output arrays", expected: configs.len(), got: outs.len() }.into());
+    /// One sequence reconstructed with each of `variants` (a model and its options; fresh
+    /// states) into `outs` (one (T, J, 3) array per variant): the outputs of [`Self::run`] of a
+    /// fresh reconstructor per variant, bit for bit, with the part that precedes the gates and
+    /// the solve (body frame, retargeting, the GPs' raw predictions: most of the cost) done
+    /// once, by the first variant. So every model must be the first one but for its GPs'
+    /// fallbacks and the joints it leaves uncorrected ([`Model::can_gate_from`] the first),
+    /// and the options must agree on what that part reads (`max_gap`, `teleport_speed`,
+    /// `teleport_min`, `scale_offsets`) and keep the GP inputs at the observation (the closed form, or Gauss-Newton without coupled inputs); they
+    /// may differ in the weights, the solver and the reliability settings. The error of the
+    /// first failing frame (every output holds the frames before it).
+    pub fn run_variants(variants: &[(Arc<Model>, EnergyConfig)], positions: &[f64], states: &[u8], times: &[f64], outs: &mut [&mut [f64]]) -> Result<(), RunError> {
+        if outs.len() != variants.len() {
+            return Err(CoreError::ShapeMismatch { what: "number of output arrays", expected: variants.len(), got: outs.len() }.into());
         }
-        let Some(first) = configs.first() else {
+        let Some((first_model, first)) = variants.first() else {
             return Ok(());
         };
-        for c in configs {
+        for (m, c) in variants {
             if c.solver == SolverKind::GaussNewton && c.coupled_inputs {
-                return Err(CoreError::InvalidParameter { what: "run_settings needs GP inputs at the observation (no coupled inputs)" }.into());
+                return Err(CoreError::InvalidParameter { what: "run_variants needs GP inputs at the observation (no coupled inputs)" }.into());
             }
             if (c.max_gap, c.teleport_speed, c.teleport_min, c.scale_offsets) != (first.max_gap, first.teleport_speed, first.teleport_min, first.scale_offsets) {
-                return Err(CoreError::InvalidParameter { what: "run_settings needs the same max_gap, teleport_speed, teleport_min and scale_offsets in every config" }.into());
+                return Err(CoreError::InvalidParameter { what: "run_variants needs the same max_gap, teleport_speed, teleport_min and scale_offsets in every variant" }.into());
+            }
+            if !m.can_gate_from(first_model) {
+                return Err(CoreError::InvalidParameter { what: "run_variants needs one model, differing only in its GPs' fallbacks and the joints left uncorrected" }.into());
             }
         }
-        let mut recs = configs.iter().map(|c| Reconstructor::new(Arc::clone(model), *c)).collect::<Result<Vec<_>, _>>()?;
+        let mut recs = variants.iter().map(|(m, c)| Reconstructor::new(Arc::clone(m), *c)).collect::<Result<Vec<_>, _>>()?;
         let n = recs[0].n_joints();
         let t = times.len();
         check_len("positions (T x J x 3)", 3 * n * t, positions.len())?;
@@ -921,7 +919,12 @@ impl Reconstructor {
         while start < t {
             let end = (start + RUN_BLOCK).min(t);
             let failed = recs[0].prepare_block(positions, states, times, start..end, &mut last, &mut blk);
-            for (rec, out) in recs.iter_mut().zip(outs.iter_mut()) {
+            let mut gated_with = 0;        // the variant whose gates the block's predictions have
+            for (k, (rec, out)) in recs.iter_mut().zip(outs.iter_mut()).enumerate() {
+                if !Arc::ptr_eq(&rec.model, &variants[gated_with].0) {
+                    gate_block(&rec.model, &mut blk);
+                    gated_with = k;
+                }
                 rec.finish_block(&blk, start, positions, states, times, out, &mut FrameSink { status: None, novelty: None });
             }
             if let Some(e) = failed {
@@ -930,6 +933,32 @@ impl Reconstructor {
             start = end;
         }
         Ok(())
+    }
+}
+
+/// Pass 2 of [`Reconstructor::run_blocked`], second half: `model`'s GP predictions of the
+/// block's frames from their raw ones (its fallbacks applied, the noise added, scaled by each
+/// frame's subject scale), as `predict_all` makes them frame by frame.
+fn gate_block(model: &Model, blk: &mut Block) {
+    let n = model.n_joints();
+    for b in 0..blk.frames.len() {
+        let (info, frame) = blk.frames[b];
+        if frame.is_none() {
+            continue;
+        }
+        for j in 0..n {
+            let idx = b * n + j;
+            match model.gp(j) {
+                None => {
+                    blk.mu[idx] = ZERO;
+                    blk.var[idx] = 1.0;
+                }
+                Some(gp) => {
+                    let r = gp.gated_prediction(blk.raw[idx], true);
+                    blk.put(gp, idx, info.scale, r);
+                }
+            }
+        }
     }
 }
 
@@ -947,6 +976,8 @@ struct Block {
     mu: Vec<Vec3>,
     var: Vec<f64>,
     nov: Vec<f64>,
+    /// Raw GP predictions (mean without the fallback, latent variance), before [`gate_block`].
+    raw: Vec<(Vec3, f64)>,
     frames: Vec<(FrameInfo, Option<BodyFrame>)>,
 }
 
@@ -954,6 +985,7 @@ impl Block {
     /// Room for `cap` frames of `n` joints.
     fn new(cap: usize, n: usize) -> Self {
         Self {
+            raw: vec![(ZERO, 0.0); cap * n],
             xl: vec![ZERO; cap * n],
             xc: vec![ZERO; cap * n],
             f: vec![ZERO; cap * n],
@@ -1205,12 +1237,15 @@ mod run_tests {
         assert!((*full).clone().with_passthrough(&[20]).is_err());
     }
 
-    /// `run_settings` against a fresh `run` per config: the same bits for every config, over
-    /// block boundaries, a gap, lost joints and a passed-through start; the configs it refuses.
+    /// `run_variants` against a fresh `run` per variant: the same bits for every variant (other
+    /// weights, solvers, fallbacks, joints left uncorrected, in any order), over block
+    /// boundaries, a gap, lost joints and a passed-through start; the variants it refuses.
     #[test]
-    fn run_settings_equals_a_run_per_config() {
+    fn run_variants_equals_a_run_per_variant() {
         let t = RUN_BLOCK + 41;
         let model = kinect_v1_model(16, 2, UpMode::Auto);
+        let gated = |shrink: f64, reach: f64, knee: f64| Arc::new((*model).clone().with_gates(shrink, reach, knee).unwrap());
+        let passed = Arc::new((*model).clone().with_passthrough(&[13]).unwrap());
         let (pos, mut states, _) = kinect_v1_sequence(t, 5);
         let mut times: Vec<f64> = (0..t).map(|i| i as f64 / 30.0).collect();
         for j in [0, 12, 16] {
@@ -1223,36 +1258,42 @@ mod run_tests {
             states[20 * i + 9] = NOT_TRACKED;
         }
         let base = EnergyConfig::default();
-        let configs = [
-            base,
-            EnergyConfig { w_temporal: 5.0, w_continuity: 3.0, w_reliability: 0.0, ..base },
-            EnergyConfig { w_temporal: 0.0, form: Form::Paper, ..base },
-            EnergyConfig { solver: SolverKind::GaussNewton, w_bone: 0.5, gn_iterations: 3, ..base },
+        let variants = [
+            (Arc::clone(&model), base),
+            (gated(2.0, 1.0, 1.0), EnergyConfig { w_temporal: 5.0, w_continuity: 3.0, w_reliability: 0.0, ..base }),
+            (Arc::clone(&model), EnergyConfig { w_temporal: 0.0, form: Form::Paper, ..base }),
+            (gated(0.5, 0.4, 2.0), base),
+            (passed, base),
+            (gated(f64::INFINITY, 1.0, 1.0), base),
+            (gated(2.0, 1.0, 1.0), EnergyConfig { solver: SolverKind::GaussNewton, w_bone: 0.5, gn_iterations: 3, ..base }),
         ];
-        let mut outs = vec![vec![0.0; 60 * t]; configs.len()];
+        let mut outs = vec![vec![0.0; 60 * t]; variants.len()];
         {
             let mut slices: Vec<&mut [f64]> = outs.iter_mut().map(|o| o.as_mut_slice()).collect();
-            Reconstructor::run_settings(&model, &configs, &pos, &states, &times, &mut slices).unwrap();
+            Reconstructor::run_variants(&variants, &pos, &states, &times, &mut slices).unwrap();
         }
-        for (cfg, got) in configs.iter().zip(&outs) {
+        for ((m, cfg), got) in variants.iter().zip(&outs) {
             let mut want = vec![0.0; 60 * t];
-            Reconstructor::new(Arc::clone(&model), *cfg).unwrap().run(&pos, &states, &times, &mut want).unwrap();
+            Reconstructor::new(Arc::clone(m), *cfg).unwrap().run(&pos, &states, &times, &mut want).unwrap();
             assert!(got.iter().zip(&want).all(|(x, y)| x.to_bits() == y.to_bits()), "{cfg:?}");
         }
         assert_ne!(outs[0], outs[1]);
+        assert_ne!(outs[0], outs[3]);
         let mut one = vec![0.0; 60 * t];
         let coupled = EnergyConfig { solver: SolverKind::GaussNewton, coupled_inputs: true, ..base };
         let gap = EnergyConfig { max_gap: 0.1, ..base };
-        for bad in [[base, coupled], [base, gap]] {
+        let other = kinect_v1_model(16, 3, UpMode::Auto);
+        for bad in [[(Arc::clone(&model), base), (Arc::clone(&model), coupled)], [(Arc::clone(&model), base), (Arc::clone(&model), gap)],
+                    [(Arc::clone(&model), base), (other, base)]] {
             let mut slices: Vec<&mut [f64]> = vec![&mut one[..], &mut []];
-            assert!(Reconstructor::run_settings(&model, &bad, &pos, &states, &times, &mut slices).is_err());
+            assert!(Reconstructor::run_variants(&bad, &pos, &states, &times, &mut slices).is_err());
         }
-        // A failing frame: every config's output holds the frames before it.
+        // A failing frame: every variant's output holds the frames before it.
         let mut broken = times.clone();
         broken[RUN_BLOCK + 5] = broken[RUN_BLOCK + 4];
         let mut outs2 = vec![vec![0.0; 60 * t]; 2];
         let mut slices: Vec<&mut [f64]> = outs2.iter_mut().map(|o| o.as_mut_slice()).collect();
-        let err = Reconstructor::run_settings(&model, &configs[..2], &pos, &states, &broken, &mut slices).unwrap_err();
+        let err = Reconstructor::run_variants(&variants[..2], &pos, &states, &broken, &mut slices).unwrap_err();
         assert!(err.to_string().contains(&format!("{}", RUN_BLOCK + 5)), "{err}");
         for (k, o) in outs2.iter().enumerate() {
             assert!(o[..60 * (RUN_BLOCK + 5)].iter().zip(&outs[k]).all(|(x, y)| x.to_bits() == y.to_bits()));

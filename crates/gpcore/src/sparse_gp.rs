@@ -238,6 +238,55 @@ impl SparseGp {
         [self.prior[0] + dots[0], self.prior[1] + dots[1], self.prior[2] + dots[2]]
     }
 
+    /// The mean without the fallback and the latent variance (floored) at one input `x`; `k` is
+    /// scratch of length M. [`Self::gated_prediction`] of the two is [`Self::predict_into`]
+    /// (the same bits), for this GP or any whose predictions follow from its raw ones
+    /// ([`Self::can_gate_from`]).
+    pub fn raw_predict_into(&self, x: &[f64], k: &mut [f64]) -> (Vec3, f64) {
+        let mean = self.mean_into(x, k);
+        (mean, self.latent(&k[..self.m]))
+    }
+
+    /// [`Self::raw_predict_into`] at four inputs at once (as [`Self::predict4_into`]).
+    pub fn raw_predict4_into(&self, xs: [&[f64]; 4], k: &mut [f64]) -> [(Vec3, f64); 4] {
+        let m = self.m;
+        let (k01, k23) = k[..4 * m].split_at_mut(2 * m);
+        let (k0, k1) = k01.split_at_mut(m);
+        let (k2, k3) = k23.split_at_mut(m);
+        let means = [self.mean_into(xs[0], k0), self.mean_into(xs[1], k1), self.mean_into(xs[2], k2), self.mean_into(xs[3], k3)];
+        let quads = simd::packed_quadratic_form4(&self.w_packed, [k0, k1, k2, k3]);
+        let prior_var = self.t0 + self.t2;
+        let mut out = [([0.0; 3], 0.0); 4];
+        for f in 0..4 {
+            out[f] = (means[f], (prior_var - quads[f]).max(VARIANCE_FLOOR * prior_var));
+        }
+        out
+    }
+
+    /// The prediction of [`Self::predict_into`] from the raw mean and latent variance of
+    /// [`Self::raw_predict_into`]: this GP's fallback applied, the noise added with `include_noise`.
+    #[inline]
+    pub fn gated_prediction(&self, (mean, latent): (Vec3, f64), include_noise: bool) -> (Vec3, f64) {
+        (self.gated(mean, self.gate(latent)), if include_noise { latent + 1.0 / self.beta } else { latent })
+    }
+
+    /// Whether this GP's predictions follow from the raw ones of `base` ([`Self::raw_predict_into`]
+    /// then [`Self::gated_prediction`], the same bits as its own): `base` but for the fallback
+    /// (shrink, reach, knee), with the same hyper-parameters, inducing inputs, posterior and
+    /// input scale, and the same prior unless this GP's fallback is complete (shrink infinite:
+    /// its mean is its prior whatever the raw mean, as the pass-through's zeroed prior).
+    #[allow(clippy::float_cmp)] // the same bits: one GP gated two ways
+    pub fn can_gate_from(&self, base: &SparseGp) -> bool {
+        std::ptr::eq(self, base)
+            || ([self.t0, self.t1, self.t2, self.beta, self.far_var] == [base.t0, base.t1, base.t2, base.beta, base.far_var]
+                && (self.m, self.d) == (base.m, base.d)
+                && (self.prior == base.prior || self.shrink.is_infinite())
+                && self.scale == base.scale
+                && self.zt == base.zt
+                && self.alpha_t == base.alpha_t
+                && self.w_packed == base.w_packed)
+    }
+
     /// Mean and variance at one input `x` (D); `k` is scratch of length M.
     /// The variance is the latent one, floored, plus the noise `1/beta` with `include_noise`.
     /// The mean falls back to the prior by [`Self::gate`].

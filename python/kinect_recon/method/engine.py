@@ -12,6 +12,7 @@ runs many sequences in parallel.
 
 from __future__ import annotations
 
+import math
 import os
 from typing import Any, Sequence as Seq
 
@@ -19,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .. import _gpcore
-from ..errors import FormatError
+from ..errors import FormatError, ModelError
 from .model import Model
 from ..options import EnergyConfig
 from ..reference.reconstructor import STATUS_NAMES, FrameInfo
@@ -258,34 +259,57 @@ def run_many_settings(model: Model, sequences: Seq[Sequence], settings: Seq[dict
                       threads: int = 0) -> list[list[np.ndarray]]:
     """:func:`run_many` of ``sequences`` with each of ``settings`` (option dicts, as
     ``run_many(model, sequences, **options)`` takes them): one list of reconstructions per
-    setting, the same as :func:`run_many` of each gives. The settings that keep the GP inputs at
-    the observation and share the part before the solve (``max_gap``, ``teleport_speed``,
-    ``teleport_min``, ``scale_offsets``) with the first such setting are reconstructed together:
-    each sequence's body frames and GP predictions are made once for all of them (most of the
-    cost; the energy weights only change the solve). The others, and those with the skeleton
-    fit, run one by one."""
-    configs = [model.energy_with(**opts) for opts in settings]
-    shared_keys = ("max_gap", "teleport_speed", "teleport_min", "scale_offsets")
+    setting, the same as :func:`run_many` of each gives, each sequence's body frames and GP
+    predictions made once for all the settings that can share them (:func:`run_many_variants`)."""
+    return run_many_variants([model] * len(settings), sequences, settings, threads)
+
+
+#: What the settings reconstructed together must agree on (the part before the GP and the solve).
+_SHARED_OPTIONS = ("max_gap", "teleport_speed", "teleport_min", "scale_offsets")
+
+
+def run_many_variants(models: Seq[Model], sequences: Seq[Sequence], settings: Seq[dict[str, Any]],
+                      threads: int = 0) -> list[list[np.ndarray]]:
+    """:func:`run_many` of ``sequences`` with each model of ``models`` and its options of
+    ``settings`` (paired): one list of reconstructions per variant, the same as :func:`run_many`
+    of each gives. The models must be one model but for their GPs' fallbacks (``select.
+    with_shrink`` / ``with_gates`` of it) and the joints they leave uncorrected. The variants
+    that keep the GP inputs at the observation and share the part before the solve
+    (``max_gap``, ``teleport_speed``, ``teleport_min``, ``scale_offsets``) with the first such
+    variant are reconstructed together: each sequence's body frames and raw GP predictions are
+    made once for all of them (most of the cost: the gates and the energy weights only change
+    what follows). The others, and those with the skeleton fit, run one by one."""
+    if len(models) != len(settings):
+        raise ValueError(f"run_many_variants needs one option dict per model, got {len(models)} models "
+                         f"and {len(settings)} option dicts")
+    configs = [m.energy_with(**opts) for m, opts in zip(models, settings)]
     together = [k for k, c in enumerate(configs)
                 if not c.skeleton_fit and not (c.solver == "gauss-newton" and c.coupled_inputs)]
     if together:
         first = configs[together[0]]
-        together = [k for k in together if all(getattr(configs[k], a) == getattr(first, a) for a in shared_keys)]
+        together = [k for k in together if all(getattr(configs[k], a) == getattr(first, a) for a in _SHARED_OPTIONS)]
     out: list[list[np.ndarray] | None] = [None] * len(configs)
     if len(together) > 1:
+        # The core predicts with the first variant's GPs: one whose fallbacks are all partial,
+        # since a complete one (the pass-through's) may have its prior zeroed.
+        together.sort(key=lambda k: any(gp is not None and math.isinf(gp.shrink)
+                                        for m in models[k].ensemble for gp in m.gps))
+        sizes = {len(models[k].ensemble) for k in together}
+        if len(sizes) != 1:
+            raise ModelError("run_many_variants needs models of one ensemble size")
         args = ([s.positions for s in sequences], [_states(s.states) for s in sequences], [s.time for s in sequences])
-        per_model = []
+        per_member = []
         try:
-            for m in model.ensemble:
-                cores = [build_core(m, configs[k]) for k in together]
-                per_model.append(_gpcore.run_many_settings(cores, *args, threads=threads))
+            for i in range(sizes.pop()):
+                cores = [build_core(models[k].ensemble[i], configs[k]) for k in together]
+                per_member.append(_gpcore.run_many_variants(cores, *args, threads=threads))
         except _gpcore.CoreValueError as exc:
             raise FormatError(str(exc)) from None
-        for i, k in enumerate(together):
-            out[k] = [_mean_into(first_out, rest) for first_out, *rest in zip(*(pm[i] for pm in per_model))]
+        for v, k in enumerate(together):
+            out[k] = [_mean_into(head, rest) for head, *rest in zip(*(pm[v] for pm in per_member))]
     for k, opts in enumerate(settings):
         if out[k] is None:
-            out[k] = run_many(model, sequences, threads=threads, **opts)
+            out[k] = run_many(models[k], sequences, threads=threads, **opts)
     return [o for o in out if o is not None]
 
 

@@ -89,6 +89,9 @@ TOLERANCE = 0.005        # relative score difference within which the simpler ca
 #: a quarter of the default 2000 makes a fold model 2-3x cheaper (REAL KERAAL, one fold model on
 #: the shared machine: posture/ARD 104 -> 36 s, neighbours/iso 9.8 -> 5.4 s); the folds only rank.
 FOLD_FIT_FRAMES = 500
+#: Gates (and solvers) of one fold model reconstructed together by ``engine.run_many_variants``
+#: (bounds the reconstructions held at once).
+GATE_CHUNK = 16
 FOLDS = 3
 SELECT_MODES = ("auto", "none")
 #: ``auto``: the fallback calibrated per joint on folds of whole motions (or posture clusters);
@@ -325,7 +328,7 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
     ``unscored``: candidates trained (for the ensemble) but not scored. With ``out`` (what an
     earlier call on the same folds returned), its fold models are scored on more gates, into it."""
     from ..evaluation.baselines.mean_offset import make_mean_offset
-    from ..method.engine import run_many
+    from ..method.engine import run_many_variants
 
     again = out is not None
     if out is None:
@@ -360,13 +363,17 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
                 if bar is not None:
                     bar.update(1)
                 continue
-            for shrink, reach, knee in gates:
-                shrunk = with_shrink(model, shrink, reach, knee)
-                for solver in solvers:
-                    def run(held: list[Pair], m: Model = shrunk, s: str = solver) -> list[np.ndarray]:
-                        return run_many(m, [p.kinect for p in held], **SOLVER_OPTIONS[s])
+            # Every gate and solver of this fold model, GATE_CHUNK at a time sharing each held-out
+            # recording's body frames and raw GP predictions (run_many_variants).
+            combos = [(g, solver) for g in gates for solver in solvers]
+            for start in range(0, len(combos), GATE_CHUNK):
+                chunk = combos[start:start + GATE_CHUNK]
+                recs = run_many_variants([with_shrink(model, *g) for g, _ in chunk], [p.kinect for p in held],
+                                         [SOLVER_OPTIONS[s] for _, s in chunk])
+                for ((shrink, reach, knee), solver), rec in zip(chunk, recs):
                     cand = Candidate(inputs, kernel, shrink, solver, reach, knee)
-                    out.scores.setdefault(cand, []).append(add(run, held, out.pooled.setdefault(cand, ErrorStats(joints)),
+                    out.scores.setdefault(cand, []).append(add(lambda _, r=rec: r, held,
+                                                               out.pooled.setdefault(cand, ErrorStats(joints)),
                                                                out.groups.setdefault(cand, {}),
                                                                out.folds.setdefault(cand, [])))
             if bar is not None and not again and (inputs, kernel) != ENSEMBLE:
