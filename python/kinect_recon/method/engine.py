@@ -298,15 +298,25 @@ def run_many_variants(models: Seq[Model], sequences: Seq[Sequence], settings: Se
         if len(sizes) != 1:
             raise ModelError("run_many_variants needs models of one ensemble size")
         args = ([s.positions for s in sequences], [_states(s.states) for s in sequences], [s.time for s in sequences])
-        per_member = []
+        n_models = sizes.pop()
+        sums: list[list[np.ndarray]] = []
         try:
-            for i in range(sizes.pop()):
+            for i in range(n_models):       # an ensemble: the members' sum, one member held at a time
                 cores = [build_core(models[k].ensemble[i], configs[k]) for k in together]
-                per_member.append(_gpcore.run_many_variants(cores, *args, threads=threads))
+                outs = _gpcore.run_many_variants(cores, *args, threads=threads)
+                if not sums:
+                    sums = outs
+                    continue
+                for acc, more in zip(sums, outs):
+                    for a, b in zip(acc, more):
+                        a += b
         except _gpcore.CoreValueError as exc:
             raise FormatError(str(exc)) from None
         for v, k in enumerate(together):
-            out[k] = [_mean_into(head, rest) for head, *rest in zip(*(pm[v] for pm in per_member))]
+            if n_models > 1:
+                for a in sums[v]:
+                    a /= n_models           # as _mean_into: the members summed in order, then divided
+            out[k] = sums[v]
     for k, opts in enumerate(settings):
         if out[k] is None:
             out[k] = run_many(models[k], sequences, threads=threads, **opts)
