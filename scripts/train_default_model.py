@@ -47,18 +47,18 @@ was measured with this script's check (``--check-only``), on REAL KERAAL (``kine
 evaluate``'s definition-free error) and on REAL MSR Action3D (``scripts/do_no_harm.py``):
 
 - kinect_v2: UI-PRMD, the full correction; the selection chose the ensemble of the five
-  predictors (the check: raw 6.01 -> gp 3.89 cm, 35% below raw, ``mean-offset`` 4.43, no joint
-  worse; before the ensemble 4.33).
-- nite2: UI-PRMD, the constant correction (:data:`CORRECTION`): the full one was worse than raw
-  on RightHip (4.50 against 4.46 cm); the constant one passes (5.82 -> 4.12, no joint worse).
-- kinect_v1: **refused**, both ways. The output stage the MSR Action3D do-no-harm rule needs (the
-  skeleton fit: the free output made the bones of every MSR recording vary 3x as much as the
-  sensor's) moves HipCenter to 4.05 cm against raw 4.00 (full and constant correction alike);
-  the SIMULATED model is worse than raw on 14 joints. The bundled kinect_v1 file is the previous
-  round's SIMULATED model, unchanged, until a candidate passes. With the ensemble and the
-  selection's last do-no-harm pass the REAL candidate now passes the check (``--check-only``:
-  raw 6.13 -> gp 4.11 cm, 33% below raw, no joint worse); it is not bundled yet: its MSR
-  Action3D do-no-harm figures (``scripts/do_no_harm.py --models DIR``) are not measured.
+  predictors and, by the output stage's do-no-harm rule on the held-out recordings, the skeleton
+  fit (the check: raw 6.01 -> gp 3.90 cm, 35% below raw, ``mean-offset`` 4.43, no joint worse;
+  before the ensemble 4.33).
+- nite2: UI-PRMD, the full correction (:data:`CORRECTION`), the ensemble. Before the ensemble the
+  full correction was worse than raw on RightHip (4.50 against 4.46 cm) and the constant one
+  (5.82 -> 4.12) was bundled; the ensemble passes (see ``docs/results.md``, "Bundled models").
+- kinect_v1: UI-PRMD mapped onto its joints, the full correction, the ensemble and the skeleton
+  fit (the check: raw 6.13 -> gp 4.11 cm, 33% below raw, no joint worse), its energy and output
+  also asked of MSR Action3D's odd subjects; on the even ones, never seen (``scripts/do_no_harm.py``),
+  bone-length variation not worse on 100% of the recordings and jitter on 99%. Before the
+  ensemble it was refused both ways (the skeleton fit moved HipCenter to 4.05 cm against raw
+  4.00) and the previous round's SIMULATED model, worse than raw on 14 joints, stayed bundled.
 
 Licences: what is derived from the Bandai-Namco data carries CC BY-NC 4.0, the CMU data its
 terms, UI-PRMD is public domain (ODC-PDDL 1.0); see ``python/kinect_recon/data/ATTRIBUTION.md``.

@@ -36,10 +36,12 @@ def test_demo_runs_with_no_arguments(tmp_path, monkeypatch, capsys):
     overall, _ = evaluate_methods(pairs, {m: make_method(m, model) for m in DEMO_METHODS})
     for m in DEMO_METHODS:
         assert doc["methods"][m]["mean_error_cm"] == pytest.approx(overall[m].mean_cm, rel=1e-12)
-    # The kinect_v1 model is the SIMULATED one (scripts/train_default_model.py refuses the REAL
-    # candidate on one joint): held out of its training, the sample is corrected, and no note.
-    assert model.summary["default_model"].get("source", "sim") == "sim"
-    assert overall["gp"].mean_cm < 0.8 * overall["raw"].mean_cm and "note:" not in printed
+    # The kinect_v1 model learned from REAL pairs (UI-PRMD mapped onto its joints): on the
+    # SIMULATED sample it shows the pipeline, not the accuracy, and the demo says so; it does no
+    # harm there either.
+    assert model.summary["default_model"]["source"] == "uiprmd"
+    assert "note: this model learned from REAL Kinect v2 pairs" in printed and "mapped onto" in printed
+    assert overall["gp"].mean_cm <= 1.05 * overall["raw"].mean_cm
 
 
 def test_demo_options_and_errors(tmp_path, capsys):
@@ -56,7 +58,7 @@ def test_bundled_files_are_small_attributed_and_held_out(skeleton):
     """The files, their attribution, what they were trained on; the REAL-trained ones passed their
     check on REAL people held out of it."""
     model_path = kr.default_model_path(skeleton)
-    # the bundled kinect_v2 model is an ensemble of five models at M = 64 (3.8 MB): the limit
+    # each bundled model is an ensemble of five models at M = 64 (3.6-3.8 MB): the limit
     # keeps the wheel small, not one model per file
     assert model_path.stat().st_size < 5_000_000
     model = kr.load_model(model_path)
@@ -73,13 +75,10 @@ def test_bundled_files_are_small_attributed_and_held_out(skeleton):
     assert kinect.skeleton.name == mocap.skeleton.name == skeleton
     assert kinect.n_frames == mocap.n_frames and 9.0 < kinect.time[-1] - kinect.time[0] < 11.0
     np.testing.assert_array_equal(kinect.time, mocap.time)
-    if skeleton == "kinect_v1":       # the previous round's SIMULATED model (the REAL one was refused)
-        assert meta.get("source", "sim") == "sim" and "SIMULATED" in meta["data"]
-        return
     # Trained on REAL UI-PRMD pairs, after a check on REAL people held out of that check's training
     # (scripts/train_default_model.py refuses to write a model worse than raw on any joint there).
     assert meta["source"] == "uiprmd" and "REAL UI-PRMD" in meta["data"]
-    assert meta["correction"] == ("constant" if skeleton == "nite2" else "full")
+    assert meta["correction"] == "full" and len(model.ensemble) == 5
     check = meta["held_out_check"]
     assert check["worse_than_raw"] == [] and check["pairs"] > 100
     assert check["gp_cm"] <= 0.75 * check["raw_cm"]

@@ -1,14 +1,13 @@
 """The bundled default models and SIMULATED sample recordings (``kinect_recon/data/``), one per
 joint set.
 
-Each model was made by ``scripts/train_default_model.py``. kinect_v2 and nite2 from REAL pairs:
-UI-PRMD's seven people (Kinect v2 + Vicon, public domain; mapped onto the NiTE2 joints for
-nite2), after a check on REAL people held out of that check's training (the script refuses a
+Each model was made by ``scripts/train_default_model.py`` from REAL pairs: UI-PRMD's seven
+people (Kinect v2 + Vicon, public domain; mapped onto the Kinect v1 and NiTE2 joints for those
+joint sets), after a check on REAL people held out of that check's training (the script refuses a
 model worse than raw on any joint there; the figures are in
-``summary["default_model"]["held_out_check"]``). kinect_v1 is the previous round's SIMULATED
-model (the script refuses every candidate for it). The samples and that model are SIMULATED from
-the Bandai-Namco-Research-Motiondataset and carry its licence, CC BY-NC 4.0 (non-commercial),
-and its attribution (``data/ATTRIBUTION.md``). Every command that
+``summary["default_model"]["held_out_check"]``). The samples are SIMULATED from the
+Bandai-Namco-Research-Motiondataset and carry its licence, CC BY-NC 4.0 (non-commercial), and
+its attribution (``data/ATTRIBUTION.md``). Every command that
 takes ``--model`` uses the default model of the input's joint set when none is given.
 """
 
