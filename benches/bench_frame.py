@@ -4,13 +4,15 @@ reference and against GP libraries as peers, all in one run, with the ratios.
     .venv/bin/python benches/bench_frame.py [--model MODEL] [--frames 3000] [--json FILE]
 
 Without ``--model`` a 20-joint kinect_v1 model with M = 128 inducing inputs per joint is trained
-on synthetic pairs (SIMULATED stick figures, ``tests/synthetic.py``; about a minute). Timed:
+on synthetic pairs (SIMULATED stick figures, ``tests/synthetic.py``; about a minute). A
+``--model`` of another joint set is timed on its bundled SIMULATED sample, played forwards and
+backwards to the length asked. Timed:
 
 - ``Reconstructor.step`` per frame (median, p99) over one 3000-frame synthetic sequence, for the
   closed form and for Gauss-Newton with 5 iterations (``gn_tol=0``: no early stop on a small
   update; a frame ends sooner only where no damped step lowers the energy); the NumPy reference
   on the first ``--reference-frames`` frames only (it is slow), which the table says;
-- the GP part alone, all 20 joints of one frame: Rust (one call), the reference's
+- the GP part alone, all joints of one frame (20 for the synthetic model): Rust (one call), the reference's
   ``predict_one`` loop, GPy 1.15 (``GPy.core.SparseGP`` with the same Z, hyper-parameters and
   posterior, one ``predict`` per joint), scikit-learn if installed (an exact GP on the same
   inducing inputs and kernel: a speed peer only);
@@ -52,9 +54,23 @@ def synthetic_model(inducing: int) -> Model:
                        progress=False)
 
 
-def test_sequence(frames: int, seed: int = 7) -> Sequence:
-    from synthetic import synthetic_pair
-    return synthetic_pair("bench", seed, frames=frames).kinect
+def test_sequence(frames: int, skeleton: str = "kinect_v1", seed: int = 7) -> Sequence:
+    """``frames`` frames of the model's joint set: kinect_v1, a synthetic sequence; another joint
+    set (a ``--model`` of kinect_v2 or nite2), its bundled SIMULATED sample played forwards and
+    backwards in turn (a continuous motion, the clock going on) until ``frames``, from frame
+    ``seed`` on (so that sequences of other seeds differ)."""
+    if skeleton == "kinect_v1":
+        from synthetic import synthetic_pair
+        return synthetic_pair("bench", seed, frames=frames).kinect
+    from kinect_recon.default import sample_paths
+    from kinect_recon.io import read_sequence
+
+    sample = read_sequence(sample_paths(skeleton)[0])
+    n = sample.n_frames
+    order = np.array([k % n if (k // n) % 2 == 0 else n - 1 - k % n for k in range(seed, seed + frames)])
+    dt = float(np.median(np.diff(sample.time)))
+    return Sequence(sample.time[0] + dt * np.arange(frames), sample.positions[order].copy(),
+                    sample.states[order].copy(), sample.skeleton)
 
 
 def stats_us(ns: list[int]) -> dict[str, float]:
@@ -325,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"model: {model.skeleton.name}, {model.skeleton.n_joints} joints, M = {ms} "
           f"({'loaded from ' + args.model if args.model else 'trained on synthetic pairs'}, "
           f"{time.perf_counter() - t0:.1f} s)")
-    seq = test_sequence(args.frames)
+    seq = test_sequence(args.frames, model.skeleton.name)
     results: dict = {"machine": platform.processor() or platform.machine(),
                      "cpus": os.cpu_count(), "frames": args.frames, "inducing": ms}
 
@@ -356,7 +372,7 @@ def main(argv: list[str] | None = None) -> int:
     feats = frame_features(model, seq, min(1000, args.frames))
     time_gp_peers(model, feats, results)
 
-    batch_seqs = [test_sequence(args.frames, seed=20 + i) for i in range(args.batch_sequences)]
+    batch_seqs = [test_sequence(args.frames, model.skeleton.name, seed=20 + i) for i in range(args.batch_sequences)]
     for name, options in (("closed", {}), ("gn5", GN5)):
         seqs = batch_seqs if name == "closed" else batch_seqs[: max(1, len(batch_seqs) // 4)]
         for threads in (1, 2):
@@ -378,7 +394,7 @@ def main(argv: list[str] | None = None) -> int:
         row(f"{label}: Rust _gpcore step (no wrapper)", f"{name}_rust_core", f"{name}_rust")
         row(f"{label}: NumPy reference step", f"{name}_reference", f"{name}_rust",
             f"(first {results[f'{name}_reference']['n']} frames only)")
-    print(f"\n{'GP prediction, all 20 joints of one frame':<50}{'p50 us':>10}{'p99 us':>10}{'vs Rust':>10}")
+    print(f"\n{f'GP prediction, all {model.skeleton.n_joints} joints of one frame':<50}{'p50 us':>10}{'p99 us':>10}{'vs Rust':>10}")
     row("Rust (one call)", "gp_rust")
     row("NumPy reference predict_one x 20", "gp_reference", "gp_rust")
     row("GPy 1.15 SparseGP.predict x 20 (same GP)", "gp_gpy", "gp_rust",
