@@ -291,27 +291,13 @@ impl SparseGp {
     /// The variance is the latent one, floored, plus the noise `1/beta` with `include_noise`.
     /// The mean falls back to the prior by [`Self::gate`].
     pub fn predict_into(&self, x: &[f64], k: &mut [f64], include_noise: bool) -> (Vec3, f64) {
-        let mean = self.mean_into(x, k);
-        let latent = self.latent(&k[..self.m]);
-        (self.gated(mean, self.gate(latent)), if include_noise { latent + 1.0 / self.beta } else { latent })
+        self.gated_prediction(self.raw_predict_into(x, k), include_noise)
     }
 
     /// [`Self::predict_into`] at four inputs at once, with the same bits for each: `W` is read
     /// once for the four variances. `k` is scratch of length 4 M.
     pub fn predict4_into(&self, xs: [&[f64]; 4], k: &mut [f64], include_noise: bool) -> [(Vec3, f64); 4] {
-        let m = self.m;
-        let (k01, k23) = k[..4 * m].split_at_mut(2 * m);
-        let (k0, k1) = k01.split_at_mut(m);
-        let (k2, k3) = k23.split_at_mut(m);
-        let means = [self.mean_into(xs[0], k0), self.mean_into(xs[1], k1), self.mean_into(xs[2], k2), self.mean_into(xs[3], k3)];
-        let quads = simd::packed_quadratic_form4(&self.w_packed, [k0, k1, k2, k3]);
-        let prior_var = self.t0 + self.t2;
-        let mut out = [([0.0; 3], 0.0); 4];
-        for f in 0..4 {
-            let latent = (prior_var - quads[f]).max(VARIANCE_FLOOR * prior_var);
-            out[f] = (self.gated(means[f], self.gate(latent)), if include_noise { latent + 1.0 / self.beta } else { latent });
-        }
-        out
+        self.raw_predict4_into(xs, k).map(|raw| self.gated_prediction(raw, include_noise))
     }
 
     /// `d mean / d x` (3 x D, row-major into `grad`) from `k` as left by [`Self::mean_into`]
