@@ -650,7 +650,7 @@ fn zeros_like<'py>(py: Python<'py>, seqs: &[SequenceRef<'_>], n: usize) -> Vec<B
 }
 
 /// `f` on the writable data of `outs`.
-fn with_slices<'py>(outs: &[Bound<'py, PyArray3<f64>>], f: impl FnOnce(&mut [&mut [f64]]) -> PyResult<()>) -> PyResult<()> {
+fn with_slices(outs: &[Bound<'_, PyArray3<f64>>], f: impl FnOnce(&mut [&mut [f64]]) -> PyResult<()>) -> PyResult<()> {
     let mut guards = Vec::with_capacity(outs.len());
     for o in outs {
         guards.push(o.try_readwrite().map_err(|e| PyValueError::new_err(e.to_string()))?);

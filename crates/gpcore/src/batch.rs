@@ -44,7 +44,7 @@ pub fn run_many(
     in_pool(threads, work)
 }
 
-/// [`run_many`] with every variant (a model and its options) at once: `outs[i][k]` (T_i, J, 3)
+/// [`run_many`] with every variant (a model and its options) at once: `outs[i][k]` (`T_i`, J, 3)
 /// gets sequence `i` reconstructed with variant `k`, bit for bit as [`run_many`] with it gives
 /// it, each sequence's body frames and raw GP predictions made once for all variants
 /// ([`Reconstructor::run_variants`], which says what the variants must share).

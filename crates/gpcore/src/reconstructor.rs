@@ -1269,7 +1269,7 @@ mod run_tests {
         ];
         let mut outs = vec![vec![0.0; 60 * t]; variants.len()];
         {
-            let mut slices: Vec<&mut [f64]> = outs.iter_mut().map(|o| o.as_mut_slice()).collect();
+            let mut slices: Vec<&mut [f64]> = outs.iter_mut().map(Vec::as_mut_slice).collect();
             Reconstructor::run_variants(&variants, &pos, &states, &times, &mut slices).unwrap();
         }
         for ((m, cfg), got) in variants.iter().zip(&outs) {
@@ -1292,7 +1292,7 @@ mod run_tests {
         let mut broken = times.clone();
         broken[RUN_BLOCK + 5] = broken[RUN_BLOCK + 4];
         let mut outs2 = vec![vec![0.0; 60 * t]; 2];
-        let mut slices: Vec<&mut [f64]> = outs2.iter_mut().map(|o| o.as_mut_slice()).collect();
+        let mut slices: Vec<&mut [f64]> = outs2.iter_mut().map(Vec::as_mut_slice).collect();
         let err = Reconstructor::run_variants(&variants[..2], &pos, &states, &broken, &mut slices).unwrap_err();
         assert!(err.to_string().contains(&format!("{}", RUN_BLOCK + 5)), "{err}");
         for (k, o) in outs2.iter().enumerate() {
