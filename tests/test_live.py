@@ -115,10 +115,13 @@ def test_status_line_is_refreshed_in_place(model, sample):
     LiveLoop(model, ReplaySource(sample, realtime=False), status=tty).run()
     text = tty.getvalue()
     assert text.startswith("\r") and "fps" in text and "users 1" in text and "p99" in text
-    assert text.rstrip().splitlines()[-1].startswith("live: 90 frames")
-    quiet = io.StringIO()                       # not a terminal: only the final summary
+    # the last line but the novelty warning (the REAL-trained model on the SIMULATED sample)
+    assert [ln for ln in text.rstrip().splitlines() if not ln.startswith("warning:")][-1].startswith("live: 90 frames")
+    quiet = io.StringIO()                       # not a terminal: only the final summary (and the warning)
     LiveLoop(model, ReplaySource(sample, realtime=False), status=quiet).run()
-    assert quiet.getvalue().count("\n") == 1
+    lines = quiet.getvalue().splitlines()
+    assert lines[0].startswith("live: 90 frames") and all(ln.startswith("warning:") for ln in lines[1:])
+    assert len(lines) <= 2
 
 
 def test_show_writes_an_image_per_frame(model, sample, tmp_path):
@@ -182,13 +185,17 @@ def test_live_replay_without_model_uses_the_recordings_joint_set(tmp_path):
 def test_novelty_warning_is_one_line_at_the_end(model, sample, monkeypatch):
     import kinect_recon.method.novelty as novelty
 
-    quiet = io.StringIO()                       # the bundled sample is the model's own kind of data
-    loop = LiveLoop(model, ReplaySource(sample, realtime=False), status=quiet)
-    loop.run()
-    assert "warning" not in quiet.getvalue() and len(loop._early[next(iter(loop._early))]) == 90
-    monkeypatch.setattr(novelty, "WARN_LEVEL", -1.0)     # every input counts as unfamiliar
+    # The bundled model learned from REAL UI-PRMD pairs; the bundled sample is SIMULATED (other
+    # motions, the simulator's error): it lies outside, and one line at the end says so.
     out = io.StringIO()
-    LiveLoop(model, ReplaySource(sample, realtime=False), status=out).run()
+    loop = LiveLoop(model, ReplaySource(sample, realtime=False), status=out)
+    loop.run()
+    assert len(loop._early[next(iter(loop._early))]) == 90
     lines = [line for line in out.getvalue().splitlines() if line.startswith("warning:")]
     assert len(lines) == 1 and "lies mostly outside the training data" in lines[0]
     assert "train a model on pairs" in lines[0]
+    assert out.getvalue().rstrip().splitlines()[-1] == lines[0]
+    monkeypatch.setattr(novelty, "WARN_LEVEL", 1.0)      # no input is above: nothing is said
+    quiet = io.StringIO()
+    LiveLoop(model, ReplaySource(sample, realtime=False), status=quiet).run()
+    assert "warning" not in quiet.getvalue()

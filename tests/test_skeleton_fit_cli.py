@@ -44,7 +44,10 @@ def test_reconstruct_to_bvh_and_fitted_csv(tmp_path: Path, capsys) -> None:
     assert bvh.units == "cm" and bvh.n_frames == slots[-1] + 1 > 90
     pos = bvh.world_positions()[:, [bvh.index(n) for n in sk.joints]]
     np.testing.assert_allclose(pos[slots], fit.positions, atol=2e-5)      # CSV keeps 1e-5 m
-    assert capsys.readouterr().err == ""
+    # nothing else on stderr but the novelty warning (the REAL-trained bundled model on the
+    # SIMULATED sample, one line per command)
+    err = capsys.readouterr().err.splitlines()
+    assert all(ln.startswith("warning: ") and "lies mostly outside the training data" in ln for ln in err)
 
 
 def test_skeleton_fit_refuses_a_batch(tmp_path: Path, capsys) -> None:
