@@ -9,16 +9,16 @@ with the ratios, on the same machine in the same run.
 The recordings are REAL UI-PRMD Kinect v2 takes (``../shared/data/ui_prmd``, through
 ``kinect_recon.uiprmd``; their mocap is not used) and the model is the bundled kinect_v2 one
 (an ensemble of five) unless ``--model`` names another kinect_v2 model. The settings are the
-first ``--settings`` of ``train``'s energy grid (``tune.GRID``); the gates, every fallback the
-selection's calibration scores (``select.CALIBRATION_SHRINKS`` x reaches x knees and the
-pass-through). Every output is checked equal, bit for bit, to ``run_many``'s. Best of
+first ``--settings`` of ``train``'s energy grid (``tune.GRID``), with the free output as the
+selection scores them (a model's skeleton fit is a later stage); the gates, every fallback the
+selection's calibration scores (``select.calibration_gates``: the exponents x reaches x knees,
+the floor and the pass-through). Every output is checked equal, bit for bit, to ``run_many``'s. Best of
 ``--repeat`` for each.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import tempfile
 import time
@@ -30,8 +30,7 @@ from kinect_recon.default import default_model_path
 from kinect_recon.evaluation.baselines.tuning import candidates
 from kinect_recon.method.engine import run_many, run_many_settings, run_many_variants
 from kinect_recon.method.model import load_model
-from kinect_recon.method.train import PASS_THROUGH
-from kinect_recon.selection.select import CALIBRATION_SHRINKS, with_shrink
+from kinect_recon.selection.select import calibration_gates, with_shrink
 from kinect_recon.selection.tune import GRID
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -64,9 +63,11 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         import_uiprmd(UIPRMD, Path(tmp), progress=False)
         seqs = [p.kinect for p in load_pairs(tmp)[:args.recordings]]
-    settings = candidates(GRID)[:args.settings]
-    gates = [(sh, r, k) for sh in CALIBRATION_SHRINKS for r in (1.0, 0.5, 0.25) for k in (1.0, 2.0)
-             if not math.isinf(sh) and (k == 1.0 or r < 1.0)] + [PASS_THROUGH]
+    # The free output, as the selection's gate and energy stages run (its output stage comes
+    # after): a setting with the skeleton fit runs on its own and shares nothing.
+    settings = [{**c, "skeleton_fit": False} for c in candidates(GRID)[:args.settings]]
+    gates = calibration_gates()
+    free = {"skeleton_fit": False}
     gated = [with_shrink(model, *g) for g in gates]
     frames = sum(s.n_frames for s in seqs)
     print(f"{len(seqs)} REAL UI-PRMD recordings ({frames} frames), model of {len(model.ensemble)} "
@@ -76,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
             (f"{len(settings)} energy settings", len(settings),
              lambda: [run_many(model, seqs, **c) for c in settings], lambda: run_many_settings(model, seqs, settings)),
             (f"{len(gates)} fallback gates", len(gates),
-             lambda: [run_many(m, seqs) for m in gated], lambda: run_many_variants(gated, seqs, [{}] * len(gated)))):
+             lambda: [run_many(m, seqs, **free) for m in gated], lambda: run_many_variants(gated, seqs, [free] * len(gated)))):
         t_each, each = best_of(args.repeat, each_fn)
         t_shared, shared = best_of(args.repeat, shared_fn)
         same = all(np.array_equal(a, b) for u, v in zip(each, shared) for a, b in zip(u, v))

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Any, Sequence as Seq
+from typing import Any, Iterable, Iterator, Sequence as Seq
 
 import numpy as np
 import numpy.typing as npt
@@ -249,10 +249,9 @@ def run_many(model: Model, sequences: Seq[Sequence], threads: int = 0,
     rec = Reconstructor(model, **options)
     args = ([s.positions for s in sequences], [_states(s.states) for s in sequences], [s.time for s in sequences])
     try:
-        outs = [_gpcore.run_many(core, *args, threads=threads) for core in (rec.core, *rec._members)]
+        return _mean_of_runs(_gpcore.run_many(core, *args, threads=threads) for core in (rec.core, *rec._members))
     except _gpcore.CoreValueError as exc:
         raise FormatError(str(exc)) from None
-    return [_mean_into(first, rest) for first, *rest in zip(*outs)]
 
 
 def run_many_settings(model: Model, sequences: Seq[Sequence], settings: Seq[dict[str, Any]],
@@ -298,29 +297,53 @@ def run_many_variants(models: Seq[Model], sequences: Seq[Sequence], settings: Se
         if len(sizes) != 1:
             raise ModelError("run_many_variants needs models of one ensemble size")
         args = ([s.positions for s in sequences], [_states(s.states) for s in sequences], [s.time for s in sequences])
-        n_models = sizes.pop()
-        sums: list[list[np.ndarray]] = []
+        n = len(sequences)
+
+        def member_runs(i: int) -> list[np.ndarray]:
+            """Member ``i`` of every variant, flat: variant by variant, sequence by sequence."""
+            cores = [build_core(models[k].ensemble[i], configs[k]) for k in together]
+            return [a for per_variant in _gpcore.run_many_variants(cores, *args, threads=threads) for a in per_variant]
         try:
-            for i in range(n_models):       # an ensemble: the members' sum, one member held at a time
-                cores = [build_core(models[k].ensemble[i], configs[k]) for k in together]
-                outs = _gpcore.run_many_variants(cores, *args, threads=threads)
-                if not sums:
-                    sums = outs
-                    continue
-                for acc, more in zip(sums, outs):
-                    for a, b in zip(acc, more):
-                        a += b
+            means = _mean_of_runs(member_runs(i) for i in range(sizes.pop()))
         except _gpcore.CoreValueError as exc:
             raise FormatError(str(exc)) from None
         for v, k in enumerate(together):
-            if n_models > 1:
-                for a in sums[v]:
-                    a /= n_models           # as _mean_into: the members summed in order, then divided
-            out[k] = sums[v]
+            out[k] = means[v * n:(v + 1) * n]
     for k, opts in enumerate(settings):
         if out[k] is None:
             out[k] = run_many(models[k], sequences, threads=threads, **opts)
     return [o for o in out if o is not None]
+
+
+#: Variants :func:`iter_many_variants` reconstructs together (bounds the reconstructions held at once).
+VARIANTS_AT_ONCE = 16
+
+
+def iter_many_variants(models: Seq[Model], sequences: Seq[Sequence], settings: Seq[dict[str, Any]],
+                       threads: int = 0) -> Iterator[list[np.ndarray]]:
+    """:func:`run_many_variants`, one variant's reconstructions at a time, :data:`VARIANTS_AT_ONCE`
+    variants sharing each sequence's body frames and raw GP predictions (what ``train``'s
+    selection scores its gates and energy settings with)."""
+    for start in range(0, len(settings), VARIANTS_AT_ONCE):
+        stop = start + VARIANTS_AT_ONCE
+        yield from run_many_variants(models[start:stop], sequences, settings[start:stop], threads)
+
+
+def _mean_of_runs(runs: Iterable[list[np.ndarray]]) -> list[np.ndarray]:
+    """The element-wise mean of the lists of reconstructions that ``runs`` gives, one list per
+    model of an ensemble (one held at a time): summed in order into the first, then divided, as
+    :func:`_mean_into` does for one array."""
+    it = iter(runs)
+    sums = next(it)
+    count = 1
+    for more in it:
+        for a, b in zip(sums, more):
+            a += b
+        count += 1
+    if count > 1:
+        for a in sums:
+            a /= count
+    return sums
 
 
 def _mean_into(first: np.ndarray, rest: list[np.ndarray]) -> np.ndarray:

@@ -89,9 +89,6 @@ TOLERANCE = 0.005        # relative score difference within which the simpler ca
 #: a quarter of the default 2000 makes a fold model 2-3x cheaper (REAL KERAAL, one fold model on
 #: the shared machine: posture/ARD 104 -> 36 s, neighbours/iso 9.8 -> 5.4 s); the folds only rank.
 FOLD_FIT_FRAMES = 500
-#: Gates (and solvers) of one fold model reconstructed together by ``engine.run_many_variants``
-#: (bounds the reconstructions held at once).
-GATE_CHUNK = 16
 FOLDS = 3
 SELECT_MODES = ("auto", "none")
 #: ``auto``: the fallback calibrated per joint on folds of whole motions (or posture clusters);
@@ -258,6 +255,17 @@ def grouped_folds(pairs: list[Pair], keys: list[str], folds: int, seed: int
              [p for p, key in zip(pairs, keys) if fold_of[key] == f]) for f in range(k)]
 
 
+def calibration_gates(chosen_shrink: float = 1.0, shrinks: tuple[float, ...] = SHRINKS,
+                      reaches: tuple[float, ...] = REACHES, knees: tuple[float, ...] = KNEES
+                      ) -> list[tuple[float, float, float]]:
+    """The ``(shrink, reach, knee)`` fallbacks the calibration scores per joint: every exponent of
+    :data:`CALIBRATION_SHRINKS` among ``shrinks`` (and the chosen one) with every reach and knee
+    (a knee only below reach 1), the floor once, then :data:`PASS_THROUGH`."""
+    return [(s, c, k) for s in sorted({*CALIBRATION_SHRINKS, chosen_shrink} & {*shrinks, math.inf})
+            for c in reaches for k in knees
+            if (k == 1.0 or c < 1.0) and not (math.isinf(s) and (c, k) != (1.0, 1.0))] + [PASS_THROUGH]
+
+
 def with_shrink(model: Model, shrink: float, reach: float = 1.0, knee: float = 1.0) -> Model:
     """``model`` with every GP's fallback exponent set to ``shrink``, its reach to ``reach`` and
     its knee to ``knee`` (nothing is refitted; :data:`PASS_THROUGH`: no correction)."""
@@ -328,7 +336,7 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
     ``unscored``: candidates trained (for the ensemble) but not scored. With ``out`` (what an
     earlier call on the same folds returned), its fold models are scored on more gates, into it."""
     from ..evaluation.baselines.mean_offset import make_mean_offset
-    from ..method.engine import run_many_variants
+    from ..method.engine import iter_many_variants
 
     again = out is not None
     if out is None:
@@ -363,19 +371,17 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
                 if bar is not None:
                     bar.update(1)
                 continue
-            # Every gate and solver of this fold model, GATE_CHUNK at a time sharing each held-out
-            # recording's body frames and raw GP predictions (run_many_variants).
+            # Every gate and solver of this fold model, sharing each held-out recording's body
+            # frames and raw GP predictions (iter_many_variants).
             combos = [(g, solver) for g in gates for solver in solvers]
-            for start in range(0, len(combos), GATE_CHUNK):
-                chunk = combos[start:start + GATE_CHUNK]
-                recs = run_many_variants([with_shrink(model, *g) for g, _ in chunk], [p.kinect for p in held],
-                                         [SOLVER_OPTIONS[s] for _, s in chunk])
-                for ((shrink, reach, knee), solver), rec in zip(chunk, recs):
-                    cand = Candidate(inputs, kernel, shrink, solver, reach, knee)
-                    out.scores.setdefault(cand, []).append(add(lambda _, r=rec: r, held,
-                                                               out.pooled.setdefault(cand, ErrorStats(joints)),
-                                                               out.groups.setdefault(cand, {}),
-                                                               out.folds.setdefault(cand, [])))
+            recs = iter_many_variants([with_shrink(model, *g) for g, _ in combos], [p.kinect for p in held],
+                                      [SOLVER_OPTIONS[s] for _, s in combos])
+            for ((shrink, reach, knee), solver), rec in zip(combos, recs):
+                cand = Candidate(inputs, kernel, shrink, solver, reach, knee)
+                out.scores.setdefault(cand, []).append(add(lambda _, r=rec: r, held,
+                                                           out.pooled.setdefault(cand, ErrorStats(joints)),
+                                                           out.groups.setdefault(cand, {}),
+                                                           out.folds.setdefault(cand, [])))
             if bar is not None and not again and (inputs, kernel) != ENSEMBLE:
                 bar.update(1)
         if again:
@@ -690,9 +696,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         "skipped": f"{len(set(fb_keys))} {fb_how} groups; the calibration needs {MIN_FALLBACK_GROUPS}"}
     fb: _FoldScores | None = None
     if calibrate:
-        gates = [(s, c, k) for s in sorted({*CALIBRATION_SHRINKS, chosen.shrink} & {*shrinks, math.inf})
-                 for c in reaches for k in knees
-                 if (k == 1.0 or c < 1.0) and not (math.isinf(s) and (c, k) != (1.0, 1.0))] + [PASS_THROUGH]
+        gates = calibration_gates(chosen.shrink, shrinks, reaches, knees)
         extra = [g for g in gates if g[1:] != (1.0, 1.0)]
         lead_only = ((chosen.inputs, chosen.kernel),)
         fit_only: tuple[tuple[str, str], ...] = ()

@@ -40,7 +40,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from ..evaluation.baselines.tuning import candidates
-from ..method.engine import run_many_settings
+from ..method.engine import iter_many_variants
 from ..errors import KinectReconError
 from ..evaluation.evaluate import ErrorStats, joint_errors
 from ..io.csv_npz import Pair
@@ -158,16 +158,11 @@ def sensor_shares(models: list[Model], recordings: list[Sequence], cands: list[d
             for ok_j, n_j, ok_b, n_b in counts]
 
 
-#: Settings reconstructed together by :func:`_runs` (bounds the reconstructions held at once).
-SETTINGS_CHUNK = 16
-
-
 def _runs(model: Model, sequences: list[Sequence], cands: list[dict[str, Any]]) -> Iterator[list[np.ndarray]]:
     """The reconstructions of ``sequences`` with each of ``cands`` in turn (``run_many`` of each,
-    in parallel over the sequences), :data:`SETTINGS_CHUNK` settings at a time sharing each
-    sequence's GP predictions (:func:`~kinect_recon.engine.run_many_settings`)."""
-    for start in range(0, len(cands), SETTINGS_CHUNK):
-        yield from run_many_settings(model, sequences, cands[start:start + SETTINGS_CHUNK])
+    in parallel over the sequences), sharing each sequence's GP predictions
+    (:func:`~kinect_recon.engine.iter_many_variants`)."""
+    return iter_many_variants([model] * len(cands), sequences, cands)
 
 
 def _bone_sd(positions: np.ndarray, seq: Any) -> float:
