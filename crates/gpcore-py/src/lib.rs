@@ -593,26 +593,18 @@ fn run_many_variants<'py>(
     };
     let n = first.n_joints();
     let seqs = sequence_refs(n, &positions, &states, &times, "run_many_variants")?;
-    let outs: Vec<Vec<Bound<'py, PyArray3<f64>>>> = variants.iter().map(|_| zeros_like(py, &seqs, n)).collect();
-    let mut guards = Vec::with_capacity(outs.len());
-    for per_variant in &outs {
-        let mut g = Vec::with_capacity(per_variant.len());
-        for o in per_variant {
-            g.push(o.try_readwrite().map_err(|e| PyValueError::new_err(e.to_string()))?);
+    // Variant-major, flat: output k * S + i is sequence i of variant k.
+    let flat: Vec<Bound<'py, PyArray3<f64>>> = variants.iter().flat_map(|_| zeros_like(py, &seqs, n)).collect();
+    with_slices(&flat, |slices| {
+        // (sequence, variant) as the core takes them
+        let mut by_seq: Vec<Vec<&mut [f64]>> = (0..seqs.len()).map(|_| Vec::with_capacity(variants.len())).collect();
+        for (idx, slot) in slices.iter_mut().enumerate() {
+            by_seq[idx % seqs.len()].push(std::mem::take(slot));
         }
-        guards.push(g);
-    }
-    // (sequence, variant) as the core takes them
-    let mut by_seq: Vec<Vec<&mut [f64]>> = (0..seqs.len()).map(|_| Vec::with_capacity(variants.len())).collect();
-    for g in &mut guards {
-        for (i, o) in g.iter_mut().enumerate() {
-            by_seq[i].push(o.as_slice_mut().map_err(|e| PyValueError::new_err(e.to_string()))?);
-        }
-    }
-    py.detach(|| gpcore::run_many_variants(&variants, &seqs, &mut by_seq, threads)).map_err(map_run_err)?;
-    drop(by_seq);
-    drop(guards);
-    Ok(outs)
+        py.detach(|| gpcore::run_many_variants(&variants, &seqs, &mut by_seq, threads)).map_err(map_run_err)
+    })?;
+    let mut flat = flat.into_iter();
+    Ok(variants.iter().map(|_| flat.by_ref().take(seqs.len()).collect()).collect())
 }
 
 /// The sequences of `run_many` and `run_many_variants`, their shapes checked.
