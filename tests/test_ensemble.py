@@ -143,3 +143,36 @@ def test_the_selection_scores_the_ensemble_and_trains_what_it_chose() -> None:
     single = select_predictor(pairs, SMALL, trained=MEMBERS, shrinks=(1.0,), solvers=("closed",), progress=False,
                               tune_energy=False, choose_output=False, ensemble=False)
     assert not any(r["inputs"] == "ensemble" for r in single.table)
+
+
+def test_the_retargeted_recordings_kept_per_pair_give_the_training_set_a_fresh_pair_gives() -> None:
+    """Models trained on the same pairs (the candidates of a fold) reuse each pair's retargeted
+    recording; a pair whose data changed, or another reference, computes it anew."""
+    from kinect_recon.method.train import build_training_set
+
+    cfg = dataclasses.replace(SMALL, inputs="posture")
+    pairs = _pairs(3, frames=60)
+    first = build_training_set(pairs, cfg)
+    assert all(len(p.cache["retargeted"]) == 1 for p in pairs)
+    again = build_training_set(pairs, dataclasses.replace(cfg, inputs="neighbours"))
+    fresh = build_training_set(_pairs(3, frames=60), dataclasses.replace(cfg, inputs="neighbours"))
+    assert all(len(p.cache["retargeted"]) == 1 for p in pairs)          # a hit, not a new entry
+    for a, b in zip(again.inputs + again.targets, fresh.inputs + fresh.targets):
+        np.testing.assert_array_equal(a, b)
+    assert first.inputs[0].shape[1] > again.inputs[0].shape[1]
+    # other data in a pair: recomputed (its old entry left behind), as for a fresh pair
+    pairs[1].kinect.positions[5:9] += 0.03
+    changed = build_training_set(pairs, cfg)
+    moved = [dataclasses.replace(p, cache={}) for p in pairs]
+    for a, b in zip(changed.inputs + changed.targets, build_training_set(moved, cfg).inputs
+                    + build_training_set(moved, cfg).targets):
+        np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(changed.inputs[0], first.inputs[0])
+    # another reference (the training set of other pairs): a second entry, and the same arrays
+    # as a pair that never saw the first reference
+    ref = (fresh.ref_lengths * 1.1, fresh.ref_pose * 1.1)
+    other = build_training_set(pairs, cfg, reference=ref)
+    assert len(pairs[0].cache["retargeted"]) == 2
+    for a, b in zip(other.inputs, build_training_set([dataclasses.replace(p, cache={}) for p in pairs], cfg,
+                                                     reference=ref).inputs):
+        np.testing.assert_array_equal(a, b)

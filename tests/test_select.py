@@ -312,11 +312,16 @@ def test_train_cli_selects_by_default_and_none_keeps_the_paper(tmp_path, capsys)
     assert sel["group_by"] == "motion"
     plain = [r for r in sel["table"] if (r["reach"], r["knee"]) == (1.0, 1.0)]
     # every trained candidate and their ensemble with the closed form; Gauss-Newton refines the
-    # best single one
-    assert len([r for r in plain if r["solver"] == "closed"]) == (len(TRAINED) + 1) * len(SHRINKS)
+    # best single one, at its fallback exponent and the exponents beside it
+    closed = [r for r in plain if r["solver"] == "closed"]
+    assert len(closed) == (len(TRAINED) + 1) * len(SHRINKS)
     gn = [r for r in plain if r["solver"] == "gauss-newton"]
-    assert len(gn) == len(SHRINKS) and len({(r["inputs"], r["kernel"]) for r in gn}) == 1
+    assert 2 <= len(gn) <= 3 and len({(r["inputs"], r["kernel"]) for r in gn}) == 1
     assert gn[0]["inputs"] != "ensemble"
+    lead = min((r for r in closed if r["inputs"] == gn[0]["inputs"] and r["kernel"] == gn[0]["kernel"]),
+               key=lambda r: r["mean_cm"])
+    at = SHRINKS.index(float(lead["shrink"]))
+    assert sorted(SHRINKS.index(float(r["shrink"])) for r in gn) == list(range(max(0, at - 1), min(len(SHRINKS), at + 2)))
     # two motions are too few to calibrate the fallback on (it says so): no shorter reaches scored
     assert "needs 4" in sel["fallback"]["skipped"]
     assert not [r for r in sel["table"] if (r["reach"], r["knee"]) != (1.0, 1.0)]

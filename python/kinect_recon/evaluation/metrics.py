@@ -60,11 +60,13 @@ def bone_length_sd(positions: np.ndarray, skeleton: Skeleton,
     The deviation is NaN for a bone present in fewer than 2 frames.
     """
     lengths = bone_lengths(positions, skeleton, present)
-    counts = np.isfinite(lengths).sum(axis=0)
-    sd = np.full(lengths.shape[1], np.nan)
-    for b in np.flatnonzero(counts >= 2):
-        sd[b] = np.nanstd(lengths[:, b])
-    return sd, counts
+    ok = np.isfinite(lengths)
+    counts = ok.sum(axis=0)
+    n = np.maximum(counts, 1)
+    # np.nanstd per bone, for all bones at once (two passes: the mean, then the squared deviations)
+    mean = np.where(ok, lengths, 0.0).sum(axis=0) / n
+    var = np.where(ok, (lengths - mean) ** 2, 0.0).sum(axis=0) / n
+    return np.where(counts >= 2, np.sqrt(var), np.nan), counts
 
 
 def accelerations(positions: np.ndarray, time: np.ndarray, present: np.ndarray | None = None) -> np.ndarray:

@@ -268,11 +268,8 @@ def build_training_set(pairs: list[Pair], config: TrainConfig,
     for i, (pair, idx, Xl, Ml) in enumerate(frames):
         if idx.size == 0:
             continue
-        ks, ms = pair.kinect.states[idx], pair.mocap.states[idx]
-        kin_len = nz.robust_bone_lengths(pair.kinect.positions, pair.kinect.states, skel, fallback=ref_lengths)
-        s = nz.subject_scale(kin_len, ref_lengths)
-        Xl = impute_recording(Xl, ks, skel, s * ref_pose)
-        F = nz.retarget(Xl, skel, ref_lengths, ref_pose)
+        ms = pair.mocap.states[idx]
+        s, Xl, F = _retargeted(pair, config.up, Xl, idx, ref_lengths, ref_pose)
         for j in range(J):
             rows = (ms[:, j] == TRACKED) & np.all(np.isfinite(Ml[:, j]), axis=1)
             if rows.any() and j not in absent_idx:
@@ -288,6 +285,38 @@ def build_training_set(pairs: list[Pair], config: TrainConfig,
         ts.scales.append(np.concatenate(ss[j]) if ss[j] else np.zeros(0))
         ts.recordings.append(np.concatenate(rs[j]) if rs[j] else np.zeros(0, dtype=np.int64))
     return ts
+
+
+#: Reference skeletons whose retargeted recordings a pair keeps (:func:`_retargeted`): the
+#: selection trains its candidates fold by fold, so those sharing a split follow each other.
+RETARGET_CACHE = 2
+
+
+def _retargeted(pair: Pair, mode: str, Xl: np.ndarray, idx: np.ndarray, ref_lengths: np.ndarray,
+                ref_pose: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """``(s, Xl, F)`` of ``pair`` on the reference ``(ref_lengths, ref_pose)``: its size ``s``
+    against the reference, its body-frame sensor postures ``Xl`` (of :func:`pair_body_frames`)
+    with the lost joints imputed, and those retargeted to the reference. Kept per pair for the
+    last :data:`RETARGET_CACHE` references (every model trained on the same pairs, as the
+    selection's candidates of a fold are, uses the same), keyed by the body frames' key and a
+    checksum of the reference; the arrays returned are read-only."""
+    skel = pair.kinect.skeleton
+    key = (pair.cache["body_frames"][0], mode, zlib.crc32(np.ascontiguousarray(ref_lengths).tobytes()),
+           zlib.crc32(np.ascontiguousarray(ref_pose).tobytes()))
+    kept: dict[Any, tuple[float, np.ndarray, np.ndarray]] = pair.cache.setdefault("retargeted", {})
+    hit = kept.get(key)
+    if hit is not None:
+        return hit
+    kin_len = nz.robust_bone_lengths(pair.kinect.positions, pair.kinect.states, skel, fallback=ref_lengths)
+    s = nz.subject_scale(kin_len, ref_lengths)
+    Xi = impute_recording(Xl, pair.kinect.states[idx], skel, s * ref_pose)
+    F = nz.retarget(Xi, skel, ref_lengths, ref_pose)
+    for a in (Xi, F):
+        a.flags.writeable = False
+    while len(kept) >= RETARGET_CACHE:
+        kept.pop(next(iter(kept)))
+    kept[key] = (s, Xi, F)
+    return s, Xi, F
 
 
 def impute_recording(Xl: np.ndarray, states: np.ndarray, skeleton: Skeleton, first: np.ndarray) -> np.ndarray:

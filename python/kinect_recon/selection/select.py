@@ -266,6 +266,13 @@ def calibration_gates(chosen_shrink: float = 1.0, shrinks: tuple[float, ...] = S
             if (k == 1.0 or c < 1.0) and not (math.isinf(s) and (c, k) != (1.0, 1.0))] + [PASS_THROUGH]
 
 
+def _refine_gates(shrink: float, shrinks: tuple[float, ...]) -> list[tuple[float, float, float]]:
+    """The plain gates the other solvers refine the lead at: its exponent of ``shrinks`` and the
+    exponents beside it (each other solver costs a whole reconstruction per gate)."""
+    k = shrinks.index(shrink)
+    return [(s, 1.0, 1.0) for s in shrinks[max(0, k - 1):k + 2]]
+
+
 def with_shrink(model: Model, shrink: float, reach: float = 1.0, knee: float = 1.0) -> Model:
     """``model`` with every GP's fallback exponent set to ``shrink``, its reach to ``reach`` and
     its knee to ``knee`` (nothing is refitted; :data:`PASS_THROUGH`: no correction)."""
@@ -676,11 +683,12 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     scores, pooled_stats, chosen_models = primary.scores, primary.pooled, primary.models
     if rest_solvers:
         # The other solvers (Gauss-Newton: several times the closed form's cost with coupled
-        # posture inputs) refine the best single predictor of the first solver, on its fold models.
+        # posture inputs, and no gate sharing) refine the best single predictor of the first
+        # solver, on its fold models, with its fallback exponent and the fallback's neighbours.
         lead = min((c for c in scores if (c.inputs, c.kernel) != ENSEMBLE),
                    key=lambda c: (_pooled_by(split, scores[c]), candidate_order(c)))
-        _fold_scores(split, key_of, config, energy, ((lead.inputs, lead.kernel),), plain, rest_solvers,
-                     fold_fit_frames, joints, None, out=primary)
+        _fold_scores(split, key_of, config, energy, ((lead.inputs, lead.kernel),), _refine_gates(lead.shrink, shrinks),
+                     rest_solvers, fold_fit_frames, joints, None, out=primary)
 
     def pooled(v: list[float]) -> float:
         return _pooled_by(split, v)
