@@ -121,16 +121,23 @@ class SmoothnessStats:
         self.acc_sums = np.zeros(J)
         self.acc_counts = np.zeros(J, dtype=np.int64)
 
-    def add(self, positions: np.ndarray, time: np.ndarray, present: np.ndarray | None = None) -> None:
-        """Add one clip."""
-        sd, n = bone_length_sd(positions, self.skeleton, present)
-        use = np.isfinite(sd)
-        self.bone_sd_sums += np.where(use, sd * n, 0.0)
-        self.bone_counts += np.where(use, n, 0)
+    def add(self, positions: np.ndarray, time: np.ndarray, present: np.ndarray | None = None,
+            bones: bool = True) -> float:
+        """Add one clip; returns its jitter (mean acceleration magnitude over its present
+        joint-frames, m/s^2; NaN if none). ``bones=False``: its jitter only (the bone-length
+        deviations are left as they were)."""
+        if bones:
+            sd, n = bone_length_sd(positions, self.skeleton, present)
+            use = np.isfinite(sd)
+            self.bone_sd_sums += np.where(use, sd * n, 0.0)
+            self.bone_counts += np.where(use, n, 0)
         mean_acc, m = jitter(positions, time, present)
-        self.acc_sums += np.where(m > 0, mean_acc * m, 0.0)
+        acc = np.where(m > 0, mean_acc * m, 0.0)
+        self.acc_sums += acc
         self.acc_counts += m
         self.frames += int(np.asarray(positions).shape[0])
+        total = int(m.sum())
+        return float(acc.sum() / total) if total else float("nan")
 
     def per_bone_sd_cm(self) -> dict[str, float]:
         """Bone-length standard deviation per bone, cm (bones never present are left out)."""

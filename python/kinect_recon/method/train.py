@@ -387,46 +387,63 @@ def rescaled_model(model: Model, ts: TrainingSet, config: TrainConfig, t1_scale:
 
 def train_model(pairs: list[Pair], config: TrainConfig | None = None,
                 energy: EnergyConfig | None = None, progress: bool = True, jobs: int | None = None) -> Model:
-    """Train a model on ``pairs``; ``progress`` shows a tqdm bar over joints.
+    """Train a model on ``pairs`` (with ``config.ensemble``, its members too: :func:`train_models`
+    of every member's config, the first the model, the rest its :attr:`Model.members`);
+    ``progress`` shows a tqdm bar over joints."""
+    import dataclasses
 
-    Joints are fitted ``jobs`` at a time (default: one per core) in threads, each with a
-    single-threaded BLAS: the O(N M^2) products release the GIL, and OpenBLAS's own threads
-    are several times slower on these small matrices than one thread per joint.
+    config = config or TrainConfig()
+    t_start = _time.perf_counter()
+    if not config.ensemble:
+        return train_models(pairs, [config], energy=energy, progress=progress, jobs=jobs)[0]
+    head, *rest = train_models(pairs, [dataclasses.replace(config, inputs=inputs, kernel=kernel, ensemble=())
+                                       for inputs, kernel in config.ensemble],
+                               energy=energy, progress=progress, jobs=jobs)
+    head.members = tuple(rest)
+    head.summary["train"] = {**head.summary["train"], "ensemble": [list(e) for e in config.ensemble]}
+    head.summary["wall_seconds"] = round(_time.perf_counter() - t_start, 2)
+    return head
+
+
+def train_models(pairs: list[Pair], configs: list[TrainConfig], energy: EnergyConfig | None = None,
+                 progress: bool = True, jobs: int | None = None) -> list[Model]:
+    """One model per config of ``configs`` (none with an ``ensemble``) on the same ``pairs``, the
+    same as :func:`train_model` of each gives.
+
+    The joints of all of them are fitted ``jobs`` at a time (default: one per core) in threads,
+    the costliest first (the widest inputs, ARD before isotropic), each with a single-threaded
+    BLAS: the O(N M^2) products release the GIL, and OpenBLAS's own threads are several times
+    slower on these small matrices than one thread per joint. One pool for all the models keeps
+    every core busy to the end (a pool per model waits on its slowest joint, model after model).
     """
     from concurrent.futures import ThreadPoolExecutor
 
     from threadpoolctl import threadpool_limits
 
-    config = config or TrainConfig()
+    if any(c.ensemble for c in configs):
+        raise KinectReconError("train_models takes configs without an ensemble (train_model trains one)")
     t_start = _time.perf_counter()
-    if config.ensemble:
-        import dataclasses
-
-        head, *rest = [train_model(pairs, dataclasses.replace(config, inputs=inputs, kernel=kernel, ensemble=()),
-                                   energy=energy, progress=progress, jobs=jobs) for inputs, kernel in config.ensemble]
-        head.members = tuple(rest)
-        head.summary["train"] = {**head.summary["train"], "ensemble": [list(e) for e in config.ensemble]}
-        head.summary["wall_seconds"] = round(_time.perf_counter() - t_start, 2)
-        return head
-    ts = build_training_set(pairs, config)
-    skel = ts.skeleton
-    J = skel.n_joints
-    todo = [j for j in range(J) if len(ts.inputs[j]) >= MIN_FRAMES]
+    sets = [build_training_set(pairs, c) for c in configs]
+    todo = [(m, j) for m, ts in enumerate(sets) for j in range(ts.skeleton.n_joints)
+            if len(ts.inputs[j]) >= MIN_FRAMES]
+    todo.sort(key=lambda t: -sets[t[0]].inputs[t[1]].shape[1] * (2 if configs[t[0]].kernel == "ard" else 1))
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=len(todo), desc="training joint GPs", unit="joint")
-    seconds: dict[int, float] = {}
+    seconds: dict[tuple[int, int], float] = {}
+    gates = [{name: (s, r, k) for name, s, r, k in c.joint_gates} for c in configs]
 
-    gates = {name: (s, r, k) for name, s, r, k in config.joint_gates}
-
-    def work(j: int) -> SparseGPModel:
+    def work(task: tuple[int, int]) -> SparseGPModel:
+        m, j = task
         t0 = _time.perf_counter()
-        shrink, reach, knee = gates.get(skel.joints[j], (config.shrink, config.reach, config.knee))
-        if skel.joints[j] in config.floor_joints:
+        config, ts = configs[m], sets[m]
+        name = ts.skeleton.joints[j]
+        shrink, reach, knee = gates[m].get(name, (config.shrink, config.reach, config.knee))
+        if name in config.floor_joints:
             shrink = float("inf")
         gp = gated_gp(_fit_joint(j, ts.inputs[j], ts.targets[j], config), shrink, reach, knee)
-        seconds[j] = _time.perf_counter() - t0
+        seconds[task] = _time.perf_counter() - t0
         if bar is not None:
             bar.update(1)
         return gp
@@ -436,6 +453,19 @@ def train_model(pairs: list[Pair], config: TrainConfig | None = None,
             fitted = dict(zip(todo, pool.map(work, todo)))
     if bar is not None:
         bar.close()
+    wall = _time.perf_counter() - t_start
+    return [_assemble(pairs, ts, config, {j: gp for (k, j), gp in fitted.items() if k == m},
+                      {j: t for (k, j), t in seconds.items() if k == m}, energy, wall)
+            for m, (ts, config) in enumerate(zip(sets, configs))]
+
+
+def _assemble(pairs: list[Pair], ts: TrainingSet, config: TrainConfig, fitted: dict[int, SparseGPModel],
+              seconds: dict[int, float], energy: EnergyConfig | None, wall: float) -> Model:
+    """The model of training set ``ts``, its joints' GPs ``fitted`` (by index; fitted in
+    ``seconds``) and the energy's scales; ``wall``: the seconds of its training."""
+    skel = ts.skeleton
+    J = skel.n_joints
+    gates = {name: (s, r, k) for name, s, r, k in config.joint_gates}
     gps: list[SparseGPModel | None] = [fitted.get(j) for j in range(J)]
     var_offset = np.full(J, 1e-4)  # (1 cm)^2 where there is no data: a weak pull to zero offset
     per_joint: dict[str, Any] = {}
@@ -461,7 +491,7 @@ def train_model(pairs: list[Pair], config: TrainConfig | None = None,
 
     train_cfg = {k: plain(v) for k, v in config.__dict__.items()}
     summary = {"pairs": [p.name for p in pairs], "frames": ts.frames, "train": train_cfg, "absent": list(ts.absent),
-               "per_joint": per_joint, "wall_seconds": round(_time.perf_counter() - t_start, 2)}
+               "per_joint": per_joint, "wall_seconds": round(wall, 2)}
     return Model(skeleton=skel, ref_lengths=ts.ref_lengths, ref_pose=ts.ref_pose, gps=gps,
                  var_temporal=ts.var_temporal, var_offset=var_offset,
                  energy=energy or EnergyConfig(), up=config.up, inputs=config.inputs, summary=summary,

@@ -56,8 +56,8 @@ from ..io.csv_npz import Pair, comment_tags
 from ..method.model import Model
 from ..options import EnergyConfig
 from ..sequence import Sequence
-from ..method.train import PASS_THROUGH, TrainConfig, gated_gp, train_model
-from .tune import DO_NO_HARM_SHARE, ENERGY_RULE, score_candidates, sensor_sample, sensor_shares
+from ..method.train import PASS_THROUGH, TrainConfig, gated_gp, train_models
+from .tune import DO_NO_HARM_SHARE, ENERGY_RULE, GRID, score_candidates, sensor_sample, sensor_shares
 
 #: (inputs, kernel) candidates that need a fold model each, simplest first.
 TRAINED: tuple[tuple[str, str], ...] = (("neighbours", "iso"), ("neighbours", "ard"), ("extended", "ard"),
@@ -361,18 +361,19 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
 
     for f, (rest, held) in enumerate(split):
         floor_model: Model | None = None
+        if not again:     # the fold's candidates trained together (one pool of joints: train_models)
+            own = [t for t in trained if t != ENSEMBLE]
+            cfgs = [dataclasses.replace(config, inputs=inputs, kernel=kernel, shrink=0.0,
+                                        fit_frames=min(config.fit_frames, fold_fit_frames)) for inputs, kernel in own]
+            for t, model in zip(own, train_models(rest, cfgs, energy=energy, progress=False)):
+                out.models[t].append(model)
         for inputs, kernel in trained:
-            if again:
-                model = out.models[(inputs, kernel)][f]
-            elif (inputs, kernel) == ENSEMBLE:
-                head, *rest = [out.models[t][f] for t in trained if t != ENSEMBLE]
-                model = dataclasses.replace(head, members=tuple(rest))
+            if (inputs, kernel) == ENSEMBLE and not again:
+                head, *others = [out.models[t][f] for t in trained if t != ENSEMBLE]
+                model = dataclasses.replace(head, members=tuple(others))
                 out.models[ENSEMBLE].append(model)
             else:
-                cfg = dataclasses.replace(config, inputs=inputs, kernel=kernel, shrink=0.0,
-                                          fit_frames=min(config.fit_frames, fold_fit_frames))
-                model = train_model(rest, cfg, energy=energy, progress=False)
-                out.models[(inputs, kernel)].append(model)
+                model = out.models[(inputs, kernel)][f]
             floor_model = floor_model or model
             if (inputs, kernel) in unscored:
                 if bar is not None:
@@ -748,11 +749,18 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     fold_models = [dataclasses.replace(m, energy=m.energy.replace(**SOLVER_OPTIONS[chosen.solver])) for m in fold_models]
     energy_choice: dict[str, Any] = {}
     energy_table: list[dict[str, Any]] = []
+    stage_bar = None
+    if progress and (tune_energy or choose_output):
+        from tqdm import tqdm
+
+        from ..evaluation.baselines.tuning import candidates
+        stage_bar = tqdm(total=len(split) * (len(candidates(GRID)) * tune_energy + 2 * choose_output),
+                         desc="selecting energy and output (fold model x setting)", unit="run")
     if tune_energy:
         from .tune import cross_validate
         energy_choice, energy_table = cross_validate(pairs, config, base=energy, progress=False,
                                                      models=fold_models, split=split,
-                                                     sensor_recordings=[seq for _, seq in sensor])
+                                                     sensor_recordings=[seq for _, seq in sensor], bar=stage_bar)
     output_table: list[dict[str, Any]] = []
     if choose_output:
         # The output stage, on the same folds: free positions, or the constant-bone skeleton fit
@@ -766,7 +774,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         cands = [{**energy_choice, "skeleton_fit": fit} for fit in (False, True)]
         errs: list[ErrorStats] = []
         for cand, (err, smooth, not_worse) in zip(cands, score_candidates(fold_models, [held for _, held in split],
-                                                                          cands, bones=True)):
+                                                                          cands, bones=True, bar=stage_bar)):
             errs.append(err)
             output_table.append({"skeleton_fit": cand["skeleton_fit"], "heldout_error_cm": err.mean_cm,
                                  "heldout_jitter": smooth.jitter, "bone_sd_cm": smooth.bone_sd_cm,
@@ -795,6 +803,8 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
             floor_joints.pop(j, None)      # no longer held at the floor
         if harmed:
             calibration = {**calibration, "passed_through_last": harmed}
+    if stage_bar is not None:
+        stage_bar.close()
     return Selection(chosen=chosen, table=table, floors=floors, groups=len(set(keys)), floor_joints=floor_joints,
                      members=members if (chosen.inputs, chosen.kernel) == ENSEMBLE else (),
                      fallback_calibration=calibration, joint_gates=joint_gates,

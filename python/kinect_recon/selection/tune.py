@@ -44,7 +44,7 @@ from ..method.engine import iter_many_variants
 from ..errors import KinectReconError
 from ..evaluation.evaluate import ErrorStats, joint_errors
 from ..io.csv_npz import Pair
-from ..evaluation.metrics import SmoothnessStats, jitter
+from ..evaluation.metrics import SmoothnessStats
 from ..method.model import Model
 from ..options import EnergyConfig
 from ..sequence import Sequence
@@ -109,12 +109,13 @@ def _folds(pairs: list[Pair], folds: int, seed: int) -> list[tuple[list[Pair], l
 
 
 def score_candidates(models: list[Model], held: list[list[Pair]], cands: list[dict[str, Any]],
-                     bones: bool = False) -> list[tuple[ErrorStats, SmoothnessStats, dict[str, float]]]:
-    """Pooled held-out error and jitter of every energy candidate over the folds' models, and the
-    shares of held-out recordings whose output leaves the input's jitter (``"jitter"``) and, with
-    ``bones``, its bone-length variation (``"bone_sd"``) no worse (on the input's present joints,
+                     bones: bool = False, bar: Any = None) -> list[tuple[ErrorStats, SmoothnessStats, dict[str, float]]]:
+    """Pooled held-out error and jitter of every energy candidate over the folds' models (and,
+    with ``bones``, the bone-length variation), and the shares of held-out recordings whose output
+    leaves the input's jitter (``"jitter"``) and, with ``bones``, its bone-length variation
+    (``"bone_sd"``) no worse (on the input's present joints,
     as ``scripts/do_no_harm.py`` measures them; :func:`sensor_shares` for recordings without
-    ground truth)."""
+    ground truth). ``bar``: a progress bar, advanced by one per (model, candidate)."""
     skeleton = models[0].skeleton
     out = [(ErrorStats(skeleton.joints), SmoothnessStats(skeleton)) for _ in cands]
     not_worse = np.zeros(len(cands))
@@ -129,10 +130,11 @@ def score_candidates(models: list[Model], held: list[list[Pair]], cands: list[di
             for pair, ji, bi, rec in zip(pairs, j_in, b_in, recs):
                 k = pair.kinect
                 errors.add(joint_errors(rec, pair.mocap), k.states)
-                smooth.add(rec, k.time, k.states > 0)
-                not_worse[c] += not (_jitter(rec, k) > ji)
+                not_worse[c] += not (smooth.add(rec, k.time, k.states > 0, bones=bones) > ji)
                 if math.isfinite(bi) and bi > 0:
                     bone_ok[c] += not (_bone_sd(rec, k) > bi)
+            if bar is not None:
+                bar.update(1)
     return [(e, s, {"jitter": float(w / max(n, 1)), **({"bone_sd": float(b / max(n_b, 1))} if bones else {})})
             for (e, s), w, b in zip(out, not_worse, bone_ok)]
 
@@ -174,9 +176,7 @@ def _bone_sd(positions: np.ndarray, seq: Any) -> float:
 
 def _jitter(positions: np.ndarray, seq: Any) -> float:
     """One recording's jitter on the input's present joints (as :attr:`SmoothnessStats.jitter`)."""
-    mean_acc, m = jitter(positions, seq.time, seq.states > 0)
-    n = m.sum()
-    return float(np.where(m > 0, mean_acc * m, 0.0).sum() / n) if n else float("nan")
+    return SmoothnessStats(seq.skeleton).add(positions, seq.time, seq.states > 0, bones=False)
 
 
 def sensor_sample(recordings: list[tuple[str, Sequence]], seed: int, max_frames: int = SENSOR_FRAMES,
@@ -208,7 +208,7 @@ def cross_validate(pairs: list[Pair], config: TrainConfig, grid: dict[str, tuple
                    folds: int = 3, base: EnergyConfig | None = None, progress: bool = True,
                    models: list[Model] | None = None,
                    split: list[tuple[list[Pair], list[Pair]]] | None = None,
-                   sensor_recordings: list[Sequence] | None = None
+                   sensor_recordings: list[Sequence] | None = None, bar: Any = None
                    ) -> tuple[dict[str, float], list[dict[str, Any]]]:
     """(chosen energy setting, table of every setting's held-out error and jitter).
 
@@ -216,7 +216,8 @@ def cross_validate(pairs: list[Pair], config: TrainConfig, grid: dict[str, tuple
     with ``config`` and the energy ``base``), so stage 1's models are reused; ``split``: other
     folds (``(training, held-out)`` pairs), as the predictor selection's, with their models;
     ``sensor_recordings``: recordings of the target sensor without ground truth, which the
-    do-no-harm rule also asks of (``sensor_not_worse`` in the table)."""
+    do-no-harm rule also asks of (``sensor_not_worse`` in the table); ``bar``: a progress bar for
+    the scoring, advanced by one per (fold model, setting)."""
     _check_pairs(pairs)
     base = base or EnergyConfig()
     cands = candidates(grid or GRID)
@@ -227,7 +228,7 @@ def cross_validate(pairs: list[Pair], config: TrainConfig, grid: dict[str, tuple
             from tqdm import tqdm
             fold_iter = tqdm(fold_iter, desc="tuning folds", unit="fold")
         models = [train_model(rest, config, energy=base, progress=False) for rest, _ in fold_iter]
-    scores = score_candidates(models, [held for _, held in split], cands)
+    scores = score_candidates(models, [held for _, held in split], cands, bar=bar)
     table = [{**cand, "heldout_error_cm": e.mean_cm, "heldout_jitter": s.jitter, "jitter_not_worse": w["jitter"]}
              for cand, (e, s, w) in zip(cands, scores)]
     if sensor_recordings:
