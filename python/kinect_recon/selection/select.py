@@ -16,7 +16,8 @@ Candidates (:data:`TRAINED` x :data:`SHRINKS` x :data:`SOLVERS`):
   to the mean training offset, ``(1 - r)^shrink`` with ``r`` the GP's variance relative to its
   value far from the data (:class:`~kinect_recon.reference.sparse_gp.SparseGPModel`), so that
   far from the training data the correction is the floor, never an extrapolation; and the
-  solver (closed form, Gauss-Newton).
+  solver (closed form; Gauss-Newton, on the best single predictor at its exponent and those
+  beside it).
 
 Folds: the groups (a recording each by default; ``group_by="motion"`` reads a ``# motion: NAME``
 comment, any other value is a regular expression whose first group, or whole match, in the pair
