@@ -20,6 +20,7 @@ from kinect_recon.method.engine import (Reconstructor, reconstruct_recording, ru
                                         run_many_variants)
 from kinect_recon.method.model import load_model, save_model  # noqa: E402
 from kinect_recon.method.train import PASS_THROUGH, TrainConfig, train_model  # noqa: E402
+from kinect_recon.options import EnergyConfig  # noqa: E402
 from kinect_recon.selection.select import (ENSEMBLE, Candidate, candidate_order, select_predictor,  # noqa: E402
                                            selected_config, with_gates, with_shrink)
 
@@ -101,6 +102,29 @@ def test_run_many_variants_equals_run_many_of_each_gated_model(ensemble) -> None
         run_many_variants([model], seqs, [{}, {}])
 
 
+def test_iter_many_variants_in_groups_the_memory_bound_sets_gives_run_many_of_each(ensemble, monkeypatch) -> None:
+    """Variants are reconstructed in groups as large as VARIANT_BYTES holds (at least
+    VARIANTS_AT_ONCE): whatever the groups, every variant is run_many's, in order."""
+    from kinect_recon.method import engine
+
+    model, pairs = ensemble
+    seqs = [p.kinect for p in pairs[:2]]
+    gates = [(s, 1.0, 1.0) for s in (0.25, 0.5, 1.0, 2.0, 4.0)] + [PASS_THROUGH, (1.0, 0.5, 2.0)]
+    models = [with_shrink(model, *g) for g in gates]
+    settings = [{"w_temporal": w} for w in (0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 0.2)]
+    per_variant = 8 * sum(s.positions.size for s in seqs) * 2          # an ensemble: sum and member
+    monkeypatch.setattr(engine, "VARIANT_BYTES", 3 * per_variant)
+    assert engine.variants_at_once(seqs, len(model.ensemble)) == max(engine.VARIANTS_AT_ONCE, 3)
+    monkeypatch.setattr(engine, "VARIANTS_AT_ONCE", 2)
+    assert engine.variants_at_once(seqs, len(model.ensemble)) == 3
+    assert engine.variants_at_once(seqs, 1) == 6                         # one model: no running sum
+    got = list(engine.iter_many_variants(models, seqs, settings))         # groups of 3, 3, 1
+    assert len(got) == len(models)
+    for m, opts, outs in zip(models, settings, got):
+        for a, b in zip(outs, run_many(m, seqs, **opts)):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_an_ensemble_survives_the_model_file(ensemble, tmp_path) -> None:
     model, pairs = ensemble
     save_model(model, tmp_path / "e.npz")
@@ -176,3 +200,25 @@ def test_the_retargeted_recordings_kept_per_pair_give_the_training_set_a_fresh_p
     for a, b in zip(other.inputs, build_training_set([dataclasses.replace(p, cache={}) for p in pairs], cfg,
                                                      reference=ref).inputs):
         np.testing.assert_array_equal(a, b)
+
+
+def test_the_ensemble_scored_from_its_members_runs_is_the_ensemble_run() -> None:
+    """On the primary folds the ensemble's reconstructions are the mean of its members' (scored
+    just before it on the same gates), not a run of its own: the scores are those of running it."""
+    from kinect_recon.evaluation.evaluate import ErrorStats, joint_errors
+    from kinect_recon.selection.select import _fold_scores, grouped_folds
+
+    pairs = _pairs(4, frames=70)
+    split = grouped_folds(pairs, [p.name for p in pairs], 2, 0)
+    joints = pairs[0].kinect.skeleton.joints
+    gates = [(0.5, 1.0, 1.0), (2.0, 0.5, 2.0), PASS_THROUGH]
+    out = _fold_scores(split, {id(p): p.name for p in pairs}, SMALL, EnergyConfig(), (*MEMBERS, ENSEMBLE), gates,
+                       ("closed",), 200, joints, None)
+    for f, (_, held) in enumerate(split):
+        ens = out.models[ENSEMBLE][f]
+        assert len(ens.ensemble) == len(MEMBERS)
+        for g in gates:
+            stats = ErrorStats(joints)
+            for pair, rec in zip(held, run_many(with_shrink(ens, *g), [p.kinect for p in held])):
+                stats.add(joint_errors(rec, pair.mocap), pair.kinect.states)
+            assert out.scores[Candidate("ensemble", "mean", *g[:1], "closed", *g[1:])][f] == stats.mean_cm

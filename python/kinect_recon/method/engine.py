@@ -315,17 +315,32 @@ def run_many_variants(models: Seq[Model], sequences: Seq[Sequence], settings: Se
     return [o for o in out if o is not None]
 
 
-#: Variants :func:`iter_many_variants` reconstructs together (bounds the reconstructions held at once).
+#: Fewest variants :func:`iter_many_variants` reconstructs together (more where they fit in
+#: :data:`VARIANT_BYTES`).
 VARIANTS_AT_ONCE = 16
+#: Bytes of reconstructions :func:`iter_many_variants` holds at once (each variant's, and an
+#: ensemble's running sum beside one member's): the GP predictions, most of a run's cost, are
+#: made once per group of variants (81 REAL UI-PRMD pairs, one model, a busy 2-core machine:
+#: one variant 0.27 s, seven 0.40 s).
+VARIANT_BYTES = 1 << 30
+
+
+def variants_at_once(sequences: Seq[Sequence], n_models: int = 1) -> int:
+    """How many variants :func:`iter_many_variants` reconstructs together for ``sequences`` (of
+    an ensemble of ``n_models``): as many as :data:`VARIANT_BYTES` holds, at least
+    :data:`VARIANTS_AT_ONCE`."""
+    per_variant = 8 * sum(int(np.asarray(s.positions).size) for s in sequences) * (2 if n_models > 1 else 1)
+    return max(VARIANTS_AT_ONCE, VARIANT_BYTES // max(per_variant, 1))
 
 
 def iter_many_variants(models: Seq[Model], sequences: Seq[Sequence], settings: Seq[dict[str, Any]],
                        threads: int = 0) -> Iterator[list[np.ndarray]]:
-    """:func:`run_many_variants`, one variant's reconstructions at a time, :data:`VARIANTS_AT_ONCE`
+    """:func:`run_many_variants`, one variant's reconstructions at a time, :func:`variants_at_once`
     variants sharing each sequence's body frames and raw GP predictions (what ``train``'s
     selection scores its gates and energy settings with)."""
-    for start in range(0, len(settings), VARIANTS_AT_ONCE):
-        stop = start + VARIANTS_AT_ONCE
+    step = variants_at_once(sequences, len(models[0].ensemble)) if len(models) else 1
+    for start in range(0, len(settings), step):
+        stop = start + step
         yield from run_many_variants(models[start:stop], sequences, settings[start:stop], threads)
 
 

@@ -368,6 +368,11 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
                                         fit_frames=min(config.fit_frames, fold_fit_frames)) for inputs, kernel in own]
             for t, model in zip(own, train_models(rest, cfgs, energy=energy, progress=False)):
                 out.models[t].append(model)
+        combos = [(g, solver) for g in gates for solver in solvers]
+        # Where every member is scored on the same gates before it, the ensemble's runs are
+        # their mean (what running it gives, summed in the same order): no run of its own.
+        sums: list[list[np.ndarray]] = []
+        share = not again and ENSEMBLE in trained and not any(t in unscored for t in trained)
         for inputs, kernel in trained:
             if (inputs, kernel) == ENSEMBLE and not again:
                 head, *others = [out.models[t][f] for t in trained if t != ENSEMBLE]
@@ -382,15 +387,24 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
                 continue
             # Every gate and solver of this fold model, sharing each held-out recording's body
             # frames and raw GP predictions (iter_many_variants).
-            combos = [(g, solver) for g in gates for solver in solvers]
-            recs = iter_many_variants([with_shrink(model, *g) for g, _ in combos], [p.kinect for p in held],
-                                      [SOLVER_OPTIONS[s] for _, s in combos])
-            for ((shrink, reach, knee), solver), rec in zip(combos, recs):
+            if share and (inputs, kernel) == ENSEMBLE:
+                n = len(model.ensemble)
+                recs: Any = ([a / n for a in per_combo] for per_combo in sums)
+            else:
+                recs = iter_many_variants([with_shrink(model, *g) for g, _ in combos], [p.kinect for p in held],
+                                          [SOLVER_OPTIONS[s] for _, s in combos])
+            for c, (((shrink, reach, knee), solver), rec) in enumerate(zip(combos, recs)):
                 cand = Candidate(inputs, kernel, shrink, solver, reach, knee)
                 out.scores.setdefault(cand, []).append(add(lambda _, r=rec: r, held,
                                                            out.pooled.setdefault(cand, ErrorStats(joints)),
                                                            out.groups.setdefault(cand, {}),
                                                            out.folds.setdefault(cand, [])))
+                if share and (inputs, kernel) != ENSEMBLE:     # scored: summed into the ensemble's
+                    if len(sums) <= c:
+                        sums.append(rec)
+                    else:
+                        for a, b in zip(sums[c], rec):
+                            a += b
             if bar is not None and not again and (inputs, kernel) != ENSEMBLE:
                 bar.update(1)
         if again:
