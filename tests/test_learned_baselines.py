@@ -217,3 +217,22 @@ def test_cli_evaluates_every_method_and_reconstructs_with_a_learned_one(trained,
     from kinect_recon.io import read_sequence
     a, b = read_sequence(src), read_sequence(fixed)
     assert b.n_frames == a.n_frames and np.array_equal(a.states, b.states)
+
+
+def test_normalisation_refuses_another_joint_set_and_takes_an_equal_copy(trained) -> None:
+    """A recording of another joint set is a clear ModelError; a model whose skeleton is an
+    equal copy (a model unpickled, say) normalises as the original does."""
+    import copy
+
+    from kinect_recon.skeletons import KINECT_V2, NITE2
+
+    model = load_model(trained["model"])
+    seq = trained["test_pairs"][0].kinect
+    other = NITE2 if model.skeleton.name != NITE2.name else KINECT_V2
+    T, J = seq.n_frames, other.n_joints
+    alien = Sequence(seq.time, np.zeros((T, J, 3)), np.full((T, J), 2, dtype=np.uint8), other)
+    with pytest.raises(ModelError, match=f"the model is for {model.skeleton.name}"):
+        normalise_sequence(alien, model)
+    twin = copy.deepcopy(model)
+    assert twin.skeleton is not model.skeleton
+    np.testing.assert_array_equal(normalise_sequence(seq, twin).features, normalise_sequence(seq, model).features)

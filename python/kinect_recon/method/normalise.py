@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import ModelError
 from ..reference import normalize as nz
 from ..reference.reconstructor import BONE_WINDOW, UP_FRAMES
 from ..reference.reliability import reliability
@@ -94,7 +95,7 @@ def _causal_up(positions: np.ndarray, states: np.ndarray, model: Model) -> np.nd
 def normalise_sequence(seq: Sequence, model: Model, with_reliability: bool = False) -> NormalisedSequence:
     """Normalise ``seq`` as the gp method does online (module docstring), in one pass."""
     skel = model.skeleton
-    if seq.skeleton is not skel:
+    if seq.skeleton.name != skel.name:
         raise ModelError(f"the model is for {skel.name}, the recording is {seq.skeleton.name}")
     T, J = seq.n_frames, skel.n_joints
     states = seq.states.copy()

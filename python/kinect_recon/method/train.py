@@ -248,7 +248,7 @@ def build_training_set(pairs: list[Pair], config: TrainConfig,
         raise KinectReconError("no training pairs")
     skel = pairs[0].kinect.skeleton
     for p in pairs:
-        if p.kinect.skeleton is not skel:
+        if p.kinect.skeleton.name != skel.name:
             raise KinectReconError(f"pair {p.name!r} uses {p.kinect.skeleton.name}, others {skel.name}")
     J = skel.n_joints
     frames = [(pair, *pair_body_frames(pair, config.up)) for pair in pairs]
