@@ -548,3 +548,34 @@ def test_the_last_do_no_harm_pass_names_the_joints_the_final_settings_leave_wors
     # a: 4.1 cm against the sensor's 4.0 (worse); b better; c worse but without a GP (nothing to pass through)
     assert _worse_than_raw(chosen, [raw1, raw2], {"a", "b"}) == ["a"]
     assert _worse_than_raw(chosen, [raw1, raw2], {"b"}) == []
+
+
+def test_gp_scales_are_chosen_first_by_the_rule_and_carry_to_every_model() -> None:
+    """The GP scales stage: one row per scale, the lowest within the tolerance nearest the fit;
+    the candidate's fold models at the chosen scale are those a training with the scaled config
+    gives; the final config carries the scale; one scale leaves the fit as it is."""
+    from kinect_recon.selection.select import FOLD_FIT_FRAMES, SCALE_RULE, selected_config
+
+    pairs = _pairs(4, frames=60)
+    scales = ((1.0, 1.0), (0.25, 4.0), (2.0 ** -9, 4.0))
+    kw = dict(trained=(("neighbours", "iso"),), shrinks=(1.0,), solvers=("closed",), progress=False,
+              tune_energy=False, choose_output=False, fallback="none")
+    sel = select_predictor(pairs, SMALL, scales=scales, **kw)
+    rows = sel.scale_table
+    assert [(r["t1_scale"], r["noise_scale"]) for r in rows] == list(scales)
+    errs = [r["heldout_error_cm"] for r in rows]
+    assert len(set(errs)) == len(errs) and all(np.isfinite(errs))       # each scale changes the GPs
+    near = [s for s, e in zip(scales, errs) if e <= min(errs) * (1 + TOLERANCE)]
+    assert sel.gp_scales == min(near, key=lambda s: abs(math.log(s[0])) + abs(math.log(s[1])))
+    assert sel.summary()["gp_scales"]["rule"] == SCALE_RULE and "GP scales" in sel.format()
+    config, _ = selected_config(SMALL, sel)
+    assert (config.t1_scale, config.noise_scale) == sel.gp_scales
+    # The fold model of the first fold, retrained with the scale in its config (no fallback).
+    cfg = dataclasses.replace(SMALL, t1_scale=sel.gp_scales[0], noise_scale=sel.gp_scales[1], shrink=0.0,
+                              fit_frames=min(SMALL.fit_frames, FOLD_FIT_FRAMES))
+    again = train_model(sel.split[0][0], cfg, progress=False)
+    for gp, ref in zip(sel.fold_models[0].gps, again.gps):
+        np.testing.assert_allclose(gp.t1, ref.t1, rtol=1e-12)
+        np.testing.assert_allclose(gp.alpha, ref.alpha, rtol=1e-8, atol=1e-12)
+    plain = select_predictor(pairs, SMALL, scales=((1.0, 1.0),), **kw)
+    assert plain.gp_scales == (1.0, 1.0) and plain.scale_table == []

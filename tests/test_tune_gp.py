@@ -142,3 +142,34 @@ def test_cli_tune_gp_records_the_scales_in_the_model_file(tmp_path: Path, monkey
     model = load_model(tmp_path / "m.npz")
     assert len(model.summary["tuning"]["gp"]["table"]) == 1
     assert model.summary["train"]["t1_scale"] == model.summary["train"]["noise_scale"] == 1.0
+
+
+def test_cli_tune_gp_with_the_selection_chooses_the_scales_on_its_folds(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """``train --tune-gp`` (``--select auto``): the selection scores the GP scales first, on its
+    own folds; the model file records the table and trains with the chosen scale; without the
+    flag, one unit scale and no table."""
+    import kinect_recon.selection.select as select
+    from kinect_recon.cli import main
+    from kinect_recon.io import write_pair
+    from kinect_recon.method.model import load_model
+
+    for pair in _pairs(3):
+        write_pair(tmp_path / "pairs", pair.name, pair.kinect, pair.mocap)
+    monkeypatch.setattr(select, "GP_SCALES", ((1.0, 1.0), (2.0 ** -9, 4.0)))
+    args = ["train", str(tmp_path / "pairs"), "-o", str(tmp_path / "m.npz"), "--inducing", "12",
+            "--fit-frames", "150", "--max-iter", "5"]
+    assert main([*args, "--tune-gp"]) == 0
+    out = capsys.readouterr().out
+    assert "GP scales (t1 x, noise x" in out and "tuned GP scales:" in out
+    model = load_model(tmp_path / "m.npz")
+    scales = model.summary["selection"]["gp_scales"]
+    assert [(r["t1_scale"], r["noise_scale"]) for r in scales["table"]] == [(1.0, 1.0), (2.0 ** -9, 4.0)]
+    chosen = scales["chosen"]
+    assert (model.summary["train"]["t1_scale"], model.summary["train"]["noise_scale"]) == \
+        (chosen["t1_scale"], chosen["noise_scale"])
+    assert "tuning" not in model.summary          # the selection's folds, not tune_and_train's
+    assert main([*args, "-q"]) == 0
+    plain = load_model(tmp_path / "m.npz")
+    assert plain.summary["selection"]["gp_scales"]["table"] == []
+    assert plain.summary["train"]["t1_scale"] == plain.summary["train"]["noise_scale"] == 1.0

@@ -80,8 +80,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
         if args.sensor_recordings:
             from .evaluation.collect import load_clips
             sensor = [(c.name, c.kinect) for d in args.sensor_recordings for c in load_clips(d, truth=False)]
+        from .selection.select import GP_SCALES
         selection = select_predictor(pairs, config, group_by=args.group_by, paths=paths, fallback=args.fallback,
-                                     progress=not args.quiet, sensor_recordings=sensor)
+                                     progress=not args.quiet, sensor_recordings=sensor,
+                                     scales=GP_SCALES if args.tune_gp else ((1.0, 1.0),))
         config, energy_options = selected_config(config, selection)
         if not args.quiet:
             print(selection.format())
@@ -92,9 +94,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     elif args.sensor_recordings:
         raise KinectReconError("--sensor-recordings is used by --select auto's energy choice; it has no effect "
                                "with --select none")
-    # --select auto already chooses the energy weights on its folds (--tune is implied);
-    # --tune-gp adds the GP scales (with their own folds), --tune alone is the old stage 2.
-    if args.tune_gp or (args.tune and selection is None):
+    # --select auto already chooses the energy weights on its folds (--tune is implied), and with
+    # --tune-gp the GP scales first, on the same folds; with --select none, --tune-gp adds the GP
+    # scales (folds of recordings), --tune alone is the old stage 2.
+    if selection is None and (args.tune_gp or args.tune):
         from .selection.tune import HYPER_GRID, tune_and_train
         model = tune_and_train(pairs, config, progress=not args.quiet,
                                hyper_grid=HYPER_GRID if args.tune_gp else None, sensor_recordings=sensor)
@@ -127,6 +130,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
             print("tuned energy:", model.summary["tuning"]["chosen"])
             if args.tune_gp:
                 print("tuned GP scales:", model.summary["tuning"]["gp"]["chosen"])
+        elif selection is not None and args.tune_gp:
+            print("tuned GP scales:", model.summary["selection"]["gp_scales"]["chosen"])
         if baselines is not None:
             from .evaluation.baselines.learned import format_baselines
             print(format_baselines(baselines))
@@ -563,8 +568,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "least jitter within 1%% of the lowest error (implied by --select auto, which "
                         "does it on its own folds)")
     p.add_argument("--tune-gp", action="store_true",
-                   help="--tune, and first choose the GP length-scale and noise multipliers by the same "
-                        "cross-validation (lowest held-out error; see docs/evaluation.md)")
+                   help="first choose the GP length-scale and noise multipliers by cross-validation: with "
+                        "--select auto on its folds (whole people where the files name them), before "
+                        "everything else; with --select none, with --tune on folds of recordings "
+                        "(lowest held-out error; see docs/evaluation.md)")
     p.add_argument("--baselines", action="store_true",
                    help="also fit the learned baselines shen-rf and shum-knn and tune the filters "
                         "holt, one-euro, kalman on the training pairs (needs scikit-learn)")

@@ -86,6 +86,22 @@ KNEES: tuple[float, ...] = (1.0, 2.0)
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {"closed": {"solver": "closed"},
                                             "gauss-newton": {"solver": "gauss-newton", "coupled_inputs": True}}
 TOLERANCE = 0.005        # relative score difference within which the simpler candidate wins
+#: The GP hyper-parameter scales tried first with ``train --tune-gp`` (opt-in), ``(t1_scale,
+#: noise_scale)`` relative to every GP's
+#: marginal-likelihood fit (``t1`` is the kernel's inverse squared length scale: below 1 is
+#: smoother, a length scale up to 90x the fitted one). The likelihood treats one person's
+#: temporally correlated frames as independent observations of everyone, so its length scale
+#: follows one person's motion; the next person is better served by a smoother map (REAL
+#: UI-PRMD, 3 folds of whole people, the default energy, ``scripts/gp_scale_study.py``:
+#: neighbours/iso 4.49 cm at the fit, 4.17 at ``t1`` x 2^-11, noise x 4; the five-model ensemble
+#: 4.09 -> 4.05, so it stays opt-in; docs/method.md). Each scale rebuilds the fold models'
+#: posteriors on their training frames, with the same inducing inputs: no new fit.
+GP_SCALES: tuple[tuple[float, float], ...] = ((1.0, 1.0), (1.0, 4.0), (2.0 ** -3, 4.0), (2.0 ** -6, 4.0),
+                                             (2.0 ** -9, 4.0), (2.0 ** -11, 1.0), (2.0 ** -11, 4.0),
+                                             (2.0 ** -13, 1.0))
+#: How the GP scales are chosen (the model summaries record it).
+SCALE_RULE = (f"the lowest pooled held-out error of the first trained candidate's fold models (the GP mean, no "
+              f"fallback); within {TOLERANCE:.1%} of it, the scale nearest the marginal-likelihood fit")
 #: Frames per joint for the fold models' hyper-parameters (the final model uses the config's):
 #: a quarter of the default 2000 makes a fold model 2-3x cheaper (REAL KERAAL, one fold model on
 #: the shared machine: posture/ARD 104 -> 36 s, neighbours/iso 9.8 -> 5.4 s); the folds only rank.
@@ -333,16 +349,57 @@ def _pooled_by(split: list[tuple[list[Pair], list[Pair]]], values: list[float]) 
     return float(np.average(np.asarray(values)[ok], weights=weights[ok])) if ok.any() else float("nan")
 
 
+def _scale_distance(t1_scale: float, noise_scale: float) -> float:
+    """How far a scale is from the marginal-likelihood fit (ties go to the nearest)."""
+    return abs(math.log(t1_scale)) + abs(math.log(noise_scale))
+
+
+def _choose_scales(split: list[tuple[list[Pair], list[Pair]]], config: TrainConfig, energy: EnergyConfig,
+                   predictor: tuple[str, str], scales: tuple[tuple[float, float], ...], fold_fit_frames: int
+                   ) -> tuple[tuple[float, float], list[dict[str, Any]], list[Model]]:
+    """The GP scales of :data:`SCALE_RULE`: ``predictor``'s fold models (trained as
+    :func:`_fold_scores` trains them) with every scale of ``scales`` (their posteriors rebuilt),
+    each scored on its fold's held-out pairs. Returns the chosen ``(t1_scale, noise_scale)``, the
+    table and the fold models at the chosen scale (the candidate's fold models from then on)."""
+    from ..method.train import build_training_set, rescaled_model
+
+    inputs, kernel = predictor
+    cfg = dataclasses.replace(config, inputs=inputs, kernel=kernel, shrink=0.0,
+                              fit_frames=min(config.fit_frames, fold_fit_frames))
+    per_scale: list[list[Model]] = [[] for _ in scales]
+    for rest, _ in split:
+        (fitted,) = train_models(rest, [cfg], energy=energy, progress=False)
+        training = None
+        for k, (t1_scale, noise_scale) in enumerate(scales):
+            if (t1_scale, noise_scale) == (1.0, 1.0):
+                per_scale[k].append(fitted)
+                continue
+            training = training or build_training_set(rest, cfg)
+            per_scale[k].append(rescaled_model(fitted, training, cfg, t1_scale, noise_scale))
+    held = [h for _, h in split]
+    table = []
+    for (t1_scale, noise_scale), models in zip(scales, per_scale):
+        ((err, _, _),) = score_candidates(models, held, [{}])
+        table.append({"predictor": f"{inputs}/{kernel}", "t1_scale": t1_scale, "noise_scale": noise_scale,
+                      "heldout_error_cm": round(err.mean_cm, 4)})
+    best = min(r["heldout_error_cm"] for r in table)
+    k = min((i for i, r in enumerate(table) if r["heldout_error_cm"] <= best * (1 + TOLERANCE)),
+            key=lambda i: _scale_distance(*scales[i]))
+    return scales[k], table, per_scale[k]
+
+
 def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, str], config: TrainConfig,
                  energy: EnergyConfig, trained: tuple[tuple[str, str], ...], gates: list[tuple[float, float, float]],
                  solvers: tuple[str, ...], fold_fit_frames: int, joints: tuple[str, ...], bar: Any,
-                 out: _FoldScores | None = None, unscored: tuple[tuple[str, str], ...] = ()) -> _FoldScores:
+                 out: _FoldScores | None = None, unscored: tuple[tuple[str, str], ...] = (),
+                 pretrained: dict[tuple[str, str], list[Model]] | None = None) -> _FoldScores:
     """Train a fold model per (trained candidate, fold) and score every fallback ``(shrink,
     reach, knee)`` of ``gates`` and solver on the fold's held-out pairs, with the floors ``raw`` and
     ``mean-offset`` beside them; ``key_of``: each pair's group, by ``id``. :data:`ENSEMBLE` in
     ``trained`` (after the others): the fold's models of the others as one ensemble, no training.
     ``unscored``: candidates trained (for the ensemble) but not scored. With ``out`` (what an
-    earlier call on the same folds returned), its fold models are scored on more gates, into it."""
+    earlier call on the same folds returned), its fold models are scored on more gates, into it.
+    ``pretrained``: fold models (one per fold) of some candidates, used instead of training them."""
     from ..evaluation.baselines.mean_offset import make_mean_offset
     from ..method.engine import iter_many_variants
 
@@ -363,11 +420,14 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
     for f, (rest, held) in enumerate(split):
         floor_model: Model | None = None
         if not again:     # the fold's candidates trained together (one pool of joints: train_models)
-            own = [t for t in trained if t != ENSEMBLE]
+            given = pretrained or {}
+            own = [t for t in trained if t != ENSEMBLE and t not in given]
             cfgs = [dataclasses.replace(config, inputs=inputs, kernel=kernel, shrink=0.0,
                                         fit_frames=min(config.fit_frames, fold_fit_frames)) for inputs, kernel in own]
-            for t, model in zip(own, train_models(rest, cfgs, energy=energy, progress=False)):
-                out.models[t].append(model)
+            fresh = dict(zip(own, train_models(rest, cfgs, energy=energy, progress=False))) if own else {}
+            for t in trained:
+                if t != ENSEMBLE:
+                    out.models[t].append(given[t][f] if t in given else fresh[t])
         combos = [(g, solver) for g in gates for solver in solvers]
         # Where every member is scored on the same gates before it, the ensemble's runs are
         # their mean (what running it gives, summed in the same order): no run of its own.
@@ -543,6 +603,10 @@ class Selection:
     joint_gates: dict[str, tuple[float, float, float]] = dataclasses.field(default_factory=dict)
     #: Where the :data:`ENSEMBLE` is chosen: the (inputs, kernel) of its models, in order.
     members: tuple[tuple[str, str], ...] = ()
+    #: The chosen GP scales ``(t1_scale, noise_scale)``, relative to the marginal-likelihood fit
+    #: (:data:`SCALE_RULE`), and every scale's row.
+    gp_scales: tuple[float, float] = (1.0, 1.0)
+    scale_table: list[dict[str, Any]] = dataclasses.field(default_factory=list)
 
     @property
     def fallback(self) -> tuple[str, ...]:
@@ -569,6 +633,8 @@ class Selection:
                                 for j, (s, r, k) in self.joint_gates.items()},
                 "output": {"skeleton_fit": bool(self.energy.get("skeleton_fit", False)), "table": self.output_table,
                            "rule": OUTPUT_RULE},
+                "gp_scales": {"chosen": {"t1_scale": self.gp_scales[0], "noise_scale": self.gp_scales[1]},
+                              "table": self.scale_table, "rule": SCALE_RULE},
                 "table": self.table, "floors": self.floors, "seconds": round(self.seconds, 1)}
 
     def format(self, top: int = 12) -> str:
@@ -588,6 +654,11 @@ class Selection:
                          + f"{row['mean_cm']:>9.2f}{mark}")
         if len(ranked) > top:
             lines.append(f"({len(ranked) - top} more candidates in the model's training summary)")
+        if self.scale_table:
+            lines.append("GP scales (t1 x, noise x; held-out cm, " + self.scale_table[0].get("predictor", "first candidate")
+                         + "): " + ", ".join(f"{r['t1_scale']:g}/{r['noise_scale']:g} {r['heldout_error_cm']:.2f}"
+                                             for r in self.scale_table)
+                         + f"; chosen t1 x {self.gp_scales[0]:g}, noise x {self.gp_scales[1]:g} for every candidate")
         best = ranked[0]
         chosen = next(r for r in self.table if r["label"] == self.chosen.label)
         why = ("the lowest cross-validated error" if chosen is best else
@@ -649,13 +720,14 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
                      fold_fit_frames: int = FOLD_FIT_FRAMES, tune_energy: bool = True,
                      choose_output: bool = True, progress: bool = True, fallback: str = "auto",
                      sensor_recordings: list[tuple[str, Sequence]] | None = None,
-                     ensemble: bool = True) -> Selection:
+                     ensemble: bool = True, scales: tuple[tuple[float, float], ...] = ((1.0, 1.0),)) -> Selection:
     """Cross-validate every candidate on the training ``pairs`` (module docstring);
     ``sensor_recordings``: ``(name, sequence)`` of recordings without ground truth from the sensor
     the model is for, of the pairs' joint set, for the energy's do-no-harm rule (at most
     :data:`kinect_recon.tune.SENSOR_FRAMES` frames of them, :func:`kinect_recon.tune.sensor_sample`;
     the summary names those used). ``ensemble``: score :data:`ENSEMBLE` too (with two or more
-    ``trained``)."""
+    ``trained``). ``scales``: the GP scales tried first (``train --tune-gp``: :data:`GP_SCALES`,
+    :data:`SCALE_RULE`); one (the default) or none: the marginal-likelihood fit as it is."""
     from ..evaluation.baselines.mean_offset import make_mean_offset
     from ..method.engine import Reconstructor
 
@@ -695,7 +767,20 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     first, rest_solvers = solvers[:1], solvers[1:]
     members = tuple(t for t in trained if t != ENSEMBLE)
     scored = (*members, ENSEMBLE) if ensemble and len(members) >= 2 else members
-    primary = _fold_scores(split, key_of, config, energy, scored, plain, first, fold_fit_frames, joints, bar)
+    # The GP scales first, on the first candidate's fold models; every fold model from then on,
+    # and the final model, has its hyper-parameters scaled so (TrainConfig.t1_scale, noise_scale).
+    scale, scale_table, pretrained = (1.0, 1.0), [], None
+    if len(scales) > 1 and members:
+        if bar is not None:
+            bar.set_description("selecting predictor (GP scales)")
+        scale, scale_table, at_scale = _choose_scales(split, config, energy, members[0], scales, fold_fit_frames)
+        config = dataclasses.replace(config, t1_scale=config.t1_scale * scale[0],
+                                     noise_scale=config.noise_scale * scale[1])
+        pretrained = {members[0]: at_scale}
+        if bar is not None:
+            bar.set_description("selecting predictor (fold models)")
+    primary = _fold_scores(split, key_of, config, energy, scored, plain, first, fold_fit_frames, joints, bar,
+                           pretrained=pretrained)
     scores, pooled_stats, chosen_models = primary.scores, primary.pooled, primary.models
     if rest_solvers:
         # The other solvers (Gauss-Newton: several times the closed form's cost with coupled
@@ -827,7 +912,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
                      sensor_recordings=[name for name, _ in sensor],
                      folds=[sorted({k for p, k in zip(pairs, keys) if any(p is h for h in held)}) for _, held in split],
                      group_by=group_how or "recording", seconds=_time.perf_counter() - t_start,
-                     fold_models=fold_models, split=split)
+                     fold_models=fold_models, split=split, gp_scales=scale, scale_table=scale_table)
 
 
 def selected_config(config: TrainConfig, selection: Selection) -> tuple[TrainConfig, dict[str, Any]]:
@@ -835,6 +920,8 @@ def selected_config(config: TrainConfig, selection: Selection) -> tuple[TrainCon
     c = selection.chosen
     inputs, kernel = selection.members[0] if selection.members else (c.inputs, c.kernel)
     return (dataclasses.replace(config, inputs=inputs, kernel=kernel, ensemble=selection.members,
+                                t1_scale=config.t1_scale * selection.gp_scales[0],
+                                noise_scale=config.noise_scale * selection.gp_scales[1],
                                 shrink=c.shrink, reach=c.reach,
                                 knee=c.knee, joint_gates=tuple((j, *g) for j, g in selection.joint_gates.items())),
             {**SOLVER_OPTIONS[c.solver], **selection.energy})
