@@ -190,6 +190,41 @@ def test_skeleton_fit_stage_matches_reference_and_keeps_bones(well_conditioned) 
         Reconstructor(well_conditioned, skeleton_fit=True, fit_calib_frames=10, fit_refine_frames=5)
 
 
+def test_a_partial_fit_mixes_the_free_positions_back_in_on_every_path(well_conditioned) -> None:
+    """``fit_blend``: the output is ``fit + share (free - fit)`` exactly, streaming (both engines,
+    step by step and run) and offline (``reconstruct_recording``, ``run_many``); the rotations
+    are the fit's; the bones vary, by the share of the free output's variation; out of [0, 1] it
+    is refused."""
+    from kinect_recon.method.skeleton_fit import bone_lengths
+    pos, st, tm = hard_sequence()
+    opts = {"skeleton_fit": True, "fit_calib_frames": 5, "fit_refine_frames": 20}
+    free = Reconstructor(well_conditioned).run(pos, st, tm)
+    fit = Reconstructor(well_conditioned, **opts)
+    fitted = fit.run(pos, st, tm)
+    for share in (0.25, 0.5):
+        want = fitted + share * (free - fitted)
+        rec = Reconstructor(well_conditioned, fit_blend=share, **opts)
+        np.testing.assert_allclose(rec.run(pos, st, tm), want, atol=1e-12, rtol=0)
+        np.testing.assert_allclose(rec.rotations, fit.rotations, atol=1e-12, rtol=0)
+        np.testing.assert_allclose(Reference(well_conditioned, fit_blend=share, **opts).run(pos, st, tm), want,
+                                   atol=ATOL, rtol=0)
+        step = Reconstructor(well_conditioned, fit_blend=share, **opts)
+        stepped = np.array([step.step(pos[t], st[t], tm[t]).copy() for t in range(len(tm))])
+        np.testing.assert_allclose(stepped, want, atol=1e-12, rtol=0)
+    seq = synthetic_pair("blend", 31).kinect
+    whole_fit = reconstruct_recording(well_conditioned, seq, **opts)
+    whole_free = reconstruct_recording(well_conditioned, seq)
+    half = reconstruct_recording(well_conditioned, seq, fit_blend=0.5, **opts)
+    np.testing.assert_allclose(half, whole_fit + 0.5 * (whole_free - whole_fit), atol=1e-12, rtol=0)
+    np.testing.assert_array_equal(run_many(well_conditioned, [seq], fit_blend=0.5, **opts)[0], half)
+    sk = well_conditioned.skeleton
+    sd = [bone_lengths(sk, x).std(axis=0).mean() for x in (whole_fit, half, whole_free)]
+    assert sd[0] < 1e-12 < sd[1] < sd[2]
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="fit_blend"):
+            Reconstructor(well_conditioned, fit_blend=bad, **opts)
+
+
 def rec_frozen_at(model, opts, pos, st, tm, t: int) -> bool:
     """Whether the fit of a fresh reconstructor is frozen after frames ``0..t``."""
     r = Reconstructor(model, **opts)

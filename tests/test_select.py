@@ -339,28 +339,33 @@ def test_train_cli_selects_by_default_and_none_keeps_the_paper(tmp_path, capsys)
     assert all(name in model.passthrough for name in last)
     assert model.energy.solver == sel["chosen"]["solver"]
     energy = sel["energy"]["chosen"]
-    assert set(energy) == {"w_temporal", "w_reliability", "w_continuity", "skeleton_fit"}
+    assert set(energy) - {"fit_blend"} == {"w_temporal", "w_reliability", "w_continuity", "skeleton_fit"}
+    assert ("fit_blend" in energy) == energy["skeleton_fit"]
     assert (model.energy.w_temporal, model.energy.w_reliability, model.energy.w_continuity) == (
         energy["w_temporal"], energy["w_reliability"], energy["w_continuity"])
     assert "energy weights, on the same folds" in text
-    # The output stage: both rows scored on the folds, the rule applied, the choice in the model.
-    free, fit = sel["output"]["table"]
-    assert (free["skeleton_fit"], fit["skeleton_fit"]) == (False, True) and fit["bone_sd_cm"] < free["bone_sd_cm"]
+    # The output stage: the free output and the fits with 0, 1/4, 1/2, 3/4 of the free mixed
+    # back in, all scored on the folds, the rule applied, the choice in the model.
+    rows = sel["output"]["table"]
+    assert [(r["skeleton_fit"], r["fit_blend"]) for r in rows] == [(False, 1.0), (True, 0.0), (True, 0.25),
+                                                                   (True, 0.5), (True, 0.75)]
+    bone_sd = [r["bone_sd_cm"] for r in rows]
+    assert bone_sd[1] < min(bone_sd[2:]) and bone_sd[2] <= bone_sd[3] <= bone_sd[4]     # more free, less constant
     # do no harm first (bone-length sd and jitter, to the held-out recordings' sensor side and to
-    # the sensor recordings without ground truth), then accuracy
+    # the sensor recordings without ground truth), then accuracy, then the most constant bones
     harm = [min(r["bone_sd_not_worse"], r["jitter_not_worse"], r["sensor_bone_sd_not_worse"],
-                r["sensor_jitter_not_worse"]) for r in (free, fit)]
+                r["sensor_jitter_not_worse"]) for r in rows]
     assert all(0.0 <= h <= 1.0 for h in harm)
-    if (harm[0] >= 0.95) != (harm[1] >= 0.95):
-        expected = harm[1] >= 0.95
-    elif harm[0] < 0.95 and harm[0] != harm[1]:
-        expected = harm[1] > harm[0]
-    else:
-        expected = fit["heldout_error_cm"] <= free["heldout_error_cm"] * (1 + TOLERANCE)
-    assert model.energy.skeleton_fit == energy["skeleton_fit"] == expected
+    ok = [i for i, h in enumerate(harm) if h >= 0.95] or [i for i, h in enumerate(harm) if h == max(harm)]
+    low = min(rows[i]["heldout_error_cm"] for i in ok)
+    constancy = [5, 1, 2, 3, 4]                          # the fit first, the free output last
+    expected = min((i for i in ok if rows[i]["heldout_error_cm"] <= low * (1 + TOLERANCE)), key=constancy.__getitem__)
+    assert model.energy.skeleton_fit == energy["skeleton_fit"] == rows[expected]["skeleton_fit"]
+    if model.energy.skeleton_fit:
+        assert model.energy.fit_blend == energy["fit_blend"] == rows[expected]["fit_blend"]
     # constant bones never vary more than the sensor's
-    assert fit["sensor_bone_sd_not_worse"] == fit["bone_sd_not_worse"] == 1.0
-    assert "output, on the same folds:" in text and "of the sensor recordings no worse in bone-length sd" in text
+    assert rows[1]["sensor_bone_sd_not_worse"] == rows[1]["bone_sd_not_worse"] == 1.0
+    assert "output, on the same folds:" in text and "of the sensor recordings no worse" in text
     assert main(["info", str(out)]) == 0
     assert "selected by 2-fold cross-validation" in capsys.readouterr().out
     assert main(["info", str(out), "--selection"]) == 0
@@ -579,3 +584,35 @@ def test_gp_scales_are_chosen_first_by_the_rule_and_carry_to_every_model() -> No
         np.testing.assert_allclose(gp.alpha, ref.alpha, rtol=1e-8, atol=1e-12)
     plain = select_predictor(pairs, SMALL, scales=((1.0, 1.0),), **kw)
     assert plain.gp_scales == (1.0, 1.0) and plain.scale_table == []
+
+
+def test_the_output_rule_does_no_harm_first_then_the_lowest_error_then_the_most_constant_bones() -> None:
+    from kinect_recon.selection.select import pick_output
+
+    def row(fit: bool, share: float, err: float, bones: float, jitter: float = 1.0) -> dict:
+        return {"skeleton_fit": fit, "fit_blend": share, "heldout_error_cm": err,
+                "bone_sd_not_worse": bones, "jitter_not_worse": jitter}
+
+    # REAL UI-PRMD's people folds (the fold without m04, m09): the half fit is the lowest of those
+    # doing no harm, and the quarter within the tolerance of it, with more constant bones.
+    rows = [row(False, 1.0, 4.364, 0.05), row(True, 0.0, 4.393, 1.0), row(True, 0.25, 4.351, 1.0),
+            row(True, 0.5, 4.332, 0.99), row(True, 0.75, 4.336, 0.60)]
+    assert pick_output(rows) == 2
+    rows[2]["heldout_error_cm"] = 4.332 * (1 + TOLERANCE) + 1e-9
+    assert pick_output(rows) == 3
+    rows[3]["bone_sd_not_worse"] = 0.9                      # the half harms: out, however accurate
+    assert pick_output(rows) == 2
+    # The two outputs of before: fit unless more than the tolerance less accurate; a harmful one out.
+    two = [row(False, 1.0, 4.00, 1.0), row(True, 0.0, 4.00 * (1 + TOLERANCE), 1.0)]
+    assert pick_output(two) == 1
+    two[1]["heldout_error_cm"] = 4.00 * (1 + 2 * TOLERANCE)
+    assert pick_output(two) == 0
+    two[0]["bone_sd_not_worse"] = 0.5
+    assert pick_output(two) == 1
+    # None does no harm: the closest, however accurate the others (REAL KERAAL: the fit's jitter).
+    keraal = [row(False, 1.0, 3.14, 0.0), row(True, 0.0, 3.37, 1.0, jitter=0.5), row(True, 0.5, 3.20, 1.0, jitter=0.33)]
+    assert pick_output(keraal) == 1
+    # The sensor recordings count as much as the held-out ones.
+    rows = [row(False, 1.0, 4.0, 1.0), row(True, 0.0, 4.3, 1.0)]
+    rows[0]["sensor_bone_sd_not_worse"] = 0.1
+    assert pick_output(rows) == 1

@@ -71,10 +71,13 @@ class EnergyConfig:
     scale_offsets: bool = True    # rescale offsets by the user's size against the reference
     # Output stage: the constant-bone skeleton fit (kinect_recon.skeleton_fit.OutputFit), its
     # rest skeleton from the first fit_calib_frames frames, refined from tracked frames up to
-    # fit_refine_frames (about 1 s and 10 s at 30 fps).
+    # fit_refine_frames (about 1 s and 10 s at 30 fps). fit_blend: the share of the free
+    # positions mixed back into the fitted ones, output = fit + fit_blend (free - fit): 0 is the
+    # fit alone (constant bones), 1 the free positions; the rotations stay the fit's.
     skeleton_fit: bool = False
     fit_calib_frames: int = 30
     fit_refine_frames: int = 300
+    fit_blend: float = 0.0
     reliability: ReliabilityConfig = field(default_factory=ReliabilityConfig)
 
     def __post_init__(self) -> None:
@@ -96,6 +99,9 @@ class EnergyConfig:
             raise ValueError(f"fit_calib_frames and fit_refine_frames must be integers with 1 <= "
                              f"fit_calib_frames <= fit_refine_frames, got {self.fit_calib_frames!r} "
                              f"and {self.fit_refine_frames!r}")
+        if not (0.0 <= self.fit_blend <= 1.0):
+            raise ValueError(f"fit_blend must be in [0, 1] (0: the skeleton fit alone, 1: the free positions), "
+                             f"got {self.fit_blend!r}")
         if not (self.teleport_speed > 0 and self.teleport_min >= 0):
             raise ValueError("teleport_speed > 0 and teleport_min >= 0 (either may be inf)")
 

@@ -232,7 +232,8 @@ def reconstruct_recording(model: Model, seq: Sequence, engine: str = "rust",
         return np.asarray(rec.run(seq.positions, seq.states, seq.time))
     from .skeleton_fit import fit_reconstruction
     free, status = rec.run(seq.positions, seq.states, seq.time, return_status=True)
-    return fit_reconstruction(model, free, status, engine=engine, states=seq.states)
+    return fit_reconstruction(model, free, status, engine=engine, states=seq.states,
+                              share=model.energy_with(**options).fit_blend)
 
 
 def run_many(model: Model, sequences: Seq[Sequence], threads: int = 0,

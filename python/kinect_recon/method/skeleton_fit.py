@@ -58,8 +58,8 @@ from ..reference.reconstructor import STATUS_NAMES
 from ..sequence import NOT_TRACKED, Sequence, real_array
 from ..skeletons import Skeleton
 
-__all__ = ["FittedMotion", "OutputFit", "SkeletonFit", "bone_lengths", "fit_reconstruction", "fit_sequence",
-           "model_weights"]
+__all__ = ["FittedMotion", "OutputFit", "SkeletonFit", "blend", "bone_lengths", "fit_reconstruction",
+           "fit_sequence", "model_weights"]
 
 DEFAULT_CALIB_FRAMES = 30
 DEFAULT_SWEEPS = 4
@@ -264,6 +264,7 @@ class OutputFit:
         self.rotations[:, 0] = 1.0
         self._buf = np.zeros((sk.n_joints, 3))
         self._model = model
+        self._blend = float(getattr(config, "fit_blend", 0.0))
 
     def reset(self) -> None:
         self.fit.reset()
@@ -285,7 +286,7 @@ class OutputFit:
             p, _ = self.fit.step(M, out=self._buf, out_quats=self.rotations, tracked=bool(tracked))
         except FormatError:
             return M                        # non-finite positions: passed through unchanged
-        M[...] = keep_passed(self._model, p, M, states)
+        M[...] = blend(keep_passed(self._model, p, M, states), M, self._blend)
         return M
 
     def run(self, M: np.ndarray, states: np.ndarray, status: np.ndarray) -> np.ndarray:
@@ -298,7 +299,7 @@ class OutputFit:
             seg = M[a:b]
             if np.all(np.isfinite(seg)) and not (status[a] == STATUS_HELD and self.fit.collected == 0):
                 p, q = self.fit.run(seg, tracked=tracked[a:b])
-                seg[...] = keep_passed(self._model, p, seg, states[a:b])
+                seg[...] = blend(keep_passed(self._model, p, seg, states[a:b]), seg, self._blend)
                 self.rotations[...] = q[-1]
             else:
                 for t in range(a, b):
@@ -368,14 +369,24 @@ def fit_sequence(seq: Sequence, offsets: npt.ArrayLike | None = None,
     return FittedMotion(seq.skeleton, seq.time.copy(), pos, quats, fit.offsets)
 
 
+def blend(fitted: np.ndarray, free: np.ndarray, share: float) -> np.ndarray:
+    """The output of a partial fit (``EnergyConfig.fit_blend``): ``fitted + share (free -
+    fitted)``, in place in ``fitted`` (returned); ``share`` 0 leaves the fit as it is."""
+    if share:
+        fitted += share * (free - fitted)
+    return fitted
+
+
 def fit_reconstruction(model: Any, positions: npt.ArrayLike, status: npt.ArrayLike | None = None,
-                       engine: str = "rust", states: npt.ArrayLike | None = None) -> np.ndarray:
+                       engine: str = "rust", states: npt.ArrayLike | None = None,
+                       share: float = 0.0) -> np.ndarray:
     """The output stage for a whole recording (``EnergyConfig.skeleton_fit`` in ``reconstruct``,
     ``evaluate``, batches and :func:`kinect_recon.engine.run_many`): a model's reconstruction
     ``positions`` ``(T, J, 3)`` fitted offline with :func:`model_weights`, one rest skeleton per
     user, each from all of that user's frames (a reset ``status``, 2, starts the next user), so
     the bones are constant in every frame of a user; with the sensor's ``states``, the joints
-    left uncorrected keep the sensor's position (:func:`keep_passed`). Returns the fitted positions."""
+    left uncorrected keep the sensor's position (:func:`keep_passed`); ``share``: of the free
+    positions mixed back in (:func:`blend`, ``EnergyConfig.fit_blend``). Returns the fitted positions."""
     X = np.array(positions, dtype=np.float64)
     free = X.copy()
     w = model_weights(model)
@@ -386,7 +397,7 @@ def fit_reconstruction(model: Any, positions: npt.ArrayLike, status: npt.ArrayLi
         X[a:b] = fit.run(seg)[0]
     if states is not None:
         keep_passed(model, X, free, states)
-    return X
+    return blend(X, free, share)
 
 
 def keep_passed(model: Any, fitted: np.ndarray, free: np.ndarray, states: npt.ArrayLike) -> np.ndarray:

@@ -32,9 +32,11 @@ cross_validate`; with ``sensor_recordings``, recordings of the target sensor wit
 truth, the do-no-harm rule asks of them too); then the output stage on the same folds: the free positions or the
 constant-bone skeleton fit (as ``reconstruct`` gives it: offline over each held-out recording,
 :func:`kinect_recon.skeleton_fit.fit_reconstruction`; a streaming ``Reconstructor`` fits the same
-online, :class:`kinect_recon.skeleton_fit.OutputFit`), the fit unless it is more than :data:`TOLERANCE` less accurate
-(constant bones are what animation needs, and a real sensor's bones hardly vary: the free
-correction made them vary 4x as much on REAL MSR Action3D). The floors ``raw`` and
+online, :class:`kinect_recon.skeleton_fit.OutputFit`), alone or with some of the free positions mixed
+back in (:data:`FIT_BLENDS`), by :data:`OUTPUT_RULE` (:func:`pick_output`: do no harm first, then the
+lowest error, within :data:`TOLERANCE` of it the most constant bones; constant bones are what
+animation needs, and a real sensor's bones hardly vary: the free correction made them vary 4x as
+much on REAL MSR Action3D). The floors ``raw`` and
 ``mean-offset`` are scored on the same folds and shown beside the candidates. Deterministic for
 a seed.
 """
@@ -481,9 +483,32 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
 #: How the output stage is chosen (the model summaries record it).
 OUTPUT_RULE = (f"do no harm first: an output that leaves fewer than {DO_NO_HARM_SHARE:.0%} of the held-out recordings "
                f"(their sensor side), or of the sensor recordings without ground truth where given, no worse in "
-               f"bone-length variation and jitter is out where the other does not (where "
-               f"neither does, the closer); then the skeleton fit (constant bones) unless it is more than "
-               f"{TOLERANCE:.1%} less accurate than the free output")
+               f"bone-length variation and jitter is out where another does not (where "
+               f"none does, the closest); then the lowest error, and within {TOLERANCE:.1%} of it the most constant "
+               f"bones (the skeleton fit, then the fit with more and more of the free positions mixed back in, "
+               f"then the free positions)")
+#: The shares of the free positions mixed back into the skeleton fit that the output stage tries
+#: (``EnergyConfig.fit_blend``; 0: the fit alone). Mixing fit and free averages two estimates
+#: whose errors differ (the fit cannot follow a ground truth whose bones are not rigid: REAL
+#: UI-PRMD's Plug-in Gait shin changes 3-6 cm in a squat or lunge), and the bones vary by the
+#: share of the free output's variation (REAL UI-PRMD, the people folds of the fold without m04
+#: and m09: the fit 4.39 cm, 1/4 free 4.35, 1/2 4.33, 3/4 4.34, the free 4.36, with 100, 100, 99,
+#: 60 and 5% of the held-out recordings' bones no more varied than the sensor's).
+FIT_BLENDS: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75)
+
+
+def pick_output(rows: list[dict[str, Any]]) -> int:
+    """The index of the output :data:`OUTPUT_RULE` picks among ``rows`` (the output stage's
+    table: ``skeleton_fit``, ``fit_blend``, ``heldout_error_cm`` and the shares of recordings no
+    worse, ``jitter_not_worse``, ``bone_sd_not_worse`` and, where sensor recordings were given,
+    ``sensor_*``)."""
+    harm = [min(r["jitter_not_worse"], r["bone_sd_not_worse"], r.get("sensor_jitter_not_worse", 1.0),
+                r.get("sensor_bone_sd_not_worse", 1.0)) for r in rows]
+    pool = [i for i, h in enumerate(harm) if h >= DO_NO_HARM_SHARE] or \
+        [i for i, h in enumerate(harm) if h == max(harm)]
+    best = min(rows[i]["heldout_error_cm"] for i in pool)
+    near = [i for i in pool if rows[i]["heldout_error_cm"] <= best * (1 + TOLERANCE)]
+    return min(near, key=lambda i: (not rows[i]["skeleton_fit"], rows[i].get("fit_blend", 0.0)))
 
 #: How the fallback's calibration chooses (the model summaries record it).
 FALLBACK_RULE = (f"per joint, among the fallbacks (exponent, reach and knee; the floor; the pass-through, no correction) "
@@ -631,8 +656,9 @@ class Selection:
                 "fallback": self.fallback_calibration,
                 "joint_gates": {j: {"shrink": "inf" if math.isinf(s) else s, "reach": r, "knee": k}
                                 for j, (s, r, k) in self.joint_gates.items()},
-                "output": {"skeleton_fit": bool(self.energy.get("skeleton_fit", False)), "table": self.output_table,
-                           "rule": OUTPUT_RULE},
+                "output": {"skeleton_fit": bool(self.energy.get("skeleton_fit", False)),
+                           "fit_blend": self.energy.get("fit_blend", 0.0) if self.energy.get("skeleton_fit") else 1.0,
+                           "table": self.output_table, "rule": OUTPUT_RULE},
                 "gp_scales": {"chosen": {"t1_scale": self.gp_scales[0], "noise_scale": self.gp_scales[1]},
                               "table": self.scale_table, "rule": SCALE_RULE},
                 "table": self.table, "floors": self.floors, "seconds": round(self.seconds, 1)}
@@ -685,7 +711,7 @@ class Selection:
         if self.floor_joints:
             lines.append("per joint, the floor (gate 0) where it cross-validated lower: " + ", ".join(
                 f"{j} ({b:.2f} against {a:.2f} cm)" for j, (a, b) in self.floor_joints.items()))
-        weights = {k: v for k, v in self.energy.items() if k != "skeleton_fit"}
+        weights = {k: v for k, v in self.energy.items() if k not in ("skeleton_fit", "fit_blend")}
         if weights:
             row = next(r for r in self.energy_table if all(r[k] == v for k, v in weights.items()))
             lines.append("energy weights, on the same folds: " + ", ".join(f"{k} {v:g}" for k, v in weights.items())
@@ -694,17 +720,23 @@ class Selection:
                          + (f" and {row['sensor_not_worse']:.0%} of the {len(self.sensor_recordings)} sensor "
                             f"recordings" if "sensor_not_worse" in row else "")
                          + f": {ENERGY_RULE})")
-        if len(self.output_table) == 2:
-            free, fit = self.output_table
-            sensor = "".join(f"; {name} leaves {r['bone_sd_not_worse']:.0%} / {r['jitter_not_worse']:.0%} "
-                             f"of the held-out recordings no worse in bone-length sd / jitter"
-                             for name, r in (("free", free), ("fitted", fit)) if "bone_sd_not_worse" in r)
-            sensor += "".join(f"; {name} leaves {r['sensor_bone_sd_not_worse']:.0%} / {r['sensor_jitter_not_worse']:.0%} "
-                              f"of the sensor recordings no worse in bone-length sd / jitter"
-                              for name, r in (("free", free), ("fitted", fit)) if "sensor_bone_sd_not_worse" in r)
-            lines.append(f"output, on the same folds: {'skeleton fit (constant bones)' if self.energy.get('skeleton_fit') else 'free'}"
-                         f" (free {free['heldout_error_cm']:.2f} cm, bone-length sd {free['bone_sd_cm']:.2f} cm; fitted "
-                         f"{fit['heldout_error_cm']:.2f} cm, bone-length sd {fit['bone_sd_cm']:.2f} cm{sensor}: {OUTPUT_RULE})")
+        if self.output_table:
+            def name(r: dict[str, Any]) -> str:
+                share = r.get("fit_blend", 0.0)
+                return "free" if not r["skeleton_fit"] else "fitted" if not share else f"fitted + {share:g} free"
+
+            rows = "; ".join(
+                f"{name(r)} {r['heldout_error_cm']:.2f} cm, bone-length sd {r['bone_sd_cm']:.2f} cm, "
+                f"{r['bone_sd_not_worse']:.0%} / {r['jitter_not_worse']:.0%} of the held-out recordings no worse in "
+                f"bone-length sd / jitter"
+                + (f" ({r['sensor_bone_sd_not_worse']:.0%} / {r['sensor_jitter_not_worse']:.0%} of the sensor "
+                   f"recordings no worse)" if "sensor_bone_sd_not_worse" in r else "")
+                for r in self.output_table)
+            chosen_row = next((r for r in self.output_table if bool(r["skeleton_fit"]) == bool(self.energy.get("skeleton_fit"))
+                               and (not r["skeleton_fit"] or r.get("fit_blend", 0.0) == self.energy.get("fit_blend", 0.0))),
+                              self.output_table[0])
+            lines.append(f"output, on the same folds: {name(chosen_row)}"
+                         f"{' (constant bones)' if name(chosen_row) == 'fitted' else ''} ({rows}: {OUTPUT_RULE})")
         last = self.fallback_calibration.get("passed_through_last")
         if last:
             lines.append(f"passed through last (the chosen energy and output left them worse than the sensor on the "
@@ -720,14 +752,17 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
                      fold_fit_frames: int = FOLD_FIT_FRAMES, tune_energy: bool = True,
                      choose_output: bool = True, progress: bool = True, fallback: str = "auto",
                      sensor_recordings: list[tuple[str, Sequence]] | None = None,
-                     ensemble: bool = True, scales: tuple[tuple[float, float], ...] = ((1.0, 1.0),)) -> Selection:
+                     ensemble: bool = True, scales: tuple[tuple[float, float], ...] = ((1.0, 1.0),),
+                     fit_blends: tuple[float, ...] = FIT_BLENDS) -> Selection:
     """Cross-validate every candidate on the training ``pairs`` (module docstring);
     ``sensor_recordings``: ``(name, sequence)`` of recordings without ground truth from the sensor
     the model is for, of the pairs' joint set, for the energy's do-no-harm rule (at most
     :data:`kinect_recon.tune.SENSOR_FRAMES` frames of them, :func:`kinect_recon.tune.sensor_sample`;
     the summary names those used). ``ensemble``: score :data:`ENSEMBLE` too (with two or more
     ``trained``). ``scales``: the GP scales tried first (``train --tune-gp``: :data:`GP_SCALES`,
-    :data:`SCALE_RULE`); one (the default) or none: the marginal-likelihood fit as it is."""
+    :data:`SCALE_RULE`); one (the default) or none: the marginal-likelihood fit as it is.
+    ``fit_blends``: the skeleton fits the output stage tries beside the free output
+    (:data:`FIT_BLENDS`; ``(0.0,)``: the fit alone)."""
     from ..evaluation.baselines.mean_offset import make_mean_offset
     from ..method.engine import Reconstructor
 
@@ -854,7 +889,8 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         from tqdm import tqdm
 
         from ..evaluation.baselines.tuning import candidates
-        stage_bar = tqdm(total=len(split) * (len(candidates(GRID)) * tune_energy + 2 * choose_output),
+        stage_bar = tqdm(total=len(split) * (len(candidates(GRID)) * tune_energy
+                                             + (1 + len(fit_blends)) * choose_output),
                          desc="selecting energy and output (fold model x setting)", unit="run")
     if tune_energy:
         from .tune import cross_validate
@@ -864,40 +900,37 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     output_table: list[dict[str, Any]] = []
     if choose_output:
         # The output stage, on the same folds: free positions, or the constant-bone skeleton fit
-        # (offline over each held-out recording, as reconstruct gives it). Constant bones are
-        # what an animation needs, so the fit wins unless it costs more than the tolerance.
+        # (offline over each held-out recording, as reconstruct gives it), alone or with some of
+        # the free positions mixed back in. Constant bones are what an animation needs, so
+        # within the tolerance of the lowest error the most constant bones win (pick_output).
         # Do no harm first: an output that leaves fewer than DO_NO_HARM_SHARE of the held-out
         # recordings (their sensor side) or of the sensor recordings without ground truth no
         # worse in bone-length variation and jitter is out where the other does better (REAL MSR
         # Action3D: the free output of a model trained on REAL UI-PRMD made the bones of every
         # recording vary 3x as much, the fit of none; REAL KERAAL, the same with Kinect v2).
-        cands = [{**energy_choice, "skeleton_fit": fit} for fit in (False, True)]
+        cands = [{**energy_choice, "skeleton_fit": False}] + [
+            {**energy_choice, "skeleton_fit": True, "fit_blend": share} for share in fit_blends]
         errs: list[ErrorStats] = []
         for cand, (err, smooth, not_worse) in zip(cands, score_candidates(fold_models, [held for _, held in split],
                                                                           cands, bones=True, bar=stage_bar)):
             errs.append(err)
-            output_table.append({"skeleton_fit": cand["skeleton_fit"], "heldout_error_cm": err.mean_cm,
+            output_table.append({"skeleton_fit": cand["skeleton_fit"], "fit_blend": cand.get("fit_blend", 1.0),
+                                 "heldout_error_cm": err.mean_cm,
                                  "heldout_jitter": smooth.jitter, "bone_sd_cm": smooth.bone_sd_cm,
                                  "jitter_not_worse": not_worse["jitter"], "bone_sd_not_worse": not_worse["bone_sd"]})
         if sensor:
             for row, sh in zip(output_table, sensor_shares(fold_models, [seq for _, seq in sensor], cands)):
                 row.update({"sensor_jitter_not_worse": sh["jitter"], "sensor_bone_sd_not_worse": sh["bone_sd"]})
-        harm = [min(r["jitter_not_worse"], r["bone_sd_not_worse"], r.get("sensor_jitter_not_worse", 1.0),
-                    r.get("sensor_bone_sd_not_worse", 1.0)) for r in output_table]
-        free, fit = output_table
-        accurate = bool(fit["heldout_error_cm"] <= free["heldout_error_cm"] * (1 + TOLERANCE))
-        if (harm[0] >= DO_NO_HARM_SHARE) != (harm[1] >= DO_NO_HARM_SHARE):
-            use_fit = harm[1] >= DO_NO_HARM_SHARE          # only one does no harm
-        elif harm[0] < DO_NO_HARM_SHARE and harm[0] != harm[1]:
-            use_fit = harm[1] > harm[0]                    # neither: the closer
-        else:
-            use_fit = accurate
-        energy_choice = {**energy_choice, "skeleton_fit": use_fit}
+        pick = pick_output(output_table)
+        energy_choice = {**energy_choice, "skeleton_fit": bool(output_table[pick]["skeleton_fit"])}
+        if output_table[pick]["skeleton_fit"]:
+            energy_choice["fit_blend"] = output_table[pick]["fit_blend"]
+        use_fit = pick
         # Do no harm, last: the energy and output were chosen on the mean over the joints, so a
         # joint the chosen settings leave worse than the sensor on the held-out folds (pooled) is
         # passed through (REAL UI-PRMD: the strong temporal term made the floor of the root lag
         # it, 4.003 against the sensor's 4.001 cm on two people never seen).
-        harmed = _worse_than_raw(errs[int(use_fit)], primary.floor_folds["raw"], has_gp)
+        harmed = _worse_than_raw(errs[use_fit], primary.floor_folds["raw"], has_gp)
         for j in harmed:
             joint_gates[j] = PASS_THROUGH
             floor_joints.pop(j, None)      # no longer held at the floor
