@@ -220,6 +220,14 @@ def test_a_partial_fit_mixes_the_free_positions_back_in_on_every_path(well_condi
     sk = well_conditioned.skeleton
     sd = [bone_lengths(sk, x).std(axis=0).mean() for x in (whole_fit, half, whole_free)]
     assert sd[0] < 1e-12 < sd[1] < sd[2]
+    # A joint the free output lost (NaN) keeps the fit's position, held at its last one.
+    from kinect_recon.method.skeleton_fit import blend
+    lost = whole_free.copy()
+    lost[5:9, 3] = np.nan
+    mixed = blend(whole_fit.copy(), lost, 0.5)
+    assert np.all(np.isfinite(mixed))
+    np.testing.assert_array_equal(mixed[5:9, 3], whole_fit[5:9, 3])
+    np.testing.assert_allclose(mixed[:5], half[:5], atol=1e-12, rtol=0)
     for bad in (-0.1, 1.5, float("nan")):
         with pytest.raises(ValueError, match="fit_blend"):
             Reconstructor(well_conditioned, fit_blend=bad, **opts)

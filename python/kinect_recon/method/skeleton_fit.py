@@ -371,9 +371,11 @@ def fit_sequence(seq: Sequence, offsets: npt.ArrayLike | None = None,
 
 def blend(fitted: np.ndarray, free: np.ndarray, share: float) -> np.ndarray:
     """The output of a partial fit (``EnergyConfig.fit_blend``): ``fitted + share (free -
-    fitted)``, in place in ``fitted`` (returned); ``share`` 0 leaves the fit as it is."""
+    fitted)``, in place in ``fitted`` (returned); ``share`` 0 leaves the fit as it is, and so
+    does a free position that is not finite (a joint the fit held at its last position)."""
     if share:
-        fitted += share * (free - fitted)
+        step = free - fitted
+        fitted += share * np.where(np.isfinite(step), step, 0.0)
     return fitted
 
 
