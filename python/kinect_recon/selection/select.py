@@ -60,7 +60,8 @@ from ..method.model import Model
 from ..options import EnergyConfig
 from ..sequence import Sequence
 from ..method.train import PASS_THROUGH, TrainConfig, gated_gp, train_models
-from .tune import DO_NO_HARM_SHARE, ENERGY_RULE, GRID, score_candidates, sensor_sample, sensor_shares
+from .tune import (DO_NO_HARM_SHARE, ENERGY_RULE, GRID, _distance_from_fit, score_candidates, sensor_sample,
+                   sensor_shares)
 
 #: (inputs, kernel) candidates that need a fold model each, simplest first.
 TRAINED: tuple[tuple[str, str], ...] = (("neighbours", "iso"), ("neighbours", "ard"), ("extended", "ard"),
@@ -351,11 +352,6 @@ def _pooled_by(split: list[tuple[list[Pair], list[Pair]]], values: list[float]) 
     return float(np.average(np.asarray(values)[ok], weights=weights[ok])) if ok.any() else float("nan")
 
 
-def _scale_distance(t1_scale: float, noise_scale: float) -> float:
-    """How far a scale is from the marginal-likelihood fit (ties go to the nearest)."""
-    return abs(math.log(t1_scale)) + abs(math.log(noise_scale))
-
-
 def _choose_scales(split: list[tuple[list[Pair], list[Pair]]], config: TrainConfig, energy: EnergyConfig,
                    predictor: tuple[str, str], scales: tuple[tuple[float, float], ...], fold_fit_frames: int
                    ) -> tuple[tuple[float, float], list[dict[str, Any]], list[Model]]:
@@ -386,7 +382,7 @@ def _choose_scales(split: list[tuple[list[Pair], list[Pair]]], config: TrainConf
                       "heldout_error_cm": round(err.mean_cm, 4)})
     best = min(r["heldout_error_cm"] for r in table)
     k = min((i for i, r in enumerate(table) if r["heldout_error_cm"] <= best * (1 + TOLERANCE)),
-            key=lambda i: _scale_distance(*scales[i]))
+            key=lambda i: _distance_from_fit(table[i]))
     return scales[k], table, per_scale[k]
 
 
@@ -732,9 +728,7 @@ class Selection:
                 + (f" ({r['sensor_bone_sd_not_worse']:.0%} / {r['sensor_jitter_not_worse']:.0%} of the sensor "
                    f"recordings no worse)" if "sensor_bone_sd_not_worse" in r else "")
                 for r in self.output_table)
-            chosen_row = next((r for r in self.output_table if bool(r["skeleton_fit"]) == bool(self.energy.get("skeleton_fit"))
-                               and (not r["skeleton_fit"] or r.get("fit_blend", 0.0) == self.energy.get("fit_blend", 0.0))),
-                              self.output_table[0])
+            chosen_row = self.output_table[pick_output(self.output_table)]
             lines.append(f"output, on the same folds: {name(chosen_row)}"
                          f"{' (constant bones)' if name(chosen_row) == 'fitted' else ''} ({rows}: {OUTPUT_RULE})")
         last = self.fallback_calibration.get("passed_through_last")
@@ -925,12 +919,11 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
         energy_choice = {**energy_choice, "skeleton_fit": bool(output_table[pick]["skeleton_fit"])}
         if output_table[pick]["skeleton_fit"]:
             energy_choice["fit_blend"] = output_table[pick]["fit_blend"]
-        use_fit = pick
         # Do no harm, last: the energy and output were chosen on the mean over the joints, so a
         # joint the chosen settings leave worse than the sensor on the held-out folds (pooled) is
         # passed through (REAL UI-PRMD: the strong temporal term made the floor of the root lag
         # it, 4.003 against the sensor's 4.001 cm on two people never seen).
-        harmed = _worse_than_raw(errs[use_fit], primary.floor_folds["raw"], has_gp)
+        harmed = _worse_than_raw(errs[pick], primary.floor_folds["raw"], has_gp)
         for j in harmed:
             joint_gates[j] = PASS_THROUGH
             floor_joints.pop(j, None)      # no longer held at the floor
