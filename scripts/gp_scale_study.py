@@ -33,7 +33,7 @@ from kinect_recon.method.engine import Reconstructor
 from kinect_recon.options import EnergyConfig
 from kinect_recon.selection.select import ENSEMBLE, GP_SCALES, TRAINED
 from kinect_recon.selection.tune import score_candidates
-from kinect_recon.method.train import TrainConfig, build_training_set, rescaled_model, train_model
+from kinect_recon.method.train import TrainConfig, rescaled_models, train_model
 
 
 def mean_novelty(models: list, helds: list) -> float:
@@ -64,7 +64,6 @@ def main() -> int:
         config = dataclasses.replace(config, fit_frames=args.fit_frames)
     if args.ensemble:
         config = dataclasses.replace(config, inputs=TRAINED[0][0], kernel=TRAINED[0][1], ensemble=TRAINED)
-    parts = [dataclasses.replace(config, inputs=i, kernel=k, ensemble=()) for i, k in config.ensemble] or [config]
     per_scale: list[list] = [[] for _ in GP_SCALES]
     helds = []
     raw, floor = ErrorStats(pairs[0].kinect.skeleton.joints), ErrorStats(pairs[0].kinect.skeleton.joints)
@@ -74,20 +73,15 @@ def main() -> int:
         held = [p for p in pairs if p.tags.get("subject") in held_people]
         helds.append(held)
         model = train_model(rest, config, energy=EnergyConfig(), progress=False)
-        sets = [build_training_set(rest, c) for c in parts]
-        for k, (t1, noise) in enumerate(GP_SCALES):
-            if (t1, noise) == (1.0, 1.0):
-                per_scale[k].append(model)
-                continue
-            head, *more = [rescaled_model(m, ts, c, t1, noise) for m, ts, c in zip(model.ensemble, sets, parts)]
-            per_scale[k].append(dataclasses.replace(head, members=tuple(more)))
+        for k, scaled in enumerate(rescaled_models(model, rest, config, GP_SCALES)):
+            per_scale[k].append(scaled)
         offset = make_mean_offset(model)
         for p in held:
             raw.add(joint_errors(p.kinect.positions, p.mocap), p.kinect.states)
             floor.add(joint_errors(offset(p.kinect), p.mocap), p.kinect.states)
         print(f"fold {f + 1}/{len(folds)} (held out {', '.join(held_people)}): {time.perf_counter() - t0:.0f} s",
               flush=True)
-    what = f"{ENSEMBLE[0]} of {len(parts)}" if args.ensemble else f"{config.inputs}/{config.kernel}"
+    what = f"{ENSEMBLE[0]} of {len(config.ensemble)}" if args.ensemble else f"{config.inputs}/{config.kernel}"
     print(f"\nREAL people held out ({len(folds)} folds), {what}, default energy; mean joint error, cm")
     print(f"floor raw {raw.mean_cm:.3f}, mean-offset {floor.mean_cm:.3f}")
     print("| t1 x | noise x | gp | novelty |\n|---:|---:|---:|---:|")

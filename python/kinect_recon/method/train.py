@@ -24,6 +24,7 @@ from __future__ import annotations
 import os
 import time as _time
 import zlib
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -383,6 +384,32 @@ def rescaled_model(model: Model, ts: TrainingSet, config: TrainConfig, t1_scale:
                                    config.method, prior_mean=config.prior_mean, n_iter=gp.n_iter,
                                    input_scale=gp.input_scale, shrink=gp.shrink, reach=gp.reach, knee=gp.knee))
     return dataclasses.replace(model, gps=gps)
+
+
+def rescaled_models(model: Model, pairs: list[Pair], config: TrainConfig,
+                    scales: Iterable[tuple[float, float]]) -> list[Model]:
+    """``model`` (trained by :func:`train_model` with ``config`` on ``pairs``; with
+    ``config.ensemble``, every member) at each ``(t1_scale, noise_scale)`` of ``scales``:
+    ``model`` itself at ``(1, 1)``, otherwise :func:`rescaled_model` of every member of its
+    :attr:`~Model.ensemble`. The training sets are built once, and only where a scale needs them.
+    How ``train --tune-gp`` (with the selection or without) and ``scripts/gp_scale_study.py`` score
+    the scales on their folds."""
+    import dataclasses
+
+    parts = [dataclasses.replace(config, inputs=i, kernel=k, ensemble=()) for i, k in config.ensemble] or [config]
+    if len(parts) != len(model.ensemble):
+        raise KinectReconError(f"the model has {len(model.ensemble)} members, its config {len(parts)}")
+    sets: list[TrainingSet] = []
+    out: list[Model] = []
+    for t1_scale, noise_scale in scales:
+        if (t1_scale, noise_scale) == (1.0, 1.0):
+            out.append(model)
+            continue
+        sets = sets or [build_training_set(pairs, c) for c in parts]
+        head, *more = [rescaled_model(m, ts, c, t1_scale, noise_scale)
+                       for m, ts, c in zip(model.ensemble, sets, parts)]
+        out.append(dataclasses.replace(head, members=tuple(more)))
+    return out
 
 
 def train_model(pairs: list[Pair], config: TrainConfig | None = None,

@@ -359,7 +359,7 @@ def _choose_scales(split: list[tuple[list[Pair], list[Pair]]], config: TrainConf
     :func:`_fold_scores` trains them) with every scale of ``scales`` (their posteriors rebuilt),
     each scored on its fold's held-out pairs. Returns the chosen ``(t1_scale, noise_scale)``, the
     table and the fold models at the chosen scale (the candidate's fold models from then on)."""
-    from ..method.train import build_training_set, rescaled_model
+    from ..method.train import rescaled_models
 
     inputs, kernel = predictor
     cfg = dataclasses.replace(config, inputs=inputs, kernel=kernel, shrink=0.0,
@@ -367,13 +367,8 @@ def _choose_scales(split: list[tuple[list[Pair], list[Pair]]], config: TrainConf
     per_scale: list[list[Model]] = [[] for _ in scales]
     for rest, _ in split:
         (fitted,) = train_models(rest, [cfg], energy=energy, progress=False)
-        training = None
-        for k, (t1_scale, noise_scale) in enumerate(scales):
-            if (t1_scale, noise_scale) == (1.0, 1.0):
-                per_scale[k].append(fitted)
-                continue
-            training = training or build_training_set(rest, cfg)
-            per_scale[k].append(rescaled_model(fitted, training, cfg, t1_scale, noise_scale))
+        for k, model in enumerate(rescaled_models(fitted, rest, cfg, scales)):
+            per_scale[k].append(model)
     held = [h for _, h in split]
     table = []
     for (t1_scale, noise_scale), models in zip(scales, per_scale):

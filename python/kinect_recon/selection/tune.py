@@ -48,7 +48,7 @@ from ..evaluation.metrics import SmoothnessStats
 from ..method.model import Model
 from ..options import EnergyConfig
 from ..sequence import Sequence
-from ..method.train import TrainConfig, build_training_set, rescaled_model, train_model
+from ..method.train import TrainConfig, rescaled_models, train_model
 
 GRID: dict[str, tuple[float, ...]] = {
     "w_temporal": (0.0, 0.1, 0.2, 0.5, 1.0, 2.0, 3.0, 5.0),
@@ -269,17 +269,9 @@ def cross_validate_training(pairs: list[Pair], config: TrainConfig,
         for rest, _ in split:
             fitted = train_model(rest, cfg, energy=base, progress=False)
             # The unscaled candidate is the fitted model itself; the others rebuild its posteriors.
-            # Per model of an ensemble (one model otherwise): its config and training set.
-            parts = [dataclasses.replace(cfg, inputs=i, kernel=k, ensemble=()) for i, k in cfg.ensemble] or [cfg]
-            sets: list[Any] = []
-            for h, hyper in enumerate(hypers):
-                if (hyper["t1_scale"], hyper["noise_scale"]) == (1.0, 1.0):
-                    per_hyper[h].append(fitted)
-                    continue
-                sets = sets or [build_training_set(rest, c) for c in parts]
-                head, *more = [rescaled_model(m, ts, c, hyper["t1_scale"], hyper["noise_scale"])
-                               for m, ts, c in zip(fitted.ensemble, sets, parts)]
-                per_hyper[h].append(dataclasses.replace(head, members=tuple(more)))
+            scaled = rescaled_models(fitted, rest, cfg, [(h["t1_scale"], h["noise_scale"]) for h in hypers])
+            for h, model in enumerate(scaled):
+                per_hyper[h].append(model)
             if bar is not None:
                 bar.update(1)
         for h, hyper in enumerate(hypers):
