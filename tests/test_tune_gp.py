@@ -13,7 +13,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from synthetic import synthetic_pair  # noqa: E402
 
 from kinect_recon.errors import KinectReconError  # noqa: E402
-from kinect_recon.method.train import TrainConfig, build_training_set, rescaled_model, train_model  # noqa: E402
+from kinect_recon.method.train import (TrainConfig, build_training_set, rescaled_model,  # noqa: E402
+                                      rescaled_models, train_model)
 from kinect_recon.selection.tune import cross_validate, cross_validate_training, tune_and_train  # noqa: E402
 
 CONFIG = TrainConfig(inducing=12, fit_frames=150, max_iter=5)
@@ -44,6 +45,25 @@ def test_scales_multiply_the_fitted_hyper_parameters_and_rescaling_matches_train
         if a is not None:
             np.testing.assert_array_equal(a.alpha, c.alpha)
     assert scaled.summary["train"]["t1_scale"] == 2.0
+
+
+def test_rescaled_models_rescale_every_member_of_an_ensemble_and_keep_the_fit_at_unit_scales() -> None:
+    pairs = _pairs(2)
+    cfg = dataclasses.replace(CONFIG, ensemble=(("neighbours", "iso"), ("extended", "iso")))
+    model = train_model(pairs, cfg, progress=False)
+    same, scaled = rescaled_models(model, pairs, cfg, [(1.0, 1.0), (2.0, 4.0)])
+    assert same is model and len(scaled.ensemble) == 2
+    for member, got, (inputs, kernel) in zip(model.ensemble, scaled.ensemble, cfg.ensemble):
+        part = dataclasses.replace(cfg, inputs=inputs, kernel=kernel, ensemble=())
+        want = rescaled_model(member, build_training_set(pairs, part), part, 2.0, 4.0)
+        for a, b in zip(got.gps, want.gps):
+            assert (a is None) == (b is None)
+            if a is not None:
+                np.testing.assert_array_equal(a.alpha, b.alpha)
+                assert a.t1 == b.t1 and a.beta == b.beta
+    # A config that does not describe the model is refused, not silently mixed up.
+    with pytest.raises(KinectReconError, match="members"):
+        rescaled_models(model, pairs, CONFIG, [(2.0, 1.0)])
 
 
 def test_a_training_set_on_another_reference_keeps_the_offsets_and_records_the_scales() -> None:
