@@ -264,7 +264,7 @@ class OutputFit:
         self.rotations[:, 0] = 1.0
         self._buf = np.zeros((sk.n_joints, 3))
         self._model = model
-        self._blend = float(getattr(config, "fit_blend", 0.0))
+        self._blend = float(config.fit_blend)
 
     def reset(self) -> None:
         self.fit.reset()
