@@ -113,6 +113,12 @@ impl EnergyConfig {
     }
 }
 
+/// Added to the diagonal of the carried corrections' Laplacian block
+/// ([`Model::carried_corrections`]): it makes the block definite where a chain reaches no GP.
+pub const CARRY_REGULARISATION: f64 = 1e-9;
+/// Carried-correction weights at or below this are dropped (a chain that reaches no GP).
+pub const CARRY_MIN_WEIGHT: f64 = 1e-6;
+
 /// A trained model: skeleton, per-joint GP (or none), reference skeleton and energy scales.
 #[derive(Debug, Clone)]
 pub struct Model {
@@ -310,6 +316,47 @@ impl Model {
         self.absent.iter().any(|&a| a)
     }
 
+    /// The carried corrections: per joint the sensor gives (not absent) but the model has no
+    /// GP for (its ground truth was never given, as 16 of KERAAL's 25 Kinect joints), the
+    /// weights `(g, a)` of the corrections of the joints `g` with a GP whose sum is its own
+    /// correction. They are the harmonic interpolation along the bones: the corrections of the
+    /// joints without a GP minimise the summed squared difference of correction across every
+    /// bone, those with a GP held at theirs; a joint between two corrected ones takes a mix of
+    /// both by how many bones away each is, an end joint (a foot, a hand tip) its neighbour's.
+    /// So the bones between corrected and uncorrected joints do not stretch by the correction.
+    /// Joints in no chain that reaches a GP, and every joint of a model with a GP for each,
+    /// get none.
+    pub fn carried_corrections(&self) -> Vec<(usize, Vec<(usize, f64)>)> {
+        let n = self.n_joints();
+        let free: Vec<usize> = (0..n).filter(|&j| self.gps[j].is_none() && !self.absent[j]).collect();
+        let fixed: Vec<usize> = (0..n).filter(|&j| self.gps[j].is_some()).collect();
+        if free.is_empty() || fixed.is_empty() {
+            return Vec::new();
+        }
+        // The graph Laplacian of the bones; the free joints' block (regularised, so a chain that
+        // touches no GP solves to zero) against the fixed joints' columns.
+        let mut lap = vec![0.0; n * n];
+        for &(p, c) in self.skeleton.bones() {
+            lap[p * n + p] += 1.0;
+            lap[c * n + c] += 1.0;
+            lap[p * n + c] -= 1.0;
+            lap[c * n + p] -= 1.0;
+        }
+        let a = faer::Mat::<f64>::from_fn(free.len(), free.len(), |r, k| {
+            lap[free[r] * n + free[k]] + if r == k { CARRY_REGULARISATION } else { 0.0 }
+        });
+        let rhs = faer::Mat::<f64>::from_fn(free.len(), fixed.len(), |r, k| -lap[free[r] * n + fixed[k]]);
+        let Ok(llt) = a.llt(faer::Side::Lower) else {
+            return Vec::new();
+        };
+        let w = faer::linalg::solvers::Solve::solve(&llt, &rhs);
+        free.iter()
+            .enumerate()
+            .map(|(r, &j)| (j, fixed.iter().enumerate().map(|(k, &g)| (g, w[(r, k)])).filter(|&(_, v)| v.abs() > CARRY_MIN_WEIGHT).collect::<Vec<_>>()))
+            .filter(|(_, ws)| !ws.is_empty())
+            .collect()
+    }
+
     /// GP inputs `j` then its neighbours, as the reference's `Model.input_joints`.
     pub fn neighbour_inputs(skeleton: &Skeleton) -> Vec<Vec<usize>> {
         (0..skeleton.n_joints()).map(|j| std::iter::once(j).chain(skeleton.neighbours(j)).collect()).collect()
@@ -381,5 +428,38 @@ impl Model {
         if let Some(gp) = &self.gps[j] {
             gp.scale_input(&mut out[..3 * self.inputs[j].len()]);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::synthetic::{kinect_v1_model, kinect_v1_model_untargeted};
+    use crate::UpMode;
+
+    fn weights(carry: &[(usize, Vec<(usize, f64)>)], j: usize) -> Vec<(usize, f64)> {
+        carry.iter().find(|(k, _)| *k == j).map(|(_, w)| w.clone()).unwrap_or_default()
+    }
+
+    fn close(got: &[(usize, f64)], want: &[(usize, f64)]) -> bool {
+        got.len() == want.len() && got.iter().zip(want).all(|(a, b)| a.0 == b.0 && (a.1 - b.1).abs() < 1e-7)
+    }
+
+    #[test]
+    fn carried_corrections_interpolate_along_the_bones() {
+        // Kinect v1: 4 ShoulderLeft - 5 ElbowLeft - 6 WristLeft - 7 HandLeft; 13 KneeLeft - 14
+        // AnkleLeft - 15 FootLeft. No GP for the elbow, the wrist, the left foot; HandRight absent.
+        let model = kinect_v1_model_untargeted(8, 1, UpMode::Camera, &[11], &[5, 6, 15]);
+        let carry = model.carried_corrections();
+        assert_eq!(carry.iter().map(|(j, _)| *j).collect::<Vec<_>>(), vec![5, 6, 15]);
+        // Between two corrected joints: a mix by how many bones away each is.
+        assert!(close(&weights(&carry, 5), &[(4, 2.0 / 3.0), (7, 1.0 / 3.0)]), "{:?}", weights(&carry, 5));
+        assert!(close(&weights(&carry, 6), &[(4, 1.0 / 3.0), (7, 2.0 / 3.0)]), "{:?}", weights(&carry, 6));
+        // An end joint: its neighbour's correction. The absent hand carries nothing.
+        assert!(close(&weights(&carry, 15), &[(14, 1.0)]), "{:?}", weights(&carry, 15));
+        assert!(weights(&carry, 11).is_empty());
+        // A GP for every joint the sensor gives: nothing to carry.
+        assert!(kinect_v1_model(8, 1, UpMode::Camera).carried_corrections().is_empty());
+        let absent_only = crate::synthetic::kinect_v1_model_without(8, 1, UpMode::Camera, &[7, 11]);
+        assert!(absent_only.carried_corrections().is_empty());
     }
 }

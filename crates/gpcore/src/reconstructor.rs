@@ -266,6 +266,8 @@ pub struct Reconstructor {
     s: Scratch,
     coupled: CoupledScratch,
     gn: GaussNewton,
+    /// [`Model::carried_corrections`], once per reconstructor.
+    carry: Vec<(usize, Vec<(usize, f64)>)>,
 }
 
 impl Reconstructor {
@@ -317,6 +319,7 @@ impl Reconstructor {
             s,
             coupled,
             gn,
+            carry: model.carried_corrections(),
             model,
             config,
         })
@@ -476,6 +479,7 @@ impl Reconstructor {
         self.predict_all(info.scale);
         info.iterations = self.finish(&frame, time, info.scale, out);
         self.pass_through(positions, states, out);
+        self.carry_corrections(out);
         self.info = info;
         Ok(info)
     }
@@ -494,6 +498,24 @@ impl Reconstructor {
             if passed && usable(p) {
                 store(out, j, p);
             }
+        }
+    }
+
+    /// The joints the sensor gives but the model has no GP for take the carried corrections
+    /// ([`Model::carried_corrections`]) of the joints with one: their output moves by the
+    /// weighted sum of those joints' final corrections (output minus the imputed observation,
+    /// camera space), after the pass-through. Output only: the history keeps the solve's
+    /// result, so the temporal and continuity terms never see a carried correction (it would
+    /// be fed back and grow); a held frame repeats the carried output.
+    fn carry_corrections(&mut self, out: &mut [f64]) {
+        for (j, weights) in &self.carry {
+            let mut d = ZERO;
+            for &(g, w) in weights {
+                d = add(d, scale(w, sub(load(out, g), self.s.xc[g])));
+            }
+            let m = add(load(out, *j), d);
+            store(out, *j, m);
+            self.last_out[*j] = m;
         }
     }
 
@@ -872,6 +894,7 @@ impl Reconstructor {
             self.s.nov.copy_from_slice(&blk.nov[r]);
             info.iterations = self.finish(&frame, times[i], info.scale, o);
             self.pass_through(&positions[3 * n * i..3 * n * (i + 1)], &states[n * i..n * (i + 1)], o);
+            self.carry_corrections(o);
             self.info = info;
             sink.put(i, &info, self.novelty);
         }
@@ -1055,7 +1078,35 @@ fn check_len(what: &'static str, expected: usize, got: usize) -> Result<(), Core
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synthetic::{kinect_v1_model, kinect_v1_sequence};
+    use crate::synthetic::{kinect_v1_model, kinect_v1_model_untargeted, kinect_v1_sequence};
+
+    #[test]
+    fn joints_without_a_gp_carry_the_corrections_in_the_output_only() {
+        // No GP for ElbowLeft (5), WristLeft (6), FootLeft (15): they move by the carried
+        // corrections of their corrected neighbours, frame after frame, by exactly that much
+        // and nothing more. Held still with a strong temporal term, a carried correction fed
+        // back through the history would grow from frame to frame.
+        let model = kinect_v1_model_untargeted(16, 3, UpMode::Camera, &[], &[5, 6, 15]);
+        let carry = model.carried_corrections();
+        let config = EnergyConfig { w_temporal: 5.0, w_reliability: 0.0, ..EnergyConfig::default() };
+        let mut rec = Reconstructor::new(model, config).unwrap();
+        let (pos, _, _) = kinect_v1_sequence(1, 4);
+        let mut out = vec![0.0; 60];
+        let mut moved = 0.0_f64;
+        for t in 0..120 {
+            rec.step(&pos, &[TRACKED; 20], f64::from(t) / 30.0, &mut out).unwrap();
+            for (j, weights) in &carry {
+                let mut want = ZERO;
+                for &(g, w) in weights {
+                    want = add(want, scale(w, sub(load(&out, g), load(&pos, g))));
+                }
+                let got = sub(load(&out, *j), load(&pos, *j));
+                assert!(norm(sub(got, want)) < 1e-9, "frame {t}, joint {j}: {got:?} against {want:?}");
+                moved = moved.max(norm(got));
+            }
+        }
+        assert!(moved > 1e-3, "the corrections carried were {moved} m: the test shows nothing");
+    }
 
     #[test]
     fn reset_rules_passthrough_and_errors() {

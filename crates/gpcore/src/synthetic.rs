@@ -63,6 +63,16 @@ pub fn kinect_v1_model(m: usize, seed: u64, up: UpMode) -> Arc<Model> {
 /// # Panics
 /// For `m == 0` or an `absent` index out of range.
 pub fn kinect_v1_model_without(m: usize, seed: u64, up: UpMode, absent: &[usize]) -> Arc<Model> {
+    kinect_v1_model_untargeted(m, seed, up, absent, &[])
+}
+
+/// [`kinect_v1_model_without`] whose joints `untargeted` also have no GP, as if the ground truth
+/// never gave them, though the sensor does: they stay in the other joints' inputs and are not
+/// absent (a KERAAL-like model: [`Model::carried_corrections`] moves them).
+///
+/// # Panics
+/// For `m == 0` or an index out of range.
+pub fn kinect_v1_model_untargeted(m: usize, seed: u64, up: UpMode, absent: &[usize], untargeted: &[usize]) -> Arc<Model> {
     let sk = Skeleton::kinect_v1();
     let n = sk.n_joints();
     let mut rng = SplitMix::new(seed);
@@ -90,7 +100,7 @@ pub fn kinect_v1_model_without(m: usize, seed: u64, up: UpMode, absent: &[usize]
             let w = Mat::from_fn(m, m, |a, b| 0.45 * (inv[(a, b)] + inv[(b, a)]));
             let prior = [rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02)];
             let gp = SparseGp::new([t0, t1, t2, beta], z.as_ref(), alpha.as_ref(), w.as_ref(), &prior).ok();
-            gp.filter(|_| !absent.contains(&j))
+            gp.filter(|_| !absent.contains(&j) && !untargeted.contains(&j))
         })
         .collect();
     let flat: Vec<f64> = ref_pose.iter().flatten().copied().collect();

@@ -14,7 +14,9 @@ Per frame (``step``):
    the offset's mean ``mu`` and variance (scaled by ``s`` and ``s^2``);
 6. reliability per joint (behaviour, kinematics, tracking state);
 7. the energy is minimised (closed form or Gauss-Newton) for the offset ``Y``; the result
-   ``M = X + Y`` is mapped back to camera space.
+   ``M = X + Y`` is mapped back to camera space;
+8. the joints the model has no GP for (no ground truth) but the sensor gives take the carried
+   corrections of their neighbours with one (:func:`carried_corrections`), in the output only.
 
 Frame faults: a frame with no joint tracked or inferred holds the previous output (zeros before
 any) and leaves the state alone (``held``); a gap over ``max_gap`` drops the temporal history and
@@ -31,6 +33,7 @@ import numpy as np
 
 from ..errors import FormatError
 from ..sequence import NOT_TRACKED, TRACKED, real_array, state_array
+from ..skeletons import Skeleton
 from . import normalize as nz
 from .reliability import reliability
 from .sparse_gp import SparseGPModel
@@ -68,6 +71,42 @@ class FrameInfo:
     reliability: np.ndarray | None = None
 
 
+#: Added to the diagonal of the carried corrections' Laplacian block (a chain that reaches no GP
+#: solves to zero); weights at or below ``CARRY_MIN_WEIGHT`` are dropped. As the core's.
+CARRY_REGULARISATION = 1e-9
+CARRY_MIN_WEIGHT = 1e-6
+
+
+def carried_corrections(skeleton: Skeleton, has_gp: Any, absent: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(carried, carriers, A)``: the joints the sensor gives (not ``absent``) but the model has
+    no GP for (``has_gp`` False: no ground truth, as 16 of KERAAL's 25 Kinect joints), the
+    joints with a GP, and the ``(len(carried), len(carriers))`` weights by which the carriers'
+    final corrections (output minus the imputed observation) move the carried joints' output.
+    The weights are the harmonic interpolation along the bones: the carried corrections minimise
+    the summed squared difference of correction across every bone, the carriers' held fixed. A
+    joint between two carriers takes a mix of both by how many bones away each is; an end joint
+    (a foot, a hand tip), its neighbour's. So the bones between corrected and uncorrected joints
+    do not stretch by the correction. A carried joint whose chain reaches no carrier, and a
+    model with a GP for every joint, carry nothing. Output only: the temporal and continuity
+    terms see the solve's result (a carried correction fed back into them would grow)."""
+    J = skeleton.n_joints
+    has, gone = np.asarray(has_gp, dtype=bool), np.asarray(absent, dtype=bool)
+    free, fixed = np.flatnonzero(~has & ~gone), np.flatnonzero(has)
+    none = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros((0, 0)))
+    if free.size == 0 or fixed.size == 0:
+        return none
+    L = np.zeros((J, J))
+    for p, c in skeleton.bones:
+        L[p, p] += 1.0
+        L[c, c] += 1.0
+        L[p, c] -= 1.0
+        L[c, p] -= 1.0
+    A = -np.linalg.solve(L[np.ix_(free, free)] + CARRY_REGULARISATION * np.eye(free.size), L[np.ix_(free, fixed)])
+    A[np.abs(A) <= CARRY_MIN_WEIGHT] = 0.0
+    keep = np.any(A != 0.0, axis=1)
+    return free[keep], fixed, A[keep]
+
+
 class Reconstructor:
     """Online reconstruction of one user's skeleton stream with a trained :class:`Model`.
 
@@ -88,6 +127,8 @@ class Reconstructor:
         self._absent[list(model.absent_indices)] = True
         self._passthrough = np.zeros(self.skeleton.n_joints, dtype=bool)
         self._passthrough[list(model.passthrough_indices)] = True
+        self._carried, self._carriers, self._carry = carried_corrections(
+            self.skeleton, [gp is not None for gp in model.gps], self._absent)
         self._fit = None
         if self.config.skeleton_fit:
             self._fit = model.output_fit(self.config, engine="reference")
@@ -365,6 +406,11 @@ class Reconstructor:
         if passed.any():
             M = M.copy()
             M[passed] = given[passed]
+        if self._carried.size:
+            # Output only: the history above keeps the solve's result (see carried_corrections).
+            M = M.copy()
+            M[self._carried] += np.einsum("ng,gd->nd", self._carry, M[self._carriers] - Xc[self._carriers])
+            self._last_out[self._carried] = M[self._carried]
         return M
 
     def run(self, positions: np.ndarray, states: np.ndarray, times: np.ndarray,
