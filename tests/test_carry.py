@@ -114,3 +114,8 @@ def test_an_ensemble_carries_in_every_member(model) -> None:
     rust = Reconstructor(ens).run(test.positions, test.states, test.time)
     ref = Reference(ens).run(test.positions, test.states, test.time)
     np.testing.assert_allclose(rust, ref, atol=1e-8)
+
+
+def test_the_model_says_which_joints_carry(model) -> None:
+    text = model.describe()
+    assert "carried along the bones): ElbowLeft, WristLeft, FootLeft" in text

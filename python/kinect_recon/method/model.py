@@ -169,7 +169,8 @@ class Model:
                          f"worse than the sensor): {', '.join(self.passthrough)}")
         without = [n for n in self.skeleton.joints if n not in with_gp and n not in self.absent]
         if without:
-            lines.append(f"  no GP (no ground truth): {', '.join(without)}")
+            lines.append(f"  no GP (no ground truth), moved by their corrected neighbours' corrections "
+                         f"(carried along the bones): {', '.join(without)}")
         extras = sorted({k.split('/')[0] for k in self.extras} | set(self.extras_meta))
         if extras:
             lines.append(f"  baselines and extras: {', '.join(extras)}")
