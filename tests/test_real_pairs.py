@@ -15,7 +15,7 @@ from keraal_pairs import TARGETS, keraal_pairs  # noqa: E402
 from kinect_recon.evaluation.evaluate import evaluate_methods  # noqa: E402
 from kinect_recon.io import load_pairs, write_pair  # noqa: E402
 from kinect_recon.evaluation.methods import make_method  # noqa: E402
-from kinect_recon.reference.reconstructor import Reconstructor  # noqa: E402
+from kinect_recon.reference.reconstructor import Reconstructor, carried_corrections  # noqa: E402
 from kinect_recon.skeletons import KINECT_V2  # noqa: E402
 from kinect_recon.method.train import TrainConfig, train_model  # noqa: E402
 
@@ -56,6 +56,11 @@ def test_held_out_repetitions_are_corrected_and_finite(real) -> None:
         out = Reconstructor(model, solver="gauss-newton", w_bone=0.1).run(
             pair.kinect.positions, pair.kinect.states, pair.kinect.time)
         assert np.all(np.isfinite(out))
-        # joints without ground truth pass through corrected by the energy only: near the input
-        no_truth = [j for j in range(25) if KINECT_V2.joints[j] not in TARGETS.values()]
-        assert np.median(np.linalg.norm(out[:, no_truth] - pair.kinect.positions[:, no_truth], axis=2)) < 0.05
+        # joints without ground truth move by their neighbours' carried corrections, and the
+        # energy (with the bone term) moves them little beyond that
+        no_truth, truth, A = carried_corrections(KINECT_V2, [gp is not None for gp in model.gps], np.zeros(25, bool))
+        assert sorted(no_truth) == [j for j in range(25) if KINECT_V2.joints[j] not in TARGETS.values()]
+        X = pair.kinect.positions
+        carried = np.einsum("ng,tgd->tnd", A, out[:, truth] - X[:, truth])
+        assert np.median(np.linalg.norm(carried, axis=2)) > 0.02          # they were moved
+        assert np.median(np.linalg.norm(out[:, no_truth] - X[:, no_truth] - carried, axis=2)) < 0.05
