@@ -1,5 +1,5 @@
-"""Joints the sensor gives but the ground truth does not (16 of KERAAL's 25 Kinect joints): no
-GP, and the carried corrections of their neighbours with one in the output
+"""Joints without a GP (16 of KERAAL's 25 Kinect joints have no ground truth; UI-PRMD's Kinect
+has no hands): the carried corrections of their neighbours with one, in the output
 (``reference.reconstructor.carried_corrections``, ``gpcore::Model::carried_corrections``).
 
 The data are the small SIMULATED stick figures of ``tests/synthetic.py``.
@@ -48,7 +48,7 @@ def test_carried_weights_interpolate_along_the_bones(model) -> None:
     assert [j for j, gp in enumerate(model.gps) if gp is None] == list(UNTARGETED)
     assert model.absent == ()
     has = [gp is not None for gp in model.gps]
-    carried, carriers, A = carried_corrections(model.skeleton, has, np.zeros(20, bool))
+    carried, carriers, A = carried_corrections(model.skeleton, has)
     assert carried.tolist() == list(UNTARGETED)
     w = {int(j): dict(zip(carriers.tolist(), row)) for j, row in zip(carried, A)}
     # ShoulderLeft - ElbowLeft - WristLeft - HandLeft: a mix by how many bones away each is.
@@ -57,11 +57,8 @@ def test_carried_weights_interpolate_along_the_bones(model) -> None:
     # An end joint: its neighbour's correction, nothing else.
     assert w[15][ANKLE] == pytest.approx(1.0)
     np.testing.assert_allclose(A.sum(axis=1), 1.0, atol=1e-8)   # a common shift is carried whole
-    # Absent joints (the sensor never gave them) and a GP for every joint: nothing carried.
-    gone = np.zeros(20, bool)
-    gone[list(UNTARGETED)] = True
-    assert carried_corrections(model.skeleton, has, gone)[0].size == 0
-    assert carried_corrections(model.skeleton, [True] * 20, np.zeros(20, bool))[0].size == 0
+    # A GP for every joint: nothing carried.
+    assert carried_corrections(model.skeleton, [True] * 20)[0].size == 0
 
 
 def test_both_engines_carry_alike(model) -> None:

@@ -90,7 +90,8 @@ def test_a_sensor_that_does_give_the_absent_joints_moves_no_other_joint(handless
 def test_both_engines_give_the_same_output_for_absent_joints_the_sensor_does_not_track(handless_model) -> None:
     """UI-PRMD's Kinect writes its missing hands as state 0 at the origin: both engines then
     output the hands where a lost joint goes (imputed from its parent), never the origin, and
-    agree; where the sensor does track them, both pass them through."""
+    agree; where the sensor does track them, both pass them through, moved by the wrist's
+    carried correction (the hand is the wrist's only neighbour)."""
     test = _handless(1, frames=60)[0].kinect
     rust = Reconstructor(handless_model).run(test.positions, test.states, test.time)
     ref = Reference(handless_model).run(test.positions, test.states, test.time)
@@ -99,7 +100,10 @@ def test_both_engines_give_the_same_output_for_absent_joints_the_sensor_does_not
     assert np.all(np.linalg.norm(rust[:, 7] - rust[:, wrist], axis=1) < 0.3)
     tracked = synthetic_pair("t", 50, frames=60).kinect
     out = Reconstructor(handless_model).run(tracked.positions, tracked.states, tracked.time)
-    np.testing.assert_array_equal(out[:, HANDS], tracked.positions[:, HANDS])
+    wrists = [h - 1 for h in HANDS]
+    carried = out[:, wrists] - tracked.positions[:, wrists]
+    np.testing.assert_allclose(out[:, HANDS], tracked.positions[:, HANDS] + carried, atol=1e-9)
+    assert np.abs(carried).max() > 1e-3
 
 
 def test_train_cli_on_a_sensor_without_hands(tmp_path, capsys) -> None:

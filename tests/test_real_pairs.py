@@ -58,7 +58,7 @@ def test_held_out_repetitions_are_corrected_and_finite(real) -> None:
         assert np.all(np.isfinite(out))
         # joints without ground truth move by their neighbours' carried corrections, and the
         # energy (with the bone term) moves them little beyond that
-        no_truth, truth, A = carried_corrections(KINECT_V2, [gp is not None for gp in model.gps], np.zeros(25, bool))
+        no_truth, truth, A = carried_corrections(KINECT_V2, [gp is not None for gp in model.gps])
         assert sorted(no_truth) == [j for j in range(25) if KINECT_V2.joints[j] not in TARGETS.values()]
         X = pair.kinect.positions
         carried = np.einsum("ng,tgd->tnd", A, out[:, truth] - X[:, truth])

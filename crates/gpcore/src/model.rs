@@ -316,19 +316,21 @@ impl Model {
         self.absent.iter().any(|&a| a)
     }
 
-    /// The carried corrections: per joint the sensor gives (not absent) but the model has no
-    /// GP for (its ground truth was never given, as 16 of KERAAL's 25 Kinect joints), the
-    /// weights `(g, a)` of the corrections of the joints `g` with a GP whose sum is its own
+    /// The carried corrections: per joint the model has no GP for (its ground truth was never
+    /// given, as 16 of KERAAL's 25 Kinect joints, or the training sensor never gave it: absent),
+    /// the weights `(g, a)` of the corrections of the joints `g` with a GP whose sum is its own
     /// correction. They are the harmonic interpolation along the bones: the corrections of the
     /// joints without a GP minimise the summed squared difference of correction across every
     /// bone, those with a GP held at theirs; a joint between two corrected ones takes a mix of
     /// both by how many bones away each is, an end joint (a foot, a hand tip) its neighbour's.
     /// So the bones between corrected and uncorrected joints do not stretch by the correction.
     /// Joints in no chain that reaches a GP, and every joint of a model with a GP for each,
-    /// get none.
+    /// get none. An absent joint's carried correction moves it from where the pass-through put
+    /// it (the sensor's position, or the imputed one); it reads only the corrected joints, so
+    /// what the sensor reports for it still moves no other joint.
     pub fn carried_corrections(&self) -> Vec<(usize, Vec<(usize, f64)>)> {
         let n = self.n_joints();
-        let free: Vec<usize> = (0..n).filter(|&j| self.gps[j].is_none() && !self.absent[j]).collect();
+        let free: Vec<usize> = (0..n).filter(|&j| self.gps[j].is_none()).collect();
         let fixed: Vec<usize> = (0..n).filter(|&j| self.gps[j].is_some()).collect();
         if free.is_empty() || fixed.is_empty() {
             return Vec::new();
@@ -447,19 +449,18 @@ mod tests {
     #[test]
     fn carried_corrections_interpolate_along_the_bones() {
         // Kinect v1: 4 ShoulderLeft - 5 ElbowLeft - 6 WristLeft - 7 HandLeft; 13 KneeLeft - 14
-        // AnkleLeft - 15 FootLeft. No GP for the elbow, the wrist, the left foot; HandRight absent.
+        // AnkleLeft - 15 FootLeft. No GP for the elbow, the wrist, the left foot; HandRight
+        // (11) absent.
         let model = kinect_v1_model_untargeted(8, 1, UpMode::Camera, &[11], &[5, 6, 15]);
         let carry = model.carried_corrections();
-        assert_eq!(carry.iter().map(|(j, _)| *j).collect::<Vec<_>>(), vec![5, 6, 15]);
+        assert_eq!(carry.iter().map(|(j, _)| *j).collect::<Vec<_>>(), vec![5, 6, 11, 15]);
         // Between two corrected joints: a mix by how many bones away each is.
         assert!(close(&weights(&carry, 5), &[(4, 2.0 / 3.0), (7, 1.0 / 3.0)]), "{:?}", weights(&carry, 5));
         assert!(close(&weights(&carry, 6), &[(4, 1.0 / 3.0), (7, 2.0 / 3.0)]), "{:?}", weights(&carry, 6));
-        // An end joint: its neighbour's correction. The absent hand carries nothing.
+        // An end joint, absent or not: its neighbour's correction.
         assert!(close(&weights(&carry, 15), &[(14, 1.0)]), "{:?}", weights(&carry, 15));
-        assert!(weights(&carry, 11).is_empty());
-        // A GP for every joint the sensor gives: nothing to carry.
+        assert!(close(&weights(&carry, 11), &[(10, 1.0)]), "{:?}", weights(&carry, 11));
+        // A GP for every joint: nothing to carry.
         assert!(kinect_v1_model(8, 1, UpMode::Camera).carried_corrections().is_empty());
-        let absent_only = crate::synthetic::kinect_v1_model_without(8, 1, UpMode::Camera, &[7, 11]);
-        assert!(absent_only.carried_corrections().is_empty());
     }
 }

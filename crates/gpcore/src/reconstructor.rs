@@ -501,7 +501,7 @@ impl Reconstructor {
         }
     }
 
-    /// The joints the sensor gives but the model has no GP for take the carried corrections
+    /// The joints the model has no GP for take the carried corrections
     /// ([`Model::carried_corrections`]) of the joints with one: their output moves by the
     /// weighted sum of those joints' final corrections (output minus the imputed observation,
     /// camera space), after the pass-through. Output only: the history keeps the solve's
@@ -1207,7 +1207,8 @@ mod run_tests {
     use crate::synthetic::{kinect_v1_model, kinect_v1_model_without, kinect_v1_sequence};
 
     /// A model whose training sensor never gave the hands: whatever the hands do (tracked, lost,
-    /// thrown about), every other joint's output is the same, and the hands pass through.
+    /// thrown about), every other joint's output is the same, and the hands pass through, moved
+    /// by the wrist's carried correction.
     #[test]
     fn absent_joints_move_no_other_joint_and_pass_through() {
         const HANDS: [usize; 2] = [7, 11];
@@ -1241,9 +1242,12 @@ mod run_tests {
                 }
             }
             for &h in &HANDS {
-                let k = 3 * (20 * i + h);
-                if states[20 * i + h] != NOT_TRACKED && wild[k..k + 3].iter().all(|v| v.is_finite()) {
-                    assert_eq!(&outs[1][k..k + 3], &wild[k..k + 3], "frame {i}: the hand passes through");
+                let (k, w) = (3 * (20 * i + h), 3 * (20 * i + h - 1));
+                if states[20 * i + h] != NOT_TRACKED && states[20 * i + h - 1] != NOT_TRACKED {
+                    for c in 0..3 {
+                        let carried = outs[1][w + c] - wild[w + c];
+                        assert!((outs[1][k + c] - (wild[k + c] + carried)).abs() < 1e-9, "frame {i}: the hand passes through, carried: {} vs {} + {}", outs[1][k + c], wild[k + c], carried);
+                    }
                 }
             }
         }

@@ -77,21 +77,23 @@ CARRY_REGULARISATION = 1e-9
 CARRY_MIN_WEIGHT = 1e-6
 
 
-def carried_corrections(skeleton: Skeleton, has_gp: Any, absent: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(carried, carriers, A)``: the joints the sensor gives (not ``absent``) but the model has
-    no GP for (``has_gp`` False: no ground truth, as 16 of KERAAL's 25 Kinect joints), the
-    joints with a GP, and the ``(len(carried), len(carriers))`` weights by which the carriers'
+def carried_corrections(skeleton: Skeleton, has_gp: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(carried, carriers, A)``: the joints the model has no GP for (``has_gp`` False: no ground
+    truth, as 16 of KERAAL's 25 Kinect joints, or ``absent``: the training sensor never gave
+    them), the joints with a GP, and the ``(len(carried), len(carriers))`` weights by which the carriers'
     final corrections (output minus the imputed observation) move the carried joints' output.
     The weights are the harmonic interpolation along the bones: the carried corrections minimise
     the summed squared difference of correction across every bone, the carriers' held fixed. A
     joint between two carriers takes a mix of both by how many bones away each is; an end joint
     (a foot, a hand tip), its neighbour's. So the bones between corrected and uncorrected joints
     do not stretch by the correction. A carried joint whose chain reaches no carrier, and a
-    model with a GP for every joint, carry nothing. Output only: the temporal and continuity
+    model with a GP for every joint, carry nothing. An absent joint moves from where the
+    pass-through put it; it is no carrier, so what the sensor reports for it still moves no other
+    joint. Output only: the temporal and continuity
     terms see the solve's result (a carried correction fed back into them would grow)."""
     J = skeleton.n_joints
-    has, gone = np.asarray(has_gp, dtype=bool), np.asarray(absent, dtype=bool)
-    free, fixed = np.flatnonzero(~has & ~gone), np.flatnonzero(has)
+    has = np.asarray(has_gp, dtype=bool)
+    free, fixed = np.flatnonzero(~has), np.flatnonzero(has)
     none = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros((0, 0)))
     if free.size == 0 or fixed.size == 0:
         return none
@@ -128,7 +130,7 @@ class Reconstructor:
         self._passthrough = np.zeros(self.skeleton.n_joints, dtype=bool)
         self._passthrough[list(model.passthrough_indices)] = True
         self._carried, self._carriers, self._carry = carried_corrections(
-            self.skeleton, [gp is not None for gp in model.gps], self._absent)
+            self.skeleton, [gp is not None for gp in model.gps])
         self._fit = None
         if self.config.skeleton_fit:
             self._fit = model.output_fit(self.config, engine="reference")
