@@ -1,6 +1,6 @@
 """How the GP's length scale and noise carry to the next person: fold models on folds of whole people.
 
-    python scripts/gp_scale_study.py --pairs PAIRS [--ensemble] [--folds 3] [--fit-frames N]
+    python scripts/gp_scale_study.py --pairs PAIRS [--ensemble [--mixed]] [--folds 3] [--fit-frames N]
 
 PAIRS: a folder written by ``kinect-recon import-uiprmd`` (REAL UI-PRMD; any pairs whose files
 name their ``# subject:`` work). The people are dealt into ``--folds`` folds; per fold a model
@@ -12,8 +12,10 @@ with the default energy (no fallback beyond the config's). Prints the pooled mea
 scale, its mean novelty on the held-out recordings (the GP's relative variance,
 :attr:`Reconstructor.novelty`, what the fallback's gate reads), and the floors ``raw`` and
 ``mean-offset`` on the same folds. What ``train --tune-gp``
-chooses from (its folds are the selection's). About 4 min (one model) or 15 min (the ensemble)
-on 2 cores for the 588 imported pairs.
+chooses from (its folds are the selection's). ``--mixed`` (with ``--ensemble``): also, per scale,
+the ensemble of the five fitted models *and* their copies at that scale (ten models), the
+smooth copies adding diversity rather than replacing. About 4 min (one model) or 15 min (the
+ensemble) on 2 cores for the 588 imported pairs.
 """
 
 from __future__ import annotations
@@ -51,6 +53,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pairs", type=Path, required=True, help="a folder of pairs naming their subject")
     ap.add_argument("--ensemble", action="store_true", help=f"the {ENSEMBLE[0]} of {len(TRAINED)} models")
+    ap.add_argument("--mixed", action="store_true",
+                    help="with --ensemble: also the fitted models and their copies at each scale, together")
     ap.add_argument("--folds", type=int, default=3)
     ap.add_argument("--fit-frames", type=int, default=None, help="frames per joint for the likelihood fit")
     args = ap.parse_args()
@@ -84,10 +88,19 @@ def main() -> int:
     what = f"{ENSEMBLE[0]} of {len(config.ensemble)}" if args.ensemble else f"{config.inputs}/{config.kernel}"
     print(f"\nREAL people held out ({len(folds)} folds), {what}, default energy; mean joint error, cm")
     print(f"floor raw {raw.mean_cm:.3f}, mean-offset {floor.mean_cm:.3f}")
-    print("| t1 x | noise x | gp | novelty |\n|---:|---:|---:|---:|")
+    mixed = args.mixed and args.ensemble
+    print("| t1 x | noise x | gp | novelty |" + (" fitted + scaled copies (10 models) |" if mixed else "")
+          + "\n|---:|---:|---:|---:|" + ("---:|" if mixed else ""))
     for (t1, noise), models in zip(GP_SCALES, per_scale):
         ((err, _, _),) = score_candidates(models, helds, [{}])
-        print(f"| {t1:g} | {noise:g} | {err.mean_cm:.3f} | {mean_novelty(models, helds):.3f} |", flush=True)
+        row = f"| {t1:g} | {noise:g} | {err.mean_cm:.3f} | {mean_novelty(models, helds):.3f} |"
+        if mixed:
+            both = [dataclasses.replace(fit, members=(*fit.members,
+                                                      *(dataclasses.replace(m, members=()) for m in scaled.ensemble)))
+                    for fit, scaled in zip(per_scale[0], models)]
+            ((err2, _, _),) = score_candidates(both, helds, [{}])
+            row += f" {err2.mean_cm:.3f} |"
+        print(row, flush=True)
     return 0
 
 
