@@ -1,6 +1,6 @@
 """Does a new person's own offset show in what the sensor gives? (REAL UI-PRMD, leave one person out.)
 
-    python scripts/person_offset_study.py PAIRS_DIR      # a folder written by kinect-recon import-uiprmd
+    python scripts/person_offset_study.py PAIRS_DIR [--camera]   # PAIRS_DIR: written by kinect-recon import-uiprmd
 
 Per joint, the training targets of ``kinect_recon.train`` (the body-frame offset mocap - Kinect,
 over the subject's size) are predicted for each held-out person by:
@@ -13,6 +13,12 @@ over the subject's size) are predicted for each held-out person by:
 
 Prints the mean Euclidean error of each (cm), over every frame of every held-out person. This
 measures the constant part of a person's error only (no GP, no energy).
+
+``--camera``: also, per frame, the camera's position in the body frame (its direction, distance
+and height: the Kinect measures the body's surface facing it) as ridge features (penalty 100,
+standardised), alone (``camera``) and beside a linear model of the joint's own GP inputs, the
+retargeted positions of the joint and its neighbours (``posture``, ``posture + camera``,
+``posture + yaw``: the camera's direction across the floor only).
 """
 
 from __future__ import annotations
@@ -23,27 +29,69 @@ import numpy as np
 
 from kinect_recon.io import load_pairs
 from kinect_recon.reference import normalize as nz
+from kinect_recon.method.train import pair_body_frames
+from kinect_recon.sequence import TRACKED
 from kinect_recon.train import TrainConfig, build_training_set
 
 PENALTIES = (1.0, 10.0, 100.0)
+CAMERA_PENALTY = 100.0
+
+
+def ridge(Ftr: np.ndarray, Ytr: np.ndarray, Fte: np.ndarray, lam: float) -> np.ndarray:
+    """Ridge regression with an unpenalised intercept (penalty ``lam`` per 1000 rows)."""
+    Xtr = np.column_stack([np.ones(len(Ftr)), Ftr])
+    A = Xtr.T @ Xtr + lam * len(Xtr) / 1000 * np.diag([0.0] + [1.0] * Ftr.shape[1])
+    return np.column_stack([np.ones(len(Fte)), Fte]) @ np.linalg.solve(A, Xtr.T @ Ytr)
+
+
+def standardised(F: np.ndarray) -> np.ndarray:
+    return (F - F.mean(0)) / np.maximum(F.std(0), 1e-9)
+
+
+def camera_rows(pairs: list, skel, up: str, j: int) -> np.ndarray:
+    """Per training row of joint ``j`` (the rows of ``build_training_set``): the camera's unit
+    direction (3), distance and height in that frame's body frame."""
+    out = []
+    for p in pairs:
+        idx, Xl, Ml = pair_body_frames(p, up)
+        if idx.size == 0:
+            continue
+        rows = (p.mocap.states[idx][:, j] == TRACKED) & np.all(np.isfinite(Ml[:, j]), axis=1)
+        if not rows.any():
+            continue
+        vertical = nz.estimate_up(p.kinect.positions, p.kinect.states, skel) if up == "auto" else nz.CAMERA_UP
+        for t in idx[rows]:
+            R, o = nz.body_frame(p.kinect.positions[t], p.kinect.states[t], skel, vertical)
+            c = nz.to_local(np.zeros(3), R, o)
+            d = float(np.linalg.norm(c))
+            out.append([*(c / d), d, c[1]])
+    return np.array(out).reshape(-1, 5)
 
 
 def main(argv: list[str]) -> int:
+    camera = "--camera" in argv
+    argv = [a for a in argv if a != "--camera"]
     if len(argv) != 1:
         sys.exit(__doc__)
     pairs = load_pairs(argv[0])
+    config = TrainConfig()
     skel = pairs[0].kinect.skeleton
-    ts = build_training_set(pairs, TrainConfig())
+    ts = build_training_set(pairs, config)
     subj = np.array([p.tags.get("subject", "?") for p in pairs])
     rel = np.array([nz.robust_bone_lengths(p.kinect.positions, p.kinect.states, skel, fallback=ts.ref_lengths)
                     / np.maximum(ts.ref_lengths, 1e-6) for p in pairs])
     cols = [j for j in range(skel.n_joints) if skel.parents[j] >= 0 and rel[:, j].std() > 1e-6]
     F = (rel[:, cols] - rel[:, cols].mean(0)) / rel[:, cols].std(0)
     res: dict[str, list[np.ndarray]] = {"const": [], **{f"ridge {lam:g}": [] for lam in PENALTIES}, "oracle": []}
+    views = {"camera": (False, [0, 1, 2, 3, 4]), "posture": (True, []), "posture + camera": (True, [0, 1, 2, 3, 4]),
+             "posture + yaw": (True, [0, 2])} if camera else {}
+    res.update({k: [] for k in views})
     for j in range(skel.n_joints):
         Y, rec, sc = ts.targets[j], ts.recordings[j], ts.scales[j]
         if len(Y) < 100:
             continue
+        if views:
+            C, P = standardised(camera_rows(pairs, skel, config.up, j)), standardised(ts.inputs[j])
         for held in sorted(set(subj)):
             te = subj[rec] == held
             tr = ~te
@@ -55,11 +103,11 @@ def main(argv: list[str]) -> int:
 
             res["const"].append(err(Y[tr].mean(0)))
             res["oracle"].append(err(Y[te].mean(0)))
-            Xtr = np.column_stack([np.ones(tr.sum()), F[rec[tr]]])
-            Xte = np.column_stack([np.ones(te.sum()), F[rec[te]]])
             for lam in PENALTIES:
-                A = Xtr.T @ Xtr + lam * len(Xtr) / 1000 * np.diag([0.0] + [1.0] * F.shape[1])
-                res[f"ridge {lam:g}"].append(err(Xte @ np.linalg.solve(A, Xtr.T @ Y[tr])))
+                res[f"ridge {lam:g}"].append(err(ridge(F[rec[tr]], Y[tr], F[rec[te]], lam)))
+            for name, (posture, cam_cols) in views.items():
+                G = np.column_stack([P] * posture + [C[:, cam_cols]]) if cam_cols else P
+                res[name].append(err(ridge(G[tr], Y[tr], G[te], CAMERA_PENALTY)))
     for k, v in res.items():
         print(f"{k:<10} {100 * float(np.mean(np.concatenate(v))):.2f} cm")
     return 0
