@@ -116,3 +116,4 @@ def test_an_ensemble_carries_in_every_member(model) -> None:
 def test_the_model_says_which_joints_carry(model) -> None:
     text = model.describe()
     assert "carried along the bones): ElbowLeft, WristLeft, FootLeft" in text
+

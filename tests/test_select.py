@@ -616,3 +616,11 @@ def test_the_output_rule_does_no_harm_first_then_the_lowest_error_then_the_most_
     rows = [row(False, 1.0, 4.0, 1.0), row(True, 0.0, 4.3, 1.0)]
     rows[0]["sensor_bone_sd_not_worse"] = 0.1
     assert pick_output(rows) == 1
+
+
+def test_the_model_says_how_much_of_the_free_output_its_fit_keeps(iso_model) -> None:
+    fitted = dataclasses.replace(iso_model, energy=iso_model.energy.replace(skeleton_fit=True))
+    assert "output skeleton fit (constant bones" in fitted.describe()
+    half = dataclasses.replace(iso_model, energy=iso_model.energy.replace(skeleton_fit=True, fit_blend=0.5))
+    assert "output skeleton fit with 0.5 of the free positions mixed back in" in half.describe()
+    assert "output free positions" in iso_model.describe()

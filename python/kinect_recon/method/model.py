@@ -154,8 +154,11 @@ class Model:
                  + (f" ({', '.join(pairs[:3])}{', ...' if len(pairs) > 3 else ''})" if pairs else ""),
                  f"  energy: {e.form} form, w_spatial {e.w_spatial:g}, w_temporal {e.w_temporal:g}, "
                  f"w_reliability {e.w_reliability:g}, w_continuity {e.w_continuity:g}, w_bone {e.w_bone:g}; output "
-                 + (f"skeleton fit (constant bones; rest skeleton from {e.fit_calib_frames} frames, refined "
-                    f"up to {e.fit_refine_frames} tracked)" if e.skeleton_fit else "free positions")]
+                 + ((f"skeleton fit (constant bones; rest skeleton from {e.fit_calib_frames} frames, refined "
+                     f"up to {e.fit_refine_frames} tracked)" if not e.fit_blend else
+                     f"skeleton fit with {e.fit_blend:g} of the free positions mixed back in (rest skeleton from "
+                     f"{e.fit_calib_frames} frames, refined up to {e.fit_refine_frames} tracked; the bones vary "
+                     f"by that share of the free output's variation)") if e.skeleton_fit else "free positions")]
         if isinstance(sel, dict) and "chosen" in sel:
             best = min(sel.get("table", []), key=lambda r: r["mean_cm"], default=None)
             floor = sel.get("floors", {}).get("mean-offset", {}).get("mean_cm")
