@@ -348,6 +348,8 @@ impl Model {
             lap[free[r] * n + free[k]] + if r == k { CARRY_REGULARISATION } else { 0.0 }
         });
         let rhs = faer::Mat::<f64>::from_fn(free.len(), fixed.len(), |r, k| -lap[free[r] * n + fixed[k]]);
+        // A Laplacian block plus a positive diagonal is positive definite, so this holds; were it
+        // to fail, nothing is carried (the joints keep the solve's output, as before carrying).
         let Ok(llt) = a.llt(faer::Side::Lower) else {
             return Vec::new();
         };

@@ -166,7 +166,8 @@ class Model:
                          f"{sel.get('groups')} {sel.get('group_by')} groups: "
                          + (f"{best['mean_cm']:.2f} cm (floor mean-offset {floor:.2f} cm)" if best and floor else ""))
         if self.absent:
-            lines.append(f"  passed through (the training sensor never gave them): {', '.join(self.absent)}")
+            lines.append(f"  passed through (the training sensor never gave them), moved by their corrected "
+                         f"neighbours' corrections: {', '.join(self.absent)}")
         if self.passthrough:
             lines.append(f"  left uncorrected, the sensor's position (on held-out data even a constant offset did "
                          f"worse than the sensor): {', '.join(self.passthrough)}")

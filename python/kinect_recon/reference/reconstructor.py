@@ -15,8 +15,9 @@ Per frame (``step``):
 6. reliability per joint (behaviour, kinematics, tracking state);
 7. the energy is minimised (closed form or Gauss-Newton) for the offset ``Y``; the result
    ``M = X + Y`` is mapped back to camera space;
-8. the joints the model has no GP for (no ground truth) but the sensor gives take the carried
-   corrections of their neighbours with one (:func:`carried_corrections`), in the output only.
+8. the joints the model has no GP for (no ground truth, or absent from the training sensor)
+   take the carried corrections of their neighbours with one (:func:`carried_corrections`), in
+   the output only.
 
 Frame faults: a frame with no joint tracked or inferred holds the previous output (zeros before
 any) and leaves the state alone (``held``); a gap over ``max_gap`` drops the temporal history and
