@@ -65,9 +65,11 @@ def test_both_engines_carry_alike(model) -> None:
     test = synthetic_pair("t", 40, frames=60).kinect
     states = test.states.copy()
     states[np.random.default_rng(1).random(states.shape) < 0.05] = 0     # lost joints too
+    states[30] = 0                              # a frame with nothing tracked: the last output held
     rust = Reconstructor(model).run(test.positions, states, test.time)
     ref = Reference(model).run(test.positions, states, test.time)
     np.testing.assert_allclose(rust, ref, atol=1e-8)
+    np.testing.assert_array_equal(rust[30], rust[29])        # carried joints included
 
 
 def test_the_carry_moves_only_the_untargeted_joints_by_their_neighbours_corrections(model) -> None:
