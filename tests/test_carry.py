@@ -119,3 +119,22 @@ def test_the_model_says_which_joints_carry(model) -> None:
     text = model.describe()
     assert "carried along the bones): ElbowLeft, WristLeft, FootLeft" in text
 
+
+
+def test_train_and_info_cli_say_which_joints_move_with_their_neighbours(tmp_path, capsys) -> None:
+    """End to end: pairs whose ground truth lacks joints train through the command line, which
+    says per joint that they have no GP and move with their corrected neighbours."""
+    from kinect_recon.cli import main
+    from kinect_recon.io import write_pair
+
+    d = tmp_path / "pairs"
+    for p in _untargeted(3, frames=50):
+        write_pair(d, p.name, p.kinect, p.mocap, comments=["SIMULATED synthetic"])
+    out = tmp_path / "m.npz"
+    assert main(["train", str(d), "--select", "none", "--inducing", "12", "--fit-frames", "100",
+                 "--max-iter", "5", "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    rows = [line for line in text.splitlines() if "no ground truth: no GP; moved with its corrected neighbours" in line]
+    assert [r.split()[0] for r in rows] == ["ElbowLeft", "WristLeft", "FootLeft"]
+    assert main(["info", str(out)]) == 0
+    assert "carried along the bones): ElbowLeft, WristLeft, FootLeft" in capsys.readouterr().out

@@ -121,9 +121,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(f"{'joint':<16}{'frames':>8}{'noise cm':>10}{'|mean| cm':>11}")
         for joint, row in model.summary["per_joint"].items():
             if row.get("absent"):
-                print(f"{joint:<16}{row['frames']:>8}  (the training sensor never gives it: passed through)")
+                print(f"{joint:<16}{row['frames']:>8}  (the training sensor never gives it: passed through, "
+                      f"moved with its corrected neighbours)")
             elif row.get("gp") is None and "noise_sd_cm" not in row:
-                print(f"{joint:<16}{row['frames']:>8}{'(no ground truth: no GP)':>21}")
+                print(f"{joint:<16}{row['frames']:>8}  (no ground truth: no GP; moved with its corrected neighbours)")
             else:
                 print(f"{joint:<16}{row['frames']:>8}{row['noise_sd_cm']:>10.2f}{row['mean_offset_cm']:>11.2f}")
         if "tuning" in model.summary:
