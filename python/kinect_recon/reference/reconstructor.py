@@ -406,12 +406,12 @@ class Reconstructor:
         self._raw = (self._raw + [Xc])[-2:]
         self._rec = (self._rec + [M])[-2:]
         self._last_out = M.copy()
+        if passed.any() or self._carried.size:
+            M = M.copy()                   # the history above keeps the solve's result
         if passed.any():
-            M = M.copy()
             M[passed] = given[passed]
         if self._carried.size:
-            # Output only: the history above keeps the solve's result (see carried_corrections).
-            M = M.copy()
+            # Output only (see carried_corrections).
             M[self._carried] += np.einsum("ng,gd->nd", self._carry, M[self._carriers] - Xc[self._carriers])
             self._last_out[self._carried] = M[self._carried]
         return M
