@@ -48,24 +48,32 @@ def standardised(F: np.ndarray) -> np.ndarray:
     return (F - F.mean(0)) / np.maximum(F.std(0), 1e-9)
 
 
-def camera_rows(pairs: list, skel, up: str, j: int) -> np.ndarray:
-    """Per training row of joint ``j`` (the rows of ``build_training_set``): the camera's unit
-    direction (3), distance and height in that frame's body frame."""
+def camera_frames(pairs: list, skel, up: str) -> list[np.ndarray]:
+    """Per pair, per frame of its body frames (:func:`pair_body_frames`' order): the camera's
+    unit direction (3), distance and height in that frame's body frame."""
     out = []
     for p in pairs:
-        idx, Xl, Ml = pair_body_frames(p, up)
-        if idx.size == 0:
-            continue
-        rows = (p.mocap.states[idx][:, j] == TRACKED) & np.all(np.isfinite(Ml[:, j]), axis=1)
-        if not rows.any():
-            continue
+        idx, _, _ = pair_body_frames(p, up)
         vertical = nz.estimate_up(p.kinect.positions, p.kinect.states, skel) if up == "auto" else nz.CAMERA_UP
-        for t in idx[rows]:
+        rows = []
+        for t in idx:
             R, o = nz.body_frame(p.kinect.positions[t], p.kinect.states[t], skel, vertical)
             c = nz.to_local(np.zeros(3), R, o)
             d = float(np.linalg.norm(c))
-            out.append([*(c / d), d, c[1]])
-    return np.array(out).reshape(-1, 5)
+            rows.append([*(c / d), d, c[1]])
+        out.append(np.array(rows).reshape(-1, 5))
+    return out
+
+
+def camera_rows(pairs: list, cams: list[np.ndarray], up: str, j: int) -> np.ndarray:
+    """``cams`` (:func:`camera_frames`) at the training rows of joint ``j`` (those of
+    ``build_training_set``: the frames whose ground truth tracks the joint)."""
+    out = []
+    for p, cam in zip(pairs, cams):
+        idx, _, Ml = pair_body_frames(p, up)
+        if idx.size:
+            out.append(cam[(p.mocap.states[idx][:, j] == TRACKED) & np.all(np.isfinite(Ml[:, j]), axis=1)])
+    return np.concatenate(out) if out else np.zeros((0, 5))
 
 
 def main(argv: list[str]) -> int:
@@ -81,17 +89,18 @@ def main(argv: list[str]) -> int:
     rel = np.array([nz.robust_bone_lengths(p.kinect.positions, p.kinect.states, skel, fallback=ts.ref_lengths)
                     / np.maximum(ts.ref_lengths, 1e-6) for p in pairs])
     cols = [j for j in range(skel.n_joints) if skel.parents[j] >= 0 and rel[:, j].std() > 1e-6]
-    F = (rel[:, cols] - rel[:, cols].mean(0)) / rel[:, cols].std(0)
+    F = standardised(rel[:, cols])
     res: dict[str, list[np.ndarray]] = {"const": [], **{f"ridge {lam:g}": [] for lam in PENALTIES}, "oracle": []}
     views = {"camera": (False, [0, 1, 2, 3, 4]), "posture": (True, []), "posture + camera": (True, [0, 1, 2, 3, 4]),
              "posture + yaw": (True, [0, 2])} if camera else {}
     res.update({k: [] for k in views})
+    cams = camera_frames(pairs, skel, config.up) if views else []
     for j in range(skel.n_joints):
         Y, rec, sc = ts.targets[j], ts.recordings[j], ts.scales[j]
         if len(Y) < 100:
             continue
         if views:
-            C, P = standardised(camera_rows(pairs, skel, config.up, j)), standardised(ts.inputs[j])
+            C, P = standardised(camera_rows(pairs, cams, config.up, j)), standardised(ts.inputs[j])
         for held in sorted(set(subj)):
             te = subj[rec] == held
             tr = ~te
