@@ -19,6 +19,7 @@ test-rust:
 
 test-python:
 	$(PY) -m mypy.stubtest kinect_recon._gpcore
+	$(PY) -m mypy python/kinect_recon   # the package's annotations ([tool.mypy] in pyproject.toml)
 	$(VENV)/bin/lint-imports   # the package's layers and no import circles (pyproject.toml, docs/layout.md)
 	$(PY) -m pytest
 

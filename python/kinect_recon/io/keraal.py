@@ -149,7 +149,7 @@ def find_keraal_pairs(src_dir: Path) -> list[tuple[str, Path, Path]]:
         raise FormatError(f"{src_dir}: not a directory")
     groups = [src_dir] if (src_dir / "kinect").is_dir() else sorted(
         p for p in src_dir.iterdir() if (p / "kinect").is_dir() or (p / "vicon").is_dir())
-    out = []
+    out: list[tuple[str, Path, Path]] = []
     for g in groups:
         kin = {p.name[len("G3-Kinect-"):-4]: p for p in sorted((g / "kinect").glob("G3-Kinect-*.txt"))}
         vic = {p.name[len("G3-Vicon-"):-4]: p for p in sorted((g / "vicon").glob("G3-Vicon-*.txt"))}
@@ -339,6 +339,7 @@ def name_tags(name: str) -> tuple[str | None, str | None]:
 def _comments(r: KeraalReport) -> list[str]:
     mapping = ", ".join(f"{TARGET_NAMES[t]}->{j}" for t, j in TARGET_TO_JOINT.items())
     subject, motion = name_tags(r.name)
+    assert r.kinect_file is not None and r.vicon_file is not None   # convert_recordings sets them
     return [
         "REAL data: KERAAL dataset, Kinect v2 and Vicon/ART recorded simultaneously (not simulated)",
         *([f"subject: {subject}"] if subject else []),

@@ -15,7 +15,7 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -239,8 +239,8 @@ def save_model(model: Model, path: str | os.PathLike[str]) -> None:
         more, m_has = _gp_arrays(m, f"member/{k}/")
         arrays.update(more)
         members.append({"has_gp": m_has, "up": m.up, "inputs": m.inputs, "summary": m.summary})
-    for k, v in model.extras.items():
-        arrays[f"extra/{k}"] = np.asarray(v)
+    for key, v in model.extras.items():
+        arrays[f"extra/{key}"] = np.asarray(v)
     arrays = {k: np.asarray(v).copy(order="C") for k, v in arrays.items()}
     meta = {
         "format": FORMAT_NAME, "version": FORMAT_VERSION, "skeleton": model.skeleton.name,
@@ -251,7 +251,8 @@ def save_model(model: Model, path: str | os.PathLike[str]) -> None:
     }
     tmp = path.with_name(f".{path.name}.tmp")
     with open(tmp, "wb") as fh:
-        np.savez_compressed(fh, meta=np.array(json.dumps(meta)), **arrays)
+        # (cast: mypy matches **dict[str, ndarray] against savez_compressed's allow_pickle: bool too)
+        np.savez_compressed(fh, meta=np.array(json.dumps(meta)), **cast("dict[str, Any]", arrays))
     os.replace(tmp, path)
 
 

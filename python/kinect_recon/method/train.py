@@ -35,7 +35,7 @@ from ..io.csv_npz import Pair
 from .model import INPUT_MODES, Model, gp_input_joints
 from ..options import EnergyConfig
 from ..reference import normalize as nz
-from ..reference.sparse_gp import KERNELS, GPParams, SparseGPModel, build_sparse_gp, fit_sparse_gp
+from ..reference.sparse_gp import KERNELS, GPParams, Method, SparseGPModel, build_sparse_gp, fit_sparse_gp
 from ..sequence import NOT_TRACKED, TRACKED
 from ..skeletons import Skeleton
 
@@ -80,7 +80,7 @@ def gated_gp(gp: SparseGPModel, shrink: float, reach: float = 1.0, knee: float =
 @dataclass(frozen=True)
 class TrainConfig:
     inducing: int = 128              # M inducing inputs per joint
-    method: str = "fitc"             # "fitc" or "vfe"
+    method: Method = "fitc"          # "fitc" or "vfe"
     fit_frames: int = 2000           # frames per joint for the hyper-parameter search
     posterior_frames: int = 20000    # frames per joint for the final posterior
     max_iter: int = 100              # L-BFGS-B iterations
@@ -496,6 +496,7 @@ def _assemble(pairs: list[Pair], ts: TrainingSet, config: TrainConfig, fitted: d
     gps: list[SparseGPModel | None] = [fitted.get(j) for j in range(J)]
     var_offset = np.full(J, 1e-4)  # (1 cm)^2 where there is no data: a weak pull to zero offset
     per_joint: dict[str, Any] = {}
+    assert ts.var_temporal is not None    # build_training_set sets it
     for j in range(J):
         Yj, gp = ts.targets[j], gps[j]
         name = skel.joints[j]

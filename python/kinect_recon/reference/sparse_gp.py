@@ -89,7 +89,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -571,7 +571,7 @@ class SparseGPModel:
         return np.maximum(1.0 - (x if self.knee == 1.0 else x ** self.knee), 0.0) ** self.shrink
 
     def _scaled(self, xq: Array) -> Array:
-        return xq * self.input_scale
+        return xq * cast(Array, self.input_scale)   # an array from __post_init__ on
 
     def predict(self, Xq: npt.ArrayLike, *, include_noise: bool = False) -> tuple[Array, Array]:
         """Vectorised prediction for a batch of queries ``Xq`` (n, D).
@@ -864,7 +864,7 @@ def fit_sparse_gp(X: npt.ArrayLike, Y: npt.ArrayLike, *, M: int = 128, method: M
     return build_sparse_gp(x, y, z, params, method, prior_mean=prior_mean, n_iter=n_iter)
 
 
-def _fit_ard(x: Array, y: Array, *, M: int, method: str, prior_mean: bool, max_iter: int,
+def _fit_ard(x: Array, y: Array, *, M: int, method: Method, prior_mean: bool, max_iter: int,
              seed: int, kmeans_iter: int) -> SparseGPModel:
     """:func:`fit_sparse_gp` with ``kernel="ard"``: theta = log t0, log t2, log s2, log s (D)."""
     prior = y.mean(axis=0) if prior_mean else np.zeros(y.shape[1])

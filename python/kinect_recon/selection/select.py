@@ -49,7 +49,7 @@ import re
 import time as _time
 from dataclasses import dataclass
 from itertools import product
-from typing import Any, Callable
+from typing import Any, Callable, cast
 
 import numpy as np
 
@@ -370,7 +370,7 @@ def _choose_scales(split: list[tuple[list[Pair], list[Pair]]], config: TrainConf
         for k, model in enumerate(rescaled_models(fitted, rest, cfg, scales)):
             per_scale[k].append(model)
     held = [h for _, h in split]
-    table = []
+    table: list[dict[str, Any]] = []
     for (t1_scale, noise_scale), models in zip(scales, per_scale):
         ((err, _, _),) = score_candidates(models, held, [{}])
         table.append({"predictor": f"{inputs}/{kernel}", "t1_scale": t1_scale, "noise_scale": noise_scale,
@@ -448,7 +448,8 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
                                           [SOLVER_OPTIONS[s] for _, s in combos])
             for c, (((shrink, reach, knee), solver), rec) in enumerate(zip(combos, recs)):
                 cand = Candidate(inputs, kernel, shrink, solver, reach, knee)
-                out.scores.setdefault(cand, []).append(add(lambda _, r=rec: r, held,
+                out.scores.setdefault(cand, []).append(add(cast("Callable[[list[Pair]], list[np.ndarray]]",
+                                                                lambda _, r=rec: r), held,
                                                            out.pooled.setdefault(cand, ErrorStats(joints)),
                                                            out.groups.setdefault(cand, {}),
                                                            out.folds.setdefault(cand, [])))
@@ -582,8 +583,8 @@ def _calibrate_joints(chosen: Candidate, primary: _FoldScores, fb: _FoldScores, 
 def _worse_than_raw(chosen: ErrorStats, raw_folds: list[ErrorStats], has_gp: set[str]) -> list[str]:
     """The joints with a GP whose pooled error in ``chosen`` is above the sensor's (``raw_folds``,
     the same held-out folds), in joint order."""
-    sums = sum(st.sums for st in raw_folds)
-    counts = sum(st.counts for st in raw_folds)
+    sums = cast(np.ndarray, sum(st.sums for st in raw_folds))
+    counts = cast(np.ndarray, sum(st.counts for st in raw_folds))
     return [j for k, j in enumerate(chosen.joints)
             if j in has_gp and chosen.counts[k] and counts[k]
             and chosen.sums[k] / chosen.counts[k] > sums[k] / counts[k]]
@@ -712,20 +713,20 @@ class Selection:
                             f"recordings" if "sensor_not_worse" in row else "")
                          + f": {ENERGY_RULE})")
         if self.output_table:
-            def name(r: dict[str, Any]) -> str:
+            def output_name(r: dict[str, Any]) -> str:
                 share = r.get("fit_blend", 0.0)
                 return "free" if not r["skeleton_fit"] else "fitted" if not share else f"fitted + {share:g} free"
 
             rows = "; ".join(
-                f"{name(r)} {r['heldout_error_cm']:.2f} cm, bone-length sd {r['bone_sd_cm']:.2f} cm, "
+                f"{output_name(r)} {r['heldout_error_cm']:.2f} cm, bone-length sd {r['bone_sd_cm']:.2f} cm, "
                 f"{r['bone_sd_not_worse']:.0%} / {r['jitter_not_worse']:.0%} of the held-out recordings no worse in "
                 f"bone-length sd / jitter"
                 + (f" ({r['sensor_bone_sd_not_worse']:.0%} / {r['sensor_jitter_not_worse']:.0%} of the sensor "
                    f"recordings no worse)" if "sensor_bone_sd_not_worse" in r else "")
                 for r in self.output_table)
             chosen_row = self.output_table[pick_output(self.output_table)]
-            lines.append(f"output, on the same folds: {name(chosen_row)}"
-                         f"{' (constant bones)' if name(chosen_row) == 'fitted' else ''} ({rows}: {OUTPUT_RULE})")
+            lines.append(f"output, on the same folds: {output_name(chosen_row)}"
+                         f"{' (constant bones)' if output_name(chosen_row) == 'fitted' else ''} ({rows}: {OUTPUT_RULE})")
         last = self.fallback_calibration.get("passed_through_last")
         if last:
             lines.append(f"passed through last (the chosen energy and output left them worse than the sensor on the "
@@ -793,6 +794,8 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     scored = (*members, ENSEMBLE) if ensemble and len(members) >= 2 else members
     # The GP scales first, on the first candidate's fold models; every fold model from then on,
     # and the final model, has its hyper-parameters scaled so (TrainConfig.t1_scale, noise_scale).
+    scale_table: list[dict[str, Any]]
+    pretrained: dict[tuple[str, str], list[Model]] | None
     scale, scale_table, pretrained = (1.0, 1.0), [], None
     if len(scales) > 1 and members:
         if bar is not None:
@@ -831,7 +834,7 @@ def select_predictor(pairs: list[Pair], config: TrainConfig, energy: EnergyConfi
     if calibrate:
         gates = calibration_gates(chosen.shrink, shrinks, reaches, knees)
         extra = [g for g in gates if g[1:] != (1.0, 1.0)]
-        lead_only = ((chosen.inputs, chosen.kernel),)
+        lead_only: tuple[tuple[str, str], ...] = ((chosen.inputs, chosen.kernel),)
         fit_only: tuple[tuple[str, str], ...] = ()
         if lead_only == (ENSEMBLE,):      # every member is trained on the fallback folds, the ensemble scored
             lead_only, fit_only = (*members, ENSEMBLE), members

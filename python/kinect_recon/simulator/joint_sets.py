@@ -62,9 +62,9 @@ def v1_positions_as(name: str, pos: np.ndarray, states: np.ndarray,
             out[:, j], st[:, j] = pos[:, src], states[:, src]
         return out, st
     for j, joint in enumerate(skel.joints):
-        src = _V2_FROM_V1.get(joint, joint)
-        if src in KINECT_V1.joints:
-            out[:, j], st[:, j] = pos[:, v1(src)], states[:, v1(src)]
+        src_name = _V2_FROM_V1.get(joint, joint)
+        if src_name in KINECT_V1.joints:
+            out[:, j], st[:, j] = pos[:, v1(src_name)], states[:, v1(src_name)]
     sc, head = v1("ShoulderCenter"), v1("Head")
     out[:, skel.index("Neck")] = pos[:, sc] + NECK_ABOVE_SPINE_SHOULDER_M * _unit(pos[:, head] - pos[:, sc])
     st[:, skel.index("Neck")] = np.minimum(states[:, sc], states[:, head])
