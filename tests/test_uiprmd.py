@@ -291,6 +291,40 @@ def test_real_segmented_folder_itself_and_quiet(real_dir: Path, tmp_path: Path, 
     assert len(find_pairs(tmp_path / "q")) == 5
 
 
+def test_real_plain_text_files_as_distributed_import_the_same(real_dir: Path, tmp_path: Path) -> None:
+    """UI-PRMD is distributed as plain ``.txt`` files (``../shared`` keeps them gzip'ed): both
+    import to the same pairs, byte for byte; a folder with both copies reads each take once."""
+    plain = tmp_path / "plain" / "Segmented Movements"
+    for src in real_dir.rglob("*.txt.gz"):
+        dst = plain / src.relative_to(real_dir).with_suffix("")      # name_positions.txt
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        dst.write_bytes(gzip.decompress(src.read_bytes()))
+    assert not list(plain.rglob("*.gz"))
+    for where, src in (("gz", real_dir), ("plain", plain)):
+        assert main(["import-uiprmd", str(src), "-o", str(tmp_path / where), "-q", "--subjects", "s04"]) == 0
+    gz, txt = find_pairs(tmp_path / "gz"), find_pairs(tmp_path / "plain")
+    assert [n for n, _, _ in gz] == [n for n, _, _ in txt] and len(gz) == 5
+    for (_, ka, ma), (_, kb, mb) in zip(gz, txt):
+        assert ka.read_bytes() == kb.read_bytes() and ma.read_bytes() == mb.read_bytes()
+    for src in real_dir.rglob("*.txt.gz"):           # both copies side by side
+        os.symlink(src, plain / src.relative_to(real_dir))
+    assert [t.name for t in uiprmd.find_takes(plain)] == sorted(REAL_TAKES)
+
+
+def test_plain_text_bad_input_names_the_file(tmp_path: Path, capsys) -> None:
+    root = tmp_path / "Segmented Movements"
+    for sub in ("Kinect/Positions", "Kinect/Angles", "Vicon/Positions"):
+        (root / sub).mkdir(parents=True)
+    row = ",".join(["1.0"] * 66)
+    (root / "Kinect/Positions/m01_s01_e01_positions.txt").write_text(f"{row}\n{row}\n{row[:-4]}\n")
+    (root / "Kinect/Angles/m01_s01_e01_angles.txt").write_text(f"{row}\n{row}\n{row}\n")
+    assert main(["import-uiprmd", str(root), "-o", str(tmp_path / "o"), "-q"]) == 2
+    assert "m01_s01_e01_positions.txt:3: expected 66 comma-separated values, got 65" in _error_line(capsys)
+    (root / "Kinect/Angles/m01_s01_e01_angles.txt").unlink()
+    assert main(["import-uiprmd", str(root), "-o", str(tmp_path / "o"), "-q"]) == 2
+    assert "no matching angles file" in _error_line(capsys)
+
+
 # ---------------------------------------------------------------- bad input
 
 def _fake_dir(tmp_path: Path, kinect_rows: list[str], vicon_bytes: bytes | None = None) -> Path:

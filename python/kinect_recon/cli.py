@@ -504,12 +504,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(func=_cmd_import_keraal)
 
-    p = sub.add_parser("import-uiprmd", help="import UI-PRMD (REAL Kinect v2 + Vicon, 7 people) as pairs",
+    p = sub.add_parser("import-uiprmd", help="import UI-PRMD (REAL Kinect v2 + Vicon) as pairs",
                        description="Convert UI-PRMD segmented repetitions (Kinect v2 skeleton + Vicon markers) "
                                    "into kinect_v2 paired folders: forward kinematics, Plug-in Gait joint "
                                    "centres, synchronised, registered per sensor set-up, unusable takes dropped "
                                    "(docs/uiprmd.md).")
-    p.add_argument("source", metavar="UIPRMD_DIR", help="the 'Segmented Movements' folder or its parent")
+    p.add_argument("source", metavar="UIPRMD_DIR", help="the 'Segmented Movements' folder or its parent (files "
+                                                      "*.txt as distributed, or *.txt.gz)")
     p.add_argument("-o", "--output", required=True, metavar="PAIRS_DIR")
     p.add_argument("--subjects", metavar="S01,S02", help="only these subjects (e.g. s01,s02)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")

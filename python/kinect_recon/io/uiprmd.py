@@ -1,9 +1,10 @@
-"""Importer of UI-PRMD (real Kinect v2 + Vicon recordings of 7 people) into paired folders.
+"""Importer of UI-PRMD (real Kinect v2 + Vicon recordings) into paired folders.
 
 UI-PRMD (Vakanski et al., Data 3(1):2, 2018; ODC-PDDL 1.0, public domain) holds simultaneous
 Kinect and Vicon recordings of 10 rehabilitation movements ``m01``-``m10`` x 10 repetitions
-``e01``-``e10`` by healthy subjects ``s01``-``s07``, each repetition cut separately by each system
-(``Segmented Movements/``). Every convention below was measured on the data; the figures, and the
+``e01``-``e10`` by healthy subjects ``s01``-``s10`` (``s01``-``s07`` in ``../shared``), each repetition
+cut separately by each system (``Segmented Movements/``), in files ``mNN_sNN_eNN_{positions,angles}.txt``
+as distributed, or the same gzip'ed (``.txt.gz``). Every convention below was measured on the data; the figures, and the
 alternatives that fit worse, are in ``docs/uiprmd.md``.
 
 1. **Kinect skeleton** (``Kinect/Positions`` + ``Kinect/Angles``, 66 columns each): 22 joints,
@@ -111,25 +112,32 @@ ARM_JOINTS = ("Elbow", "Wrist")
 LICENCE = ("source: UI-PRMD, University of Idaho Physical Rehabilitation Movement Data (Vakanski et al., "
            "Data 3(1):2, 2018); licence: Open Data Commons Public Domain Dedication and License 1.0")
 
-_NAME = re.compile(r"^(m\d\d)_(s\d\d)_(e\d\d)_positions\.txt\.gz$")
+_NAME = re.compile(r"^(m\d\d)_(s\d\d)_(e\d\d)_positions(\.txt(?:\.gz)?)$")
+#: The file suffixes read: as distributed (plain text) and gzip'ed (as ``../shared`` keeps them).
+SUFFIXES = (".txt.gz", ".txt")
 
 
 # ---------------------------------------------------------------- reading
 
-def read_gz_csv(path: Path, ncols: int) -> np.ndarray:
-    """``(rows, ncols)`` float64 from a gzip'ed comma-separated file; :class:`FormatError` on bad input."""
+def read_csv_table(path: Path, ncols: int) -> np.ndarray:
+    """``(rows, ncols)`` float64 from a comma-separated file, gzip'ed where its name ends in
+    ``.gz``; :class:`FormatError` on bad input."""
     path = Path(path)
+    packed = path.name.endswith(".gz")
     try:
-        with gzip.open(path, "rb") as fh:
-            raw = fh.read()
+        if packed:
+            with gzip.open(path, "rb") as fh:
+                raw = fh.read()
+        else:
+            raw = path.read_bytes()
     except FileNotFoundError:
         raise FormatError(f"{path}: no such file") from None
     except (OSError, EOFError, zlib.error) as exc:
-        raise FormatError(f"{path}: not a readable gzip file ({exc})") from None
+        raise FormatError(f"{path}: not a readable {'gzip' if packed else 'text'} file ({exc})") from None
     try:
         text = raw.decode("ascii")
     except UnicodeDecodeError:
-        raise FormatError(f"{path}: not a text file inside the gzip") from None
+        raise FormatError(f"{path}: not a text file{' inside the gzip' if packed else ''}") from None
     lines = [ln for ln in text.splitlines() if ln.strip()]
     if len(lines) < 2:
         raise FormatError(f"{path}: {len(lines)} data row(s); a repetition needs at least 2")
@@ -180,19 +188,26 @@ def find_takes(src_dir: Path) -> list[Take]:
     if not kpos.is_dir():
         raise FormatError(f"{src_dir}: no Kinect/Positions folder (expected the UI-PRMD 'Segmented Movements' "
                           "folder or its parent)")
+    def first(folder: Path, stem: str) -> Path | None:
+        return next((folder / f"{stem}{x}" for x in SUFFIXES if (folder / f"{stem}{x}").is_file()), None)
+
     takes = []
+    seen: set[str] = set()
     for p in sorted(kpos.iterdir()):
         m = _NAME.match(p.name)
         if not m:
             continue
         name = f"{m[1]}_{m[2]}_{m[3]}"
-        ang = kang / f"{name}_angles.txt.gz"
-        if not ang.is_file():
-            raise FormatError(f"{p}: no matching angles file {ang}")
-        vic = vpos / p.name
-        takes.append(Take(name, m[1], m[2], m[3], p, ang, vic if vic.is_file() else None))
+        if name in seen:          # both a plain and a gzip'ed copy: the first of SUFFIXES is read
+            continue
+        seen.add(name)
+        pos = first(kpos, f"{name}_positions")
+        ang = first(kang, f"{name}_angles")
+        if pos is None or ang is None:
+            raise FormatError(f"{p}: no matching angles file {kang / f'{name}_angles{m[4]}'}")
+        takes.append(Take(name, m[1], m[2], m[3], pos, ang, first(vpos, f"{name}_positions")))
     if not takes:
-        raise FormatError(f"{kpos}: no mNN_sNN_eNN_positions.txt.gz files")
+        raise FormatError(f"{kpos}: no mNN_sNN_eNN_positions.txt (or .txt.gz) files")
     return takes
 
 
@@ -514,8 +529,8 @@ class Setup:
 
 def _load(take: Take) -> _Loaded:
     skel = get_skeleton("kinect_v2")
-    pos = read_gz_csv(take.kinect_positions, KINECT_COLUMNS)
-    ang = read_gz_csv(take.kinect_angles, KINECT_COLUMNS)
+    pos = read_csv_table(take.kinect_positions, KINECT_COLUMNS)
+    ang = read_csv_table(take.kinect_angles, KINECT_COLUMNS)
     if pos.shape[0] != ang.shape[0]:
         raise FormatError(f"{take.kinect_angles}: {ang.shape[0]} rows, but {take.kinect_positions.name} has "
                           f"{pos.shape[0]}")
@@ -528,7 +543,7 @@ def _load(take: Take) -> _Loaded:
         kvalid[:, skel.index(name)] = True
     markers = None
     if take.vicon is not None:
-        markers = read_gz_csv(take.vicon, VICON_COLUMNS).reshape(-1, 39, 3)
+        markers = read_csv_table(take.vicon, VICON_COLUMNS).reshape(-1, 39, 3)
     return _Loaded(take, k, kvalid, markers)
 
 
@@ -663,7 +678,7 @@ def _comments(r: UiprmdReport, setup: Setup | None) -> list[str]:
         f"motion: {r.motion}",
         f"repetition: {r.name[-3:]}",
         "REAL data: UI-PRMD, Kinect v2 and Vicon recorded simultaneously (not simulated)",
-        f"source files: Segmented Movements/{{Kinect/Positions,Kinect/Angles,Vicon/Positions}}/{r.name}_*.txt.gz",
+        f"source files: Segmented Movements/{{Kinect/Positions,Kinect/Angles,Vicon/Positions}}/{r.name}_*",
         "time: frame index / 30.0 s (assumed 30 fps; the source files carry no time stamps)",
         "kinect: forward kinematics L=Rz(z)Rx(x)Ry(y) of the relative skeleton, cm -> m, x -> -x, z -> -z; "
         f"joints {mapping}; HandLeft, HandRight, hand tips and thumbs absent (state 0); state 2 elsewhere",
