@@ -3,7 +3,7 @@ movements the model never saw.
 
     python scripts/benchmark_uiprmd.py [--pairs DIR] [--protocol people|movements|both]
                                        [--people-folds K] [--movement-folds K] [--folds-only N]
-                                       [--no-baselines] [--json FILE] [--md FILE]
+                                       [--no-baselines] [--smooth-copies] [--json FILE] [--md FILE]
 
 Pairs come through the project's importer (``kinect-recon import-uiprmd``; ``--pairs`` reads a
 folder it wrote, otherwise the shared data set is imported into a temporary folder first).
@@ -56,12 +56,13 @@ def deal(values: list[str], k: int) -> list[list[str]]:
     return [values[i::k] for i in range(k)]
 
 
-def train_default(train: list[Pair], baselines: bool) -> tuple[Any, dict[str, float]]:
-    """The model ``kinect-recon train [--baselines]`` makes of ``train``, and the seconds of each stage."""
-    from kinect_recon.select import select_predictor, selected_config
+def train_default(train: list[Pair], baselines: bool, smooth_copies: bool = False) -> tuple[Any, dict[str, float]]:
+    """The model ``kinect-recon train [--baselines] [--smooth-copies]`` makes of ``train``, and the
+    seconds of each stage."""
+    from kinect_recon.select import SMOOTH_COPIES, select_predictor, selected_config
 
     t0 = time.perf_counter()
-    config = TrainConfig()
+    config = TrainConfig(smooth_copies=SMOOTH_COPIES if smooth_copies else ())
     sel = select_predictor(train, config, progress=False)
     config, options = selected_config(config, sel)
     t1 = time.perf_counter()
@@ -103,7 +104,7 @@ class Tally:
 
 
 def run_protocol(pairs: list[Pair], key: str, folds: list[list[str]], baselines: bool,
-                 only: int | None, after_fold: Any = None) -> dict[str, Any]:
+                 only: int | None, after_fold: Any = None, smooth_copies: bool = False) -> dict[str, Any]:
     """Train and test every fold; ``after_fold(partial result)`` after each (to save it)."""
     names = METHODS if baselines else CORE
     tally = Tally(pairs[0].kinect.skeleton.joints, names)
@@ -114,7 +115,7 @@ def run_protocol(pairs: list[Pair], key: str, folds: list[list[str]], baselines:
         test = [p for p in pairs if p.tags[key] in held_keys]
         print(f"\n== fold {f + 1}/{len(folds)}: hold out {key} {label} ({len(test)} pairs; "
               f"train on {len(train)})", flush=True)
-        model, secs = train_default(train, baselines)
+        model, secs = train_default(train, baselines, smooth_copies)
         seconds[label] = secs
         sel = model.summary["selection"]
         choices[label] = {"chosen": sel["chosen"], "fallback": {k: sel["fallback"].get(k) for k in
@@ -167,6 +168,7 @@ def main() -> int:
     ap.add_argument("--movement-folds", type=int, default=10, help="folds of movements (default 10: one each)")
     ap.add_argument("--folds-only", type=int, default=None, metavar="N", help="run only the first N folds")
     ap.add_argument("--no-baselines", action="store_true", help="only raw, mean-offset and gp")
+    ap.add_argument("--smooth-copies", action="store_true", help="train as `kinect-recon train --smooth-copies`")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--md", type=Path)
     args = ap.parse_args()
@@ -203,7 +205,8 @@ def main() -> int:
                 args.md.write_text("\n\n".join([*md, text]) + "\n")
             save.text = text  # type: ignore[attr-defined]
 
-        save(run_protocol(pairs, key, folds, not args.no_baselines, args.folds_only, after_fold=save))
+        save(run_protocol(pairs, key, folds, not args.no_baselines, args.folds_only, after_fold=save,
+                          smooth_copies=args.smooth_copies))
         md.append(save.text)  # type: ignore[attr-defined]
         print("\n" + md[-1], flush=True)
     if tmp is not None:

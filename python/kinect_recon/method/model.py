@@ -141,6 +141,12 @@ class Model:
         e = self.energy
         predictor = (f"inputs {self.inputs}, kernel {kernel}" if not self.members else
                      f"ensemble of {len(self.ensemble)} (mean of {self.predictor})")
+        copies = train.get("smooth_copies") or []
+        if copies:
+            fitted = len(self.ensemble) // (1 + len(copies))
+            predictor += ", the last {} smooth copies of the first {} (t1 x {}, noise x {})".format(
+                len(self.ensemble) - fitted, fitted,
+                "/".join(f"{a:g}" for a, _ in copies), "/".join(f"{b:g}" for _, b in copies))
         head = (f"{self.skeleton.name}, GPs on {len(with_gp)}/{self.skeleton.n_joints} joints, "
                 f"M={'/'.join(map(str, ms)) or '-'}, {predictor}, "
                 f"shrink {'/'.join(f'{v:g}' for v in shrinks) or '-'}"

@@ -99,6 +99,10 @@ class TrainConfig:
     ensemble: tuple[tuple[str, str], ...] = ()
     t1_scale: float = 1.0            # multiplies the fitted t1 (> 1: shorter length scale)
     noise_scale: float = 1.0         # multiplies the fitted noise variance 1/beta
+    #: ``(t1_scale, noise_scale)`` per set of smooth copies: every model of the ensemble is
+    #: copied with its hyper-parameters so scaled (posteriors rebuilt, no new fit;
+    #: :func:`with_smooth_copies`) and the copies join its members. Empty: none (the default).
+    smooth_copies: tuple[tuple[float, float], ...] = ()
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -119,6 +123,10 @@ class TrainConfig:
                                        f"knee >= 1 (or, per joint, the pass-through {PASS_THROUGH}), got {s!r}, "
                                        f"{r!r}, {k!r}")
         object.__setattr__(self, "ensemble", tuple((str(i), str(k)) for i, k in self.ensemble))
+        object.__setattr__(self, "smooth_copies", tuple((float(a), float(b)) for a, b in self.smooth_copies))
+        for a, b in self.smooth_copies:
+            if not (0 < a < float("inf") and 0 < b < float("inf")):
+                raise KinectReconError(f"TrainConfig.smooth_copies: scales must be finite and > 0, got {(a, b)!r}")
         for inputs, kernel in ((self.inputs, self.kernel), *self.ensemble):
             if kernel not in KERNELS:
                 raise KinectReconError(f"unknown kernel {kernel!r} (known: {', '.join(KERNELS)})")
@@ -412,6 +420,22 @@ def rescaled_models(model: Model, pairs: list[Pair], config: TrainConfig,
     return out
 
 
+def with_smooth_copies(model: Model, pairs: list[Pair], config: TrainConfig) -> Model:
+    """``model`` (trained by :func:`train_models` or :func:`train_model` with ``config`` on
+    ``pairs``, without copies) with, per scale of ``config.smooth_copies``, a copy of every
+    model of its ensemble at that scale (:func:`rescaled_models`) among its members. Smoother
+    maps differ from the fitted ones most where a person is new, so the mean of both spreads the
+    bets (REAL UI-PRMD, 3 folds of whole people: the five-model ensemble 4.095 -> 3.957 cm with
+    copies at ``t1`` x 2^-11, noise x 4; ``scripts/gp_scale_study.py --ensemble --mixed``)."""
+    import dataclasses
+
+    if not config.smooth_copies:
+        return model
+    copies = rescaled_models(model, pairs, config, config.smooth_copies)
+    extra = tuple(dataclasses.replace(m, members=()) for copy in copies for m in copy.ensemble)
+    return dataclasses.replace(model, members=model.members + extra)
+
+
 def train_model(pairs: list[Pair], config: TrainConfig | None = None,
                 energy: EnergyConfig | None = None, progress: bool = True, jobs: int | None = None) -> Model:
     """Train a model on ``pairs`` (with ``config.ensemble``, its members too: :func:`train_models`
@@ -422,11 +446,13 @@ def train_model(pairs: list[Pair], config: TrainConfig | None = None,
     config = config or TrainConfig()
     t_start = _time.perf_counter()
     if not config.ensemble:
-        return train_models(pairs, [config], energy=energy, progress=progress, jobs=jobs)[0]
+        model = train_models(pairs, [config], energy=energy, progress=progress, jobs=jobs)[0]
+        return with_smooth_copies(model, pairs, config)
     head, *rest = train_models(pairs, [dataclasses.replace(config, inputs=inputs, kernel=kernel, ensemble=())
                                        for inputs, kernel in config.ensemble],
                                energy=energy, progress=progress, jobs=jobs)
     head.members = tuple(rest)
+    head = with_smooth_copies(head, pairs, config)
     head.summary["train"] = {**head.summary["train"], "ensemble": [list(e) for e in config.ensemble]}
     head.summary["wall_seconds"] = round(_time.perf_counter() - t_start, 2)
     return head

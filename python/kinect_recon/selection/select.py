@@ -59,7 +59,7 @@ from ..io.csv_npz import Pair, comment_tags
 from ..method.model import Model
 from ..options import EnergyConfig
 from ..sequence import Sequence
-from ..method.train import PASS_THROUGH, TrainConfig, gated_gp, train_models
+from ..method.train import PASS_THROUGH, TrainConfig, gated_gp, train_models, with_smooth_copies
 from .tune import (DO_NO_HARM_SHARE, ENERGY_RULE, GRID, _distance_from_fit, score_candidates, sensor_sample,
                    sensor_shares)
 
@@ -102,6 +102,12 @@ TOLERANCE = 0.005        # relative score difference within which the simpler ca
 GP_SCALES: tuple[tuple[float, float], ...] = ((1.0, 1.0), (1.0, 4.0), (2.0 ** -3, 4.0), (2.0 ** -6, 4.0),
                                              (2.0 ** -9, 4.0), (2.0 ** -11, 1.0), (2.0 ** -11, 4.0),
                                              (2.0 ** -13, 1.0))
+#: The smooth copies of ``train --smooth-copies`` (opt-in; ``TrainConfig.smooth_copies``): every
+#: model of the ensemble copied at ``t1`` x 2^-11, noise x 4 (REAL UI-PRMD, 3 folds of whole
+#: people, the default energy, free output: the five-model ensemble 4.095 -> 3.957 cm; the copies
+#: alone 4.052; ``scripts/gp_scale_study.py --ensemble --mixed``). Not the default: twice the
+#: ensemble's per-frame work, and the benchmarks of docs/results.md were not all rerun with it.
+SMOOTH_COPIES: tuple[tuple[float, float], ...] = ((2.0 ** -11, 4.0),)
 #: How the GP scales are chosen (the model summaries record it).
 SCALE_RULE = (f"the lowest pooled held-out error of the first trained candidate's fold models (the GP mean, no "
               f"fallback); within {TOLERANCE:.1%} of it, the scale nearest the marginal-likelihood fit")
@@ -425,11 +431,15 @@ def _fold_scores(split: list[tuple[list[Pair], list[Pair]]], key_of: dict[int, s
         # Where every member is scored on the same gates before it, the ensemble's runs are
         # their mean (what running it gives, summed in the same order): no run of its own.
         sums: list[list[np.ndarray]] = []
-        share = not again and ENSEMBLE in trained and not any(t in unscored for t in trained)
+        share = (not again and ENSEMBLE in trained and not any(t in unscored for t in trained)
+                 and not config.smooth_copies)
         for inputs, kernel in trained:
             if (inputs, kernel) == ENSEMBLE and not again:
                 head, *others = [out.models[t][f] for t in trained if t != ENSEMBLE]
                 model = dataclasses.replace(head, members=tuple(others))
+                if config.smooth_copies:       # the final ensemble's copies (train.with_smooth_copies)
+                    model = with_smooth_copies(model, rest, dataclasses.replace(
+                        config, ensemble=tuple(t for t in trained if t != ENSEMBLE)))
                 out.models[ENSEMBLE].append(model)
             else:
                 model = out.models[(inputs, kernel)][f]
@@ -944,6 +954,7 @@ def selected_config(config: TrainConfig, selection: Selection) -> tuple[TrainCon
     c = selection.chosen
     inputs, kernel = selection.members[0] if selection.members else (c.inputs, c.kernel)
     return (dataclasses.replace(config, inputs=inputs, kernel=kernel, ensemble=selection.members,
+                                smooth_copies=config.smooth_copies if selection.members else (),
                                 t1_scale=config.t1_scale * selection.gp_scales[0],
                                 noise_scale=config.noise_scale * selection.gp_scales[1],
                                 shrink=c.shrink, reach=c.reach,
