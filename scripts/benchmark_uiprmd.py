@@ -56,9 +56,10 @@ def deal(values: list[str], k: int) -> list[list[str]]:
     return [values[i::k] for i in range(k)]
 
 
-def train_default(train: list[Pair], baselines: bool, smooth_copies: bool = False) -> tuple[Any, dict[str, float]]:
-    """The model ``kinect-recon train [--baselines] [--smooth-copies]`` makes of ``train``, and the
-    seconds of each stage."""
+def train_default(train: list[Pair], baselines: bool,
+                  smooth_copies: bool = False) -> tuple[Any, dict[str, float]]:
+    """The model ``kinect-recon train [--baselines]`` makes of ``train`` (with ``smooth_copies``,
+    its ensemble given :data:`~kinect_recon.select.SMOOTH_COPIES`), and the seconds of each stage."""
     from kinect_recon.select import SMOOTH_COPIES, select_predictor, selected_config
 
     t0 = time.perf_counter()
@@ -168,7 +169,8 @@ def main() -> int:
     ap.add_argument("--movement-folds", type=int, default=10, help="folds of movements (default 10: one each)")
     ap.add_argument("--folds-only", type=int, default=None, metavar="N", help="run only the first N folds")
     ap.add_argument("--no-baselines", action="store_true", help="only raw, mean-offset and gp")
-    ap.add_argument("--smooth-copies", action="store_true", help="train as `kinect-recon train --smooth-copies`")
+    ap.add_argument("--smooth-copies", action="store_true",
+                    help="a study: give the ensemble smooth copies (select.SMOOTH_COPIES; docs/results.md)")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--md", type=Path)
     args = ap.parse_args()

@@ -101,7 +101,8 @@ class TrainConfig:
     noise_scale: float = 1.0         # multiplies the fitted noise variance 1/beta
     #: ``(t1_scale, noise_scale)`` per set of smooth copies: every model of the ensemble is
     #: copied with its hyper-parameters so scaled (posteriors rebuilt, no new fit;
-    #: :func:`with_smooth_copies`) and the copies join its members. Empty: none (the default).
+    #: :func:`with_smooth_copies`) and the copies join its members. Empty: none (the default; a
+    #: study's option, ``select.SMOOTH_COPIES``).
     smooth_copies: tuple[tuple[float, float], ...] = ()
     seed: int = 0
 

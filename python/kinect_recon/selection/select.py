@@ -102,11 +102,13 @@ TOLERANCE = 0.005        # relative score difference within which the simpler ca
 GP_SCALES: tuple[tuple[float, float], ...] = ((1.0, 1.0), (1.0, 4.0), (2.0 ** -3, 4.0), (2.0 ** -6, 4.0),
                                              (2.0 ** -9, 4.0), (2.0 ** -11, 1.0), (2.0 ** -11, 4.0),
                                              (2.0 ** -13, 1.0))
-#: The smooth copies of ``train --smooth-copies`` (opt-in; ``TrainConfig.smooth_copies``): every
-#: model of the ensemble copied at ``t1`` x 2^-11, noise x 4 (REAL UI-PRMD, 3 folds of whole
-#: people, the default energy, free output: the five-model ensemble 4.095 -> 3.957 cm; the copies
-#: alone 4.052; ``scripts/gp_scale_study.py --ensemble --mixed``). Not the default: twice the
-#: ensemble's per-frame work, and the benchmarks of docs/results.md were not all rerun with it.
+#: The smooth copies a study may give the ensemble (``TrainConfig.smooth_copies``; off by default,
+#: ``scripts/benchmark_uiprmd.py --smooth-copies``): every model copied at ``t1`` x 2^-11, noise x 4.
+#: Without the fallback they help the next person (REAL UI-PRMD, 3 folds of whole people, default
+#: energy, free output: the five-model ensemble 4.095 -> 3.957 cm; ``scripts/gp_scale_study.py
+#: --ensemble --mixed``); with it they hurt (the people benchmark, docs/results.md): a copy's
+#: relative variance is about 0 everywhere, so the fallback cannot gate it on unseen motions and
+#: its calibration holds more joints at the floor.
 SMOOTH_COPIES: tuple[tuple[float, float], ...] = ((2.0 ** -11, 4.0),)
 #: How the GP scales are chosen (the model summaries record it).
 SCALE_RULE = (f"the lowest pooled held-out error of the first trained candidate's fold models (the GP mean, no "
