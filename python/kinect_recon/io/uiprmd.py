@@ -188,6 +188,7 @@ def find_takes(src_dir: Path) -> list[Take]:
     if not kpos.is_dir():
         raise FormatError(f"{src_dir}: no Kinect/Positions folder (expected the UI-PRMD 'Segmented Movements' "
                           "folder or its parent)")
+
     def first(folder: Path, stem: str) -> Path | None:
         return next((folder / f"{stem}{x}" for x in SUFFIXES if (folder / f"{stem}{x}").is_file()), None)
 
@@ -201,9 +202,9 @@ def find_takes(src_dir: Path) -> list[Take]:
         if name in seen:          # both a plain and a gzip'ed copy: the first of SUFFIXES is read
             continue
         seen.add(name)
-        pos = first(kpos, f"{name}_positions")
+        pos = first(kpos, f"{name}_positions") or p     # p matched, so first() finds it or its preferred copy
         ang = first(kang, f"{name}_angles")
-        if pos is None or ang is None:
+        if ang is None:
             raise FormatError(f"{p}: no matching angles file {kang / f'{name}_angles{m[4]}'}")
         takes.append(Take(name, m[1], m[2], m[3], pos, ang, first(vpos, f"{name}_positions")))
     if not takes:
