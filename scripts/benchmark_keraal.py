@@ -53,6 +53,17 @@ def exercise_of(name: str) -> str:
     return next((e for e in EXERCISES if e in name), name)
 
 
+def protocols(pairs: list[Pair]) -> dict[str, tuple[list[Pair], list[Pair]]]:
+    """``(training, test)`` pairs of each protocol: ``"held-out repetition"`` (train C-0 and C-1,
+    test C-2), then ``"unseen EX"`` per exercise (train on the two others, test on it)."""
+    out = {"held-out repetition": ([p for p in pairs if not p.name.endswith("C-2")],
+                                   [p for p in pairs if p.name.endswith("C-2")])}
+    for ex in EXERCISES:
+        out[f"unseen {ex}"] = ([p for p in pairs if exercise_of(p.name) != ex],
+                               [p for p in pairs if exercise_of(p.name) == ex])
+    return out
+
+
 def run(train: list[Pair], test: list[Pair], baselines: bool, tune: bool = False, tune_gp: bool = False,
         tune_inputs: bool = False, select: str = "auto", group_by: str | None = None,
         fallback: str = "auto") -> dict[str, dict[str, float]]:
@@ -121,8 +132,7 @@ def main() -> int:
     pairs = keraal_pairs(shared)
     baselines = not args.no_baselines
     results = {}
-    train = [p for p in pairs if not p.name.endswith("C-2")]
-    test = [p for p in pairs if p.name.endswith("C-2")]
+    splits = protocols(pairs)
     opts = {"tune": args.tune, "tune_gp": args.tune_gp, "tune_inputs": args.tune_inputs, "select": args.select,
             "fallback": args.fallback}
     tag = " (gp: train --tune" + (" --tune-gp" if args.tune_gp else "") \
@@ -133,13 +143,12 @@ def main() -> int:
     if args.protocol in ("heldout", "both"):
         print("held-out repetition", flush=True)
         title = "held-out repetition (train C-0, C-1; test C-2)"
-        results[title] = run(train, test, baselines, **opts)
+        results[title] = run(*splits["held-out repetition"], baselines, **opts)
         show(f"REAL KERAAL, {title}; mean joint error, cm{tag}", results[title])
     lomo: dict[str, dict[str, float]] = {}
     for ex in EXERCISES if args.protocol in ("lomo", "both") else ():
         print(f"unseen exercise {ex}", flush=True)
-        t = run([p for p in pairs if exercise_of(p.name) != ex],
-                [p for p in pairs if exercise_of(p.name) == ex], baselines, **opts)
+        t = run(*splits[f"unseen {ex}"], baselines, **opts)
         lomo[ex] = t[ex]
         show(f"REAL KERAAL, unseen {ex}; mean joint error, cm{tag}", {ex: t[ex]})
     if lomo:

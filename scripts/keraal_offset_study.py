@@ -34,19 +34,16 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "scripts"))
 
+from benchmark_keraal import protocols  # noqa: E402
 from keraal_pairs import keraal_pairs  # noqa: E402
 
 from kinect_recon.io import Pair  # noqa: E402
 from kinect_recon.train import MIN_FRAMES, TrainConfig, _fit_joint, build_training_set  # noqa: E402
 
-EXERCISES = ("CTK", "ELK", "RTK")
 PREDICTORS = ("constant", "gp", "gp posture", "gp shrunk", "gPoE", "own mean")
 SHRINK_POWER = 4
-
-
-def exercise_of(name: str) -> str:
-    return next((e for e in EXERCISES if e in name), name)
 
 
 def _errors(ts, j: int, offset: np.ndarray) -> np.ndarray:
@@ -102,13 +99,8 @@ def main() -> int:
     if not (shared / "keraal").is_dir():
         sys.exit(f"error: no KERAAL data under {shared / 'keraal'}")
     pairs = keraal_pairs(shared)
-    splits = {"held-out repetition": ([p for p in pairs if not p.name.endswith("C-2")],
-                                      [p for p in pairs if p.name.endswith("C-2")])}
-    for ex in EXERCISES:
-        splits[f"unseen {ex}"] = ([p for p in pairs if exercise_of(p.name) != ex],
-                                  [p for p in pairs if exercise_of(p.name) == ex])
     table = {}
-    for name, (train, test) in splits.items():
+    for name, (train, test) in protocols(pairs).items():
         table[name] = study(train, test)
         print(f"  {name}: " + ", ".join(f"{k} {v:.2f}" for k, v in table[name].items()), flush=True)
     print("\nREAL KERAAL, offset predictors (E_S alone), mean error over the 9 joints with ground truth, cm")

@@ -41,7 +41,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from benchmark_keraal import EXERCISES, exercise_of  # noqa: E402
+from benchmark_keraal import exercise_of, protocols  # noqa: E402
 from keraal_pairs import keraal_pairs  # noqa: E402
 
 from kinect_recon.evaluate import ErrorStats, evaluate_methods, joint_errors  # noqa: E402
@@ -131,13 +131,9 @@ def main() -> int:
     if not (shared / "keraal").is_dir():
         sys.exit(f"error: no KERAAL data under {shared / 'keraal'}")
     pairs = keraal_pairs(shared)
-    protocols = [("held-out repetition C-2", [p for p in pairs if not p.name.endswith("C-2")],
-                  [p for p in pairs if p.name.endswith("C-2")])]
-    protocols += [(f"unseen {ex}", [p for p in pairs if exercise_of(p.name) != ex],
-                   [p for p in pairs if exercise_of(p.name) == ex]) for ex in EXERCISES]
     results: dict[str, Any] = {}
     print("REAL KERAAL; mean joint error over the 9 joints with ground truth, cm")
-    for name, train, test in protocols:
+    for name, (train, test) in protocols(pairs).items():
         row: dict[str, Any] = {"predictors_cm": predictors(train, test) if name.startswith("unseen") else None}
         row.update(novelty_gate(train, test))
         results[name] = row
