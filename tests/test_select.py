@@ -115,11 +115,13 @@ def test_ard_fit_beats_isotropic_on_dimensions_of_different_scales() -> None:
     assert ard.input_scale[2] * 0.1 < ard.input_scale[0] * 1.0
 
 
-@pytest.mark.parametrize("reach,knee", [(1.0, 1.0), (0.3, 1.0), (0.3, 2.0)])
-def test_rust_gp_with_scale_and_shrink_matches_the_reference(reach: float, knee: float) -> None:
+@pytest.mark.parametrize("reach,knee,gate_scale", [(1.0, 1.0, 1.0), (0.3, 1.0, 1.0), (0.3, 2.0, 1.0),
+                                                  (1.0, 2.0, 0.3), (0.5, 1.0, 0.6)])
+def test_rust_gp_with_scale_and_shrink_matches_the_reference(reach: float, knee: float, gate_scale: float) -> None:
     X, Y = _data()
     gp = dataclasses.replace(fit_sparse_gp(X, Y, M=15, max_iter=20, kernel="ard"), shrink=3.0, reach=reach,
-                             knee=knee)
+                             knee=knee, gate_scale=gate_scale)
+    reach *= gate_scale                      # the gate reads r / gate_scale: the same as this reach
     rust = _gp(gp)
     assert rust is not None
     Xq = np.random.default_rng(5).normal(size=(25, 4)) * 3

@@ -116,3 +116,54 @@ def test_info_says_which_members_are_copies(tmp_path, capsys) -> None:
     out = capsys.readouterr().out
     assert "ensemble of 4 (mean of neighbours/iso + posture/ard + neighbours/iso + posture/ard), the last 2 smooth " \
            "copies of the first 2 (t1 x 0.0625, noise x 4)" in out
+
+
+def test_a_copy_gates_on_its_own_variance_read_on_the_fitted_scale(tmp_path) -> None:
+    """Each copy's GP gets the gate_scale that makes its median relative variance over the
+    training inputs the fitted GP's (a copy already less sure than the fitted GP keeps its own,
+    scale 1); the gate then falls where the copy's variance rises, and the scale survives the
+    model file (and reaches the Rust core, whose gate it changes)."""
+    from kinect_recon.method.engine import _gp
+    from kinect_recon.method.train import build_training_set, matched_gate_scale
+
+    pairs = _pairs(3, frames=60)
+    model = train_model(pairs, dataclasses.replace(SMALL, smooth_copies=(SCALE,)), progress=False)
+    ts = build_training_set(pairs, SMALL)
+    checked = 0
+    for j, (fitted, copy) in enumerate(zip(model.gps, model.members[0].gps)):
+        if fitted is None:
+            continue
+        assert fitted.gate_scale == 1.0 and 0 < copy.gate_scale <= 1
+        assert copy.gate_scale == matched_gate_scale(copy, fitted, ts.inputs[j])
+        X = ts.inputs[j]
+        rows = X[np.linspace(0, len(X) - 1, min(len(X), 2000)).astype(int)]
+        r_copy = np.median(copy.relative_variance(copy.predict(rows)[1]))
+        r_fit = np.median(fitted.relative_variance(fitted.predict(rows)[1]))
+        if copy.gate_scale < 1:
+            assert r_copy / copy.gate_scale == pytest.approx(r_fit, rel=1e-9)
+            checked += 1
+        else:
+            assert r_copy >= r_fit
+    assert checked
+    # with a fallback, the copy's gate reads r / gate_scale, in the reference and in Rust
+    j = next(j for j, g in enumerate(model.members[0].gps) if g is not None and g.gate_scale < 1)
+    gp = dataclasses.replace(model.members[0].gps[j], shrink=2.0)
+    x = ts.inputs[j][len(ts.inputs[j]) // 2][None] + 0.01      # near the data
+    latent = gp.predict(x)[1]
+    assert gp.gate(latent)[0] == pytest.approx(max(0.0, 1 - gp.relative_variance(latent)[0] / gp.gate_scale) ** 2)
+    assert gp.gate(latent)[0] < dataclasses.replace(gp, gate_scale=1.0).gate(latent)[0]
+    np.testing.assert_allclose(_gp(gp).predict(x)[0], gp.predict(x)[0], atol=1e-10)
+    save_model(model, tmp_path / "m.npz")
+    back = load_model(tmp_path / "m.npz")
+    assert [g.gate_scale for g in back.members[0].gps if g is not None] == \
+           [g.gate_scale for g in model.members[0].gps if g is not None]
+
+
+@pytest.mark.parametrize("bad", [0.0, -0.5, 1.5, math.nan])
+def test_a_bad_gate_scale_is_refused(bad) -> None:
+    from kinect_recon.errors import ModelError
+
+    pairs = _pairs(2, frames=60)
+    gp = next(g for g in train_model(pairs, SMALL, progress=False).gps if g is not None)
+    with pytest.raises(ModelError, match="gate_scale"):
+        dataclasses.replace(gp, gate_scale=bad)

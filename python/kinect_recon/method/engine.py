@@ -48,7 +48,7 @@ def _gp(gp: Any) -> _gpcore.SparseGP | None:
     return _gpcore.SparseGP(gp.t0, gp.t1, gp.t2, gp.beta, c(gp.Z, dtype=np.float64),
                             c(gp.alpha, dtype=np.float64), c(gp.W, dtype=np.float64),
                             c(gp.prior, dtype=np.float64), c(gp.input_scale, dtype=np.float64),
-                            gp.shrink, gp.reach, gp.knee)
+                            gp.shrink, gp.gate_reach, gp.knee)
 
 
 def build_core(model: Model, config: EnergyConfig) -> _gpcore.RustReconstructor:

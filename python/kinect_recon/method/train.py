@@ -374,12 +374,28 @@ def _fit_joint(j: int, X: np.ndarray, Y: np.ndarray, config: TrainConfig) -> Spa
                            input_scale=fitted.input_scale)
 
 
+#: Training inputs per joint on which :func:`matched_gate_scale` compares two GPs' variances.
+GATE_MATCH_ROWS = 2000
+
+
+def matched_gate_scale(gp: SparseGPModel, fitted: SparseGPModel, X: np.ndarray) -> float:
+    """The ``gate_scale`` that puts ``gp``'s relative variance on ``fitted``'s scale: the ratio
+    of their medians over the training inputs ``X`` (in (0, 1]). A much smoother GP's variance
+    hardly rises away from the data (t1 x 2^-11: the held-out people's novelty 0.000), so its own
+    would never gate; read relative to its own typical value, it rises where its inputs are new
+    to it (REAL UI-PRMD: rank correlation 0.3-0.9 with the fitted GP's per joint)."""
+    rows = X[np.linspace(0, len(X) - 1, min(len(X), GATE_MATCH_ROWS)).astype(int)]
+    mine, theirs = (float(np.median(g.relative_variance(g.predict(rows)[1]))) for g in (gp, fitted))
+    return float(np.clip(mine / theirs, 1e-12, 1.0)) if theirs > 0 else 1.0
+
+
 def rescaled_model(model: Model, ts: TrainingSet, config: TrainConfig, t1_scale: float,
-                   noise_scale: float) -> Model:
+                   noise_scale: float, match_gate: bool = False) -> Model:
     """``model`` (trained with ``config`` on the data of ``ts``) with every GP's posterior rebuilt
     for its hyper-parameters scaled by ``t1_scale`` / ``noise_scale`` *relative to the model's*
     (the same inducing inputs, no new marginal-likelihood fit): how ``train --tune`` scores the
-    scales cheaply on every fold."""
+    scales cheaply on every fold. With ``match_gate`` each GP's gate reads its relative variance
+    on the fitted GP's scale (:func:`matched_gate_scale`; the smooth copies')."""
     import dataclasses
 
     gps: list[SparseGPModel | None] = []
@@ -389,20 +405,23 @@ def rescaled_model(model: Model, ts: TrainingSet, config: TrainConfig, t1_scale:
             continue
         X, Y = ts.inputs[j], ts.targets[j]
         rows = _posterior_rows(j, len(X), config)
-        gps.append(build_sparse_gp(X[rows], Y[rows], gp.Z, scaled_params(gp.params, t1_scale, noise_scale),
-                                   config.method, prior_mean=config.prior_mean, n_iter=gp.n_iter,
-                                   input_scale=gp.input_scale, shrink=gp.shrink, reach=gp.reach, knee=gp.knee))
+        new = build_sparse_gp(X[rows], Y[rows], gp.Z, scaled_params(gp.params, t1_scale, noise_scale),
+                              config.method, prior_mean=config.prior_mean, n_iter=gp.n_iter,
+                              input_scale=gp.input_scale, shrink=gp.shrink, reach=gp.reach, knee=gp.knee)
+        if match_gate:
+            new = dataclasses.replace(new, gate_scale=matched_gate_scale(new, gp, X[rows]))
+        gps.append(new)
     return dataclasses.replace(model, gps=gps)
 
 
 def rescaled_models(model: Model, pairs: list[Pair], config: TrainConfig,
-                    scales: Iterable[tuple[float, float]]) -> list[Model]:
+                    scales: Iterable[tuple[float, float]], match_gate: bool = False) -> list[Model]:
     """``model`` (trained by :func:`train_model` with ``config`` on ``pairs``; with
     ``config.ensemble``, every member) at each ``(t1_scale, noise_scale)`` of ``scales``:
     ``model`` itself at ``(1, 1)``, otherwise :func:`rescaled_model` of every member of its
     :attr:`~Model.ensemble`. The training sets are built once, and only where a scale needs them.
     How ``train --tune-gp`` (with the selection or without) and ``scripts/gp_scale_study.py`` score
-    the scales on their folds."""
+    the scales on their folds; ``match_gate`` as for :func:`rescaled_model`."""
     import dataclasses
 
     parts = [dataclasses.replace(config, inputs=i, kernel=k, ensemble=()) for i, k in config.ensemble] or [config]
@@ -415,7 +434,7 @@ def rescaled_models(model: Model, pairs: list[Pair], config: TrainConfig,
             out.append(model)
             continue
         sets = sets or [build_training_set(pairs, c) for c in parts]
-        head, *more = [rescaled_model(m, ts, c, t1_scale, noise_scale)
+        head, *more = [rescaled_model(m, ts, c, t1_scale, noise_scale, match_gate)
                        for m, ts, c in zip(model.ensemble, sets, parts)]
         out.append(dataclasses.replace(head, members=tuple(more)))
     return out
@@ -432,7 +451,7 @@ def with_smooth_copies(model: Model, pairs: list[Pair], config: TrainConfig) -> 
 
     if not config.smooth_copies:
         return model
-    copies = rescaled_models(model, pairs, config, config.smooth_copies)
+    copies = rescaled_models(model, pairs, config, config.smooth_copies, match_gate=True)
     extra = tuple(dataclasses.replace(m, members=()) for copy in copies for m in copy.ensemble)
     return dataclasses.replace(model, members=model.members + extra)
 

@@ -478,6 +478,10 @@ class SparseGPModel:
     shrink: float = 0.0
     reach: float = 1.0
     knee: float = 1.0
+    #: Where this GP's relative variance runs on another scale than the model it stands in for
+    #: (a smooth copy, ``train.with_smooth_copies``): the gate reads ``r / gate_scale``, in
+    #: (0, 1]; 1: its own ``r``. Only the gate: ``relative_variance`` (the novelty) is unchanged.
+    gate_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -520,6 +524,10 @@ class SparseGPModel:
         if not (knee >= 1.0 and math.isfinite(knee)):
             raise ModelError(f"knee must be finite and >= 1, got {self.knee!r}")
         object.__setattr__(self, "knee", knee)
+        gate_scale = float(self.gate_scale)
+        if not 0.0 < gate_scale <= 1.0:
+            raise ModelError(f"gate_scale must be in (0, 1], got {self.gate_scale!r}")
+        object.__setattr__(self, "gate_scale", gate_scale)
         for name, arr in arrays.items():
             object.__setattr__(self, name, arr)
         # Latent variance far from every inducing input, where k(x, Z) = t2: what r(x) is
@@ -563,11 +571,18 @@ class SparseGPModel:
         """``r = latent / far_variance`` clipped to [0, 1]: 0 on the data, 1 far from it."""
         return np.clip(np.asarray(latent) / self.far_variance, 0.0, 1.0)
 
+    @property
+    def gate_reach(self) -> float:
+        """``reach * gate_scale``: the relative variance at which the gate reaches the prior
+        (what the Rust core is given as its reach)."""
+        return self.reach * self.gate_scale
+
     def gate(self, latent: Array) -> Array:
-        """The fallback weight ``max(0, 1 - (r / reach)^knee)^shrink`` of the mean's departure from the prior."""
+        """The fallback weight ``max(0, 1 - (r / reach')^knee)^shrink`` of the mean's departure
+        from the prior, ``reach' = reach * gate_scale`` (:attr:`gate_reach`)."""
         if self.shrink == 0.0:
             return np.ones_like(np.asarray(latent, dtype=np.float64))
-        x = self.relative_variance(latent) / self.reach
+        x = self.relative_variance(latent) / self.gate_reach
         return np.maximum(1.0 - (x if self.knee == 1.0 else x ** self.knee), 0.0) ** self.shrink
 
     def _scaled(self, xq: Array) -> Array:
@@ -624,6 +639,7 @@ class SparseGPModel:
             "shrink": np.array(self.shrink),
             **({"reach": np.array(self.reach)} if self.reach != 1.0 else {}),
             **({"knee": np.array(self.knee)} if self.knee != 1.0 else {}),
+            **({"gate_scale": np.array(self.gate_scale)} if self.gate_scale != 1.0 else {}),
         }
 
     @classmethod
@@ -665,7 +681,8 @@ class SparseGPModel:
                    W=np.asarray(d["W"]), prior=np.asarray(d["prior"]), n_train=integer("n_train"),
                    lml=scalar("lml"), n_iter=integer("n_iter"), jitter=scalar("jitter"),
                    input_scale=scale, shrink=scalar("shrink") if "shrink" in d else 0.0,
-                   reach=scalar("reach") if "reach" in d else 1.0, knee=scalar("knee") if "knee" in d else 1.0)
+                   reach=scalar("reach") if "reach" in d else 1.0, knee=scalar("knee") if "knee" in d else 1.0,
+                   gate_scale=scalar("gate_scale") if "gate_scale" in d else 1.0)
 
 
 def build_sparse_gp(X: npt.ArrayLike, Y: npt.ArrayLike, Z: npt.ArrayLike, params: GPParams,
