@@ -2,7 +2,7 @@
 movements the model never saw.
 
     python scripts/benchmark_uiprmd.py [--pairs DIR] [--protocol people|movements|both]
-                                       [--people-folds K] [--movement-folds K] [--folds-only N]
+                                       [--people-folds K] [--movement-folds K] [--folds-only N | --folds LIST]
                                        [--no-baselines] [--smooth-copies] [--json FILE] [--md FILE]
 
 Pairs come through the project's importer (``kinect-recon import-uiprmd``; ``--pairs`` reads a
@@ -23,7 +23,9 @@ on the held-out pairs: per joint, per movement, per person, the usual error and 
 definition-free one (each recording's constant offset per joint removed), and the training
 time of each fold. ``mean-offset`` is the floor (a constant per-joint offset); ``raw`` the
 sensor. Joints the UI-PRMD Kinect does not give (hands, hand tips, thumbs) have no ground truth
-and count nowhere.
+and count nowhere. ``--folds-only N`` runs the first N folds, ``--folds 5,6,7`` the folds named
+(the rest of a long run on another day: every per-group row of the JSON carries its per-joint
+counts, so the runs pool exactly).
 """
 
 from __future__ import annotations
@@ -98,19 +100,23 @@ class Tally:
     def summary(self) -> dict[str, Any]:
         def row(st: ErrorStats) -> dict[str, Any]:
             return {"mean_cm": st.mean_cm, "definition_free_cm": st.definition_free_cm, "frames": st.frames,
-                    "per_joint_cm": st.per_joint_cm()}
+                    "per_joint_cm": st.per_joint_cm(),
+                    "per_joint_n": {j: int(c) for j, c in zip(st.joints, st.counts) if c}}
         return {"overall": {n: row(s) for n, s in self.overall.items()},
                 **{kind: {k: {n: row(s) for n, s in d.items()} for k, d in sorted(groups.items())}
                    for kind, groups in self.by.items()}}
 
 
 def run_protocol(pairs: list[Pair], key: str, folds: list[list[str]], baselines: bool,
-                 only: int | None, after_fold: Any = None, smooth_copies: bool = False) -> dict[str, Any]:
-    """Train and test every fold; ``after_fold(partial result)`` after each (to save it)."""
+                 only: set[int] | None, after_fold: Any = None, smooth_copies: bool = False) -> dict[str, Any]:
+    """Train and test every fold (with ``only``, the folds of those numbers, from 1);
+    ``after_fold(partial result)`` after each (to save it)."""
     names = METHODS if baselines else CORE
     tally = Tally(pairs[0].kinect.skeleton.joints, names)
     seconds, choices = {}, {}
-    for f, held_keys in enumerate(folds[:only] if only else folds):
+    for f, held_keys in enumerate(folds):
+        if only is not None and f + 1 not in only:
+            continue
         label = "+".join(held_keys)
         train = [p for p in pairs if p.tags[key] not in held_keys]
         test = [p for p in pairs if p.tags[key] in held_keys]
@@ -129,7 +135,7 @@ def run_protocol(pairs: list[Pair], key: str, folds: list[list[str]], baselines:
         print(f"fold {label}: " + ", ".join(f"{n} {v:.2f}" for n, v in fold_row.items())
               + f" cm; trained in {secs['total_s']:.0f} s", flush=True)
         if after_fold is not None:
-            after_fold({"folds": folds, "folds_run": f + 1, "seconds": seconds, "choices": choices, **tally.summary()})
+            after_fold({"folds": folds, "folds_run": len(seconds), "seconds": seconds, "choices": choices, **tally.summary()})
     return {"folds": folds, "folds_run": len(seconds), "seconds": seconds, "choices": choices, **tally.summary()}
 
 
@@ -168,12 +174,27 @@ def main() -> int:
     ap.add_argument("--people-folds", type=int, default=7, help="folds of people (default 7: one person each)")
     ap.add_argument("--movement-folds", type=int, default=10, help="folds of movements (default 10: one each)")
     ap.add_argument("--folds-only", type=int, default=None, metavar="N", help="run only the first N folds")
+    ap.add_argument("--folds", default=None, metavar="LIST",
+                    help="run only these folds, numbered from 1 (e.g. 5,6,7); their JSON per-group rows carry "
+                         "per-joint counts, so runs of different folds pool exactly")
     ap.add_argument("--no-baselines", action="store_true", help="only raw, mean-offset and gp")
     ap.add_argument("--smooth-copies", action="store_true",
                     help="a study: give the ensemble smooth copies (select.SMOOTH_COPIES; docs/results.md)")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--md", type=Path)
     args = ap.parse_args()
+    only = None
+    if args.folds is not None and args.folds_only is not None:
+        ap.error("give --folds-only or --folds, not both")
+    if args.folds_only is not None:
+        only = set(range(1, args.folds_only + 1))
+    elif args.folds is not None:
+        try:
+            only = {int(v) for v in args.folds.split(",")}
+        except ValueError:
+            ap.error(f"--folds needs fold numbers separated by commas, got {args.folds!r}")
+        if min(only) < 1:
+            ap.error("--folds are numbered from 1")
     tmp = None
     if args.pairs is None:
         if not SHARED.is_dir():
@@ -195,11 +216,13 @@ def main() -> int:
         if args.protocol not in (proto, "both"):
             continue
         folds = deal(sorted({p.tags[key] for p in pairs}), k)
+        if only is not None and max(only) > len(folds):
+            sys.exit(f"error: --folds {max(only)}: the {proto} protocol has {len(folds)} folds")
 
         def save(res: dict[str, Any], proto: str = proto, folds: list[list[str]] = folds) -> None:
             results[proto] = res
             title = (f"REAL UI-PRMD, {'people held out' if proto == 'people' else 'movements held out'} "
-                     f"({res['folds_run']} of {len(folds)} folds)")
+                     f"({res['folds_run']} of {len(folds)} folds: {', '.join(res['seconds'])})")
             text = markdown(title, res, names)
             if args.json:
                 args.json.write_text(json.dumps(results, indent=1, default=float))
@@ -207,7 +230,7 @@ def main() -> int:
                 args.md.write_text("\n\n".join([*md, text]) + "\n")
             save.text = text  # type: ignore[attr-defined]
 
-        save(run_protocol(pairs, key, folds, not args.no_baselines, args.folds_only, after_fold=save,
+        save(run_protocol(pairs, key, folds, not args.no_baselines, only, after_fold=save,
                           smooth_copies=args.smooth_copies))
         md.append(save.text)  # type: ignore[attr-defined]
         print("\n" + md[-1], flush=True)
