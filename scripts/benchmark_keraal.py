@@ -1,7 +1,7 @@
 """The real benchmark: KERAAL group 3 (REAL Kinect v2 + Vicon), every method side by side.
 
     python scripts/benchmark_keraal.py [--json FILE] [--no-baselines] [--select none]
-                                       [--tune [--tune-gp] [--tune-inputs]]
+                                       [--tune [--tune-gp] [--tune-inputs]] [--smooth-copies]
 
 Pairs come through the importer (``kinect-recon import-keraal``: lag by cross-correlation, 9 ART
 targets as joints, Kabsch on the torso). Two protocols, each training on some recordings and
@@ -66,9 +66,10 @@ def protocols(pairs: list[Pair]) -> dict[str, tuple[list[Pair], list[Pair]]]:
 
 def run(train: list[Pair], test: list[Pair], baselines: bool, tune: bool = False, tune_gp: bool = False,
         tune_inputs: bool = False, select: str = "auto", group_by: str | None = None,
-        fallback: str = "auto") -> dict[str, dict[str, float]]:
+        fallback: str = "auto", smooth_copies: bool = False) -> dict[str, dict[str, float]]:
     """Mean error (cm) per exercise and overall, per method."""
-    config = TrainConfig()
+    from kinect_recon.select import SMOOTH_COPIES
+    config = TrainConfig(smooth_copies=SMOOTH_COPIES if smooth_copies else ())
     energy = EnergyConfig()
     if select == "auto":
         from kinect_recon.select import select_predictor, selected_config
@@ -125,6 +126,8 @@ def main() -> int:
     ap.add_argument("--fallback", choices=["auto", "none"], default="auto",
                     help="as train --fallback (auto: calibrated on folds of whole exercises)")
     ap.add_argument("--protocol", choices=["heldout", "lomo", "both"], default="both")
+    ap.add_argument("--smooth-copies", action="store_true",
+                    help="a study: give the ensemble smooth copies (select.SMOOTH_COPIES; docs/results.md)")
     args = ap.parse_args()
     shared = ROOT.parent / "shared" / "data"
     if not (shared / "keraal").is_dir():
@@ -134,12 +137,13 @@ def main() -> int:
     results = {}
     splits = protocols(pairs)
     opts = {"tune": args.tune, "tune_gp": args.tune_gp, "tune_inputs": args.tune_inputs, "select": args.select,
-            "fallback": args.fallback}
+            "fallback": args.fallback, "smooth_copies": args.smooth_copies}
     tag = " (gp: train --tune" + (" --tune-gp" if args.tune_gp else "") \
         + (" with input modes" if args.tune_inputs else "") + ")" \
         if args.tune or args.tune_gp or args.tune_inputs else ""
     tag += "" if args.select == "auto" else " (gp: --select none, the paper's configuration)"
     tag += "" if args.fallback == "auto" else " (gp: --fallback none)"
+    tag += " (gp: with smooth copies)" if args.smooth_copies else ""
     if args.protocol in ("heldout", "both"):
         print("held-out repetition", flush=True)
         title = "held-out repetition (train C-0, C-1; test C-2)"
