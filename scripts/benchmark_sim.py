@@ -1,7 +1,7 @@
 """The simulated benchmark (SIMULATED Kinect from real Bandai-Namco mocap): the paper's Tables 2/3.
 
     python scripts/benchmark_sim.py [--out out/bench] [--seed 0] [--tune [--tune-gp]]
-                                    [--lomo [MOTIONS]] [--baselines]
+                                    [--lomo [MOTIONS]] [--baselines] [--smooth-copies]
 
 1. Simulates every in-place Bandai clip (bow, bye, byebye, call, guide, kick, punch, respond,
    slash; all styles) with the project's Kinect simulator (cached in OUT/pairs).
@@ -127,6 +127,8 @@ def main() -> int:
                     help="auto (default, as `kinect-recon train`): predictor selection on the training "
                          "clips; none: the paper's configuration")
     ap.add_argument("--engine", default="reference")
+    ap.add_argument("--smooth-copies", action="store_true",
+                    help="a study: give the ensemble smooth copies (select.SMOOTH_COPIES; docs/results.md)")
     ap.add_argument("--inducing", type=int, default=128)
     ap.add_argument("--fit-frames", type=int, default=2000)
     ap.add_argument("--baselines", action="store_true",
@@ -144,7 +146,9 @@ def main() -> int:
     train = [p for p in pairs if style_of(p.name) not in TEST_STYLES]
     test = [p for p in pairs if style_of(p.name) in TEST_STYLES]
     print(f"{len(train)} training clips, {len(test)} held-out clips (styles {', '.join(TEST_STYLES)})")
-    config = TrainConfig(inducing=args.inducing, fit_frames=args.fit_frames, seed=args.seed)
+    from kinect_recon.select import SMOOTH_COPIES
+    config = TrainConfig(inducing=args.inducing, fit_frames=args.fit_frames, seed=args.seed,
+                         smooth_copies=SMOOTH_COPIES if args.smooth_copies else ())
     t0 = time.perf_counter()
     if args.tune:
         from kinect_recon.tune import HYPER_GRID, tune_and_train
