@@ -1,7 +1,7 @@
-"""The smooth copies of an ensemble (``TrainConfig.smooth_copies``, a study's option:
-``scripts/benchmark_uiprmd.py --smooth-copies``): every model copied with its GP
-hyper-parameters scaled, the posteriors rebuilt on the same training data, the copies among the
-members; the selection scores the ensemble with them."""
+"""The smooth copies of an ensemble (``TrainConfig.smooth_copies``, ``train --smooth-copies``,
+opt-in): every model copied with its GP hyper-parameters scaled, the posteriors rebuilt on the
+same training data, each gating on its own variance, the copies among the members; the selection
+scores the ensemble with them."""
 
 from __future__ import annotations
 
@@ -19,11 +19,12 @@ from synthetic import synthetic_pair  # noqa: E402
 from kinect_recon.cli import main  # noqa: E402
 from kinect_recon.errors import KinectReconError  # noqa: E402
 from kinect_recon.evaluation.evaluate import ErrorStats, joint_errors  # noqa: E402
+from kinect_recon.io import write_pair  # noqa: E402
 from kinect_recon.method.engine import run_many  # noqa: E402
 from kinect_recon.method.model import load_model, save_model  # noqa: E402
 from kinect_recon.method.train import TrainConfig, rescaled_models, train_model  # noqa: E402
 from kinect_recon.options import EnergyConfig  # noqa: E402
-from kinect_recon.selection.select import (ENSEMBLE, Candidate, _fold_scores,  # noqa: E402
+from kinect_recon.selection.select import (ENSEMBLE, SMOOTH_COPIES, Candidate, _fold_scores,  # noqa: E402
                                            grouped_folds, selected_config, select_predictor)
 
 SMALL = TrainConfig(inducing=16, fit_frames=200, max_iter=15)
@@ -106,6 +107,17 @@ def test_the_selection_scores_the_ensemble_with_its_copies() -> None:
     assert selected_config(cfg, single)[0].smooth_copies == ()
     ens = dataclasses.replace(sel, chosen=Candidate(*ENSEMBLE, 1.0, "closed"), members=MEMBERS)
     assert selected_config(cfg, ens)[0].smooth_copies == (SCALE,)
+
+
+def test_train_smooth_copies_on_the_command_line(tmp_path, capsys) -> None:
+    for p in _pairs(3, frames=60):
+        write_pair(tmp_path / "pairs", p.name, p.kinect, p.mocap)
+    assert main(["train", str(tmp_path / "pairs"), "-o", str(tmp_path / "m.npz"), "--select", "none",
+                 "--inducing", "16", "--fit-frames", "200", "--max-iter", "15", "--smooth-copies", "-q"]) == 0
+    model = load_model(tmp_path / "m.npz")
+    assert len(model.ensemble) == 2
+    assert model.summary["train"]["smooth_copies"] == [list(c) for c in SMOOTH_COPIES]
+    assert any(g is not None and g.gate_scale < 1 for g in model.members[0].gps)
 
 
 def test_info_says_which_members_are_copies(tmp_path, capsys) -> None:

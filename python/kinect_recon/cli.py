@@ -7,6 +7,7 @@ stderr, naming the file and what is wrong, and exits 2 (no traceback).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 from typing import Callable, Sequence as Seq
@@ -65,6 +66,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
                          max_iter=args.max_iter, prior_mean=not args.no_prior_mean, up=args.up,
                          inputs=args.inputs or "neighbours", kernel=args.kernel or "iso",
                          shrink=args.shrink if args.shrink is not None else 0.0, seed=args.seed)
+    if args.smooth_copies:
+        from .selection.select import SMOOTH_COPIES
+        config = dataclasses.replace(config, smooth_copies=SMOOTH_COPIES)
     t0 = time.perf_counter()
     selection = None
     energy_options: dict = {}
@@ -574,6 +578,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "--select auto on its folds (whole people where the files name them), before "
                         "everything else; with --select none, with --tune on folds of recordings "
                         "(lowest held-out error; see docs/evaluation.md)")
+    p.add_argument("--smooth-copies", action="store_true",
+                   help="opt-in: give the ensemble a smooth copy of each of its models (t1 x 2^-11, noise x 4; "
+                        "posteriors rebuilt, no new fit; each gated on its own variance), scored as such by "
+                        "--select auto: twice the ensemble's per-frame work, longer training (REAL UI-PRMD, "
+                        "new people: 4.17 -> 4.11 cm; docs/results.md)")
     p.add_argument("--baselines", action="store_true",
                    help="also fit the learned baselines shen-rf and shum-knn and tune the filters "
                         "holt, one-euro, kalman on the training pairs (needs scikit-learn)")

@@ -102,13 +102,12 @@ TOLERANCE = 0.005        # relative score difference within which the simpler ca
 GP_SCALES: tuple[tuple[float, float], ...] = ((1.0, 1.0), (1.0, 4.0), (2.0 ** -3, 4.0), (2.0 ** -6, 4.0),
                                              (2.0 ** -9, 4.0), (2.0 ** -11, 1.0), (2.0 ** -11, 4.0),
                                              (2.0 ** -13, 1.0))
-#: The smooth copies a study may give the ensemble (``TrainConfig.smooth_copies``; off by default,
-#: ``scripts/benchmark_uiprmd.py --smooth-copies``): every model copied at ``t1`` x 2^-11, noise x 4.
-#: Without the fallback they help the next person (REAL UI-PRMD, 3 folds of whole people, default
-#: energy, free output: the five-model ensemble 4.095 -> 3.957 cm; ``scripts/gp_scale_study.py
-#: --ensemble --mixed``); with it they hurt (the people benchmark, docs/results.md): a copy's
-#: relative variance is about 0 everywhere, so the fallback cannot gate it on unseen motions and
-#: its calibration holds more joints at the floor.
+#: The smooth copies of ``train --smooth-copies`` (opt-in; ``TrainConfig.smooth_copies``): every
+#: model of the ensemble copied at ``t1`` x 2^-11, noise x 4, each gating on its own relative
+#: variance read on its fitted model's scale (``train.matched_gate_scale``). REAL UI-PRMD, the
+#: people benchmark (3 folds): 4.17 -> 4.11 cm, lower for every person and movement; SIMULATED
+#: held-out styles 8.23 -> 8.05 (docs/results.md). Not the default yet: twice the ensemble's
+#: per-frame work, and not every benchmark of docs/results.md was rerun with it.
 SMOOTH_COPIES: tuple[tuple[float, float], ...] = ((2.0 ** -11, 4.0),)
 #: How the GP scales are chosen (the model summaries record it).
 SCALE_RULE = (f"the lowest pooled held-out error of the first trained candidate's fold models (the GP mean, no "
