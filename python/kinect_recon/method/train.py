@@ -383,7 +383,8 @@ def matched_gate_scale(gp: SparseGPModel, fitted: SparseGPModel, X: np.ndarray) 
     of their medians over the training inputs ``X`` (in (0, 1]). A much smoother GP's variance
     hardly rises away from the data (t1 x 2^-11: the held-out people's novelty 0.000), so its own
     would never gate; read relative to its own typical value, it rises where its inputs are new
-    to it (REAL UI-PRMD: rank correlation 0.3-0.9 with the fitted GP's per joint)."""
+    to it (REAL UI-PRMD: rank correlation 0.24-0.87 with the fitted GP's per joint,
+    `scripts/copy_novelty_study.py`)."""
     rows = X[np.linspace(0, len(X) - 1, min(len(X), GATE_MATCH_ROWS)).astype(int)]
     mine, theirs = (float(np.median(g.relative_variance(g.predict(rows)[1]))) for g in (gp, fitted))
     return float(np.clip(mine / theirs, 1e-12, 1.0)) if theirs > 0 else 1.0
