@@ -17,18 +17,13 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import spearmanr
 
 from kinect_recon.io import load_pairs
 from kinect_recon.method.train import build_training_set, rescaled_model
 from kinect_recon.train import TrainConfig, train_model
 
 SCALES = (2.0 ** -3, 2.0 ** -6, 2.0 ** -11)
-
-
-def ranks(v: np.ndarray) -> np.ndarray:
-    out = np.empty(len(v))
-    out[np.argsort(v, kind="stable")] = np.arange(len(v))
-    return out
 
 
 def main() -> int:
@@ -58,7 +53,7 @@ def main() -> int:
             Xa, Xb = ts.inputs[j][::7], te.inputs[j][::3]
             r = {(name, part): gp.relative_variance(gp.predict(X)[1])
                  for name, gp in (("fit", fitted), ("copy", smooth)) for part, X in (("a", Xa), ("b", Xb))}
-            rho = float(np.corrcoef(ranks(r["fit", "b"]), ranks(r["copy", "b"]))[0, 1])
+            rho = float(spearmanr(r["fit", "b"], r["copy", "b"]).statistic)
             beyond = [float(np.mean(r[n, "b"] > np.quantile(r[n, "a"], 0.95))) for n in ("fit", "copy")]
             print(f"{model.skeleton.joints[j]:14s} {np.median(r['fit', 'a']):.3g} {np.median(r['fit', 'b']):.3g} | "
                   f"{np.median(r['copy', 'a']):.3g} {np.median(r['copy', 'b']):.3g} | {rho:.2f} | "

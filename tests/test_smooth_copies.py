@@ -136,7 +136,7 @@ def test_a_copy_gates_on_its_own_variance_read_on_the_fitted_scale(tmp_path) -> 
     scale 1); the gate then falls where the copy's variance rises, and the scale survives the
     model file (and reaches the Rust core, whose gate it changes)."""
     from kinect_recon.method.engine import _gp
-    from kinect_recon.method.train import build_training_set, matched_gate_scale
+    from kinect_recon.method.train import GATE_MATCH_ROWS, build_training_set, matched_gate_scale
 
     pairs = _pairs(3, frames=60)
     model = train_model(pairs, dataclasses.replace(SMALL, smooth_copies=(SCALE,)), progress=False)
@@ -148,7 +148,7 @@ def test_a_copy_gates_on_its_own_variance_read_on_the_fitted_scale(tmp_path) -> 
         assert fitted.gate_scale == 1.0 and 0 < copy.gate_scale <= 1
         assert copy.gate_scale == matched_gate_scale(copy, fitted, ts.inputs[j])
         X = ts.inputs[j]
-        rows = X[np.linspace(0, len(X) - 1, min(len(X), 2000)).astype(int)]
+        rows = X[np.linspace(0, len(X) - 1, min(len(X), GATE_MATCH_ROWS)).astype(int)]
         r_copy = np.median(copy.relative_variance(copy.predict(rows)[1]))
         r_fit = np.median(fitted.relative_variance(fitted.predict(rows)[1]))
         if copy.gate_scale < 1:
